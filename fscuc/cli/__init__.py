@@ -1,0 +1,61 @@
+"""The ``fscuc`` command line: one click command per module."""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+
+import click
+
+import fscuc
+from fscuc.errors import FscucError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(fscuc.__version__, prog_name="fscuc")
+def cli() -> None:
+    """Frequency-security-constrained unit commitment with neural-network constraints.
+
+    Declare a study in TOML, `fscuc run` it, then query the DuckDB store with `fscuc sql`
+    or `fscuc report`.
+    """
+
+
+def _register_commands() -> None:
+    from fscuc.cli import export, plugins, report, run, runs, sql, validate
+
+    for mod in (run, validate, report, sql, plugins, runs, export):
+        cli.add_command(mod.command)
+
+
+_register_commands()
+
+
+def _sigterm(_signum, _frame):
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: every user error is one line on stderr and exit status 2."""
+    signal.signal(signal.SIGTERM, _sigterm)
+    try:
+        cli.main(args=argv, prog_name="fscuc", standalone_mode=False)
+    except FscucError as exc:
+        click.echo(f"fscuc: error: {exc}", err=True)
+        sys.exit(exc.exit_code)
+    except click.exceptions.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:  # bad flags and arguments
+        ctx = getattr(exc, "ctx", None)
+        cmd = f" {ctx.command_path}" if ctx is not None else ""
+        click.echo(f"fscuc: error:{cmd and cmd[len(' fscuc'):]} {exc.format_message()}"
+                   .replace("  ", " "), err=True)
+        sys.exit(2)
+    except click.exceptions.Abort:
+        click.echo("fscuc: interrupted", err=True)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        click.echo("fscuc: interrupted; stored results are complete, rerun to resume", err=True)
+        sys.exit(130)
+    except BrokenPipeError:
+        os._exit(0)

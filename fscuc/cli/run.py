@@ -1,0 +1,59 @@
+"""``fscuc run STUDY.toml``: run every stage that is not already in the store."""
+from __future__ import annotations
+
+import shlex
+import sys
+
+import click
+
+from fscuc.cli.common import db_option, registry
+
+
+@click.command("run")
+@click.argument("study_path", metavar="STUDY.toml", type=click.Path(dir_okay=False))
+@db_option
+@click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(1, 256),
+              help="Parallel workers for simulation batches.")
+@click.option("--executor", default="local", show_default=True,
+              help="Executor plugin that runs units of work.")
+@click.option("--time-limit", "time_limit_s", type=click.FloatRange(min=0, min_open=True),
+              default=None, help="Override every case's UC time limit (seconds).")
+@click.option("--no-report", is_flag=True, help="Do not print the report at the end.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+@click.option("--debug", is_flag=True, help="Print tracebacks of failing components.")
+def command(study_path, db_path, jobs, executor, time_limit_s, no_report, quiet, debug):
+    """Run STUDY.toml: dataset → train → solve → validate, reusing stored results."""
+    from fscuc.runner import Runner, RunOptions
+    from fscuc.store import Store
+    from fscuc.study import load_study
+    from fscuc.ui import UI
+
+    reg = registry()
+    study = load_study(study_path, reg, time_limit_s=time_limit_s)
+    reg.entry("executor", executor)  # unknown executor: one-line error before anything runs
+    ui = UI(quiet=quiet, debug=debug)
+    store = Store(db_path)
+    store.open_for_run()
+    try:
+        runner = Runner(study, reg, store, ui, RunOptions(jobs=jobs, executor=executor))
+        try:
+            summary = runner.run(argv=shlex.join(sys.argv))
+        except KeyboardInterrupt:
+            runner.finish("interrupted")
+            raise
+        runner.finish("failed" if summary.failed else "done")
+    finally:
+        store.close()
+    if summary.computed:
+        ui.info(f"computed {len(summary.computed)} item(s), reused {len(summary.reused)} "
+                f"from {db_path} in {summary.wall_s:.1f} s")
+    else:
+        ui.info(f"nothing to recompute: all {len(summary.reused)} item(s) reused from {db_path} "
+                f"({summary.wall_s:.1f} s)")
+    if summary.failed:
+        ui.warn(f"{len(summary.failed)} item(s) failed: {', '.join(summary.failed)} "
+                f"(see `fscuc report` or the failures table)")
+    if not no_report:
+        from fscuc.report import render_terminal
+
+        render_terminal(db_path, study.hash)

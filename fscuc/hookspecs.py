@@ -1,0 +1,103 @@
+"""The fscuc hook specifications: the whole public plugin API.
+
+A plugin is any module (or object) with functions decorated by ``fscuc.hookimpl`` whose names
+are hooks below.  Distributions register plugins through the ``fscuc`` entry-point group::
+
+    [project.entry-points.fscuc]
+    my_sim = "my_package.plugin"
+
+Each hook hands the plugin a ``register`` callback (the style of simonw/llm): call it once per
+component.  A component is an object satisfying the matching Protocol in
+:mod:`fscuc.protocols`.  All hooks are called for every plugin; none is ``firstresult`` because
+every plugin may contribute components.  Two components of one kind with the same name are an
+error naming both plugins.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pluggy
+
+hookspec = pluggy.HookspecMarker("fscuc")
+
+Register = Callable[[Any], None]
+
+# -- simulators ---------------------------------------------------------------------------
+
+
+@hookspec
+def fscuc_register_simulators(register: Register) -> None:
+    """Register frequency-response simulators.
+
+    :param register: call ``register(simulator)`` for each simulator; a simulator satisfies
+        :class:`fscuc.protocols.Simulator`: ``name``, ``version``, ``check_params(params)`` and
+        ``simulate(system, points, params, progress) -> Labels``, which simulates the trip of
+        ``points.tripped[i]`` at every operating point and returns the nadir label (minimum over
+        buses), COI nadir, RoCoF, quasi-steady-state frequency, time and bus of the nadir, a
+        converged flag and wall seconds.  Samples that fail are returned unconverged.
+    :return: nothing; results are passed through ``register``.
+    """
+
+
+# -- loss functions -----------------------------------------------------------------------
+
+
+@hookspec
+def fscuc_register_losses(register: Register) -> None:
+    """Register training losses for torch predictors (eqs. 9-12 of the paper and others).
+
+    :param register: call ``register(loss)`` for each loss; a loss satisfies
+        :class:`fscuc.protocols.Loss`: ``name``, ``version``, ``check_params(params)`` and
+        ``make(params) -> fn(y, y_hat)`` returning the batch-mean loss as a torch scalar.
+    :return: nothing; results are passed through ``register``.
+    """
+
+
+# -- predictors ---------------------------------------------------------------------------
+
+
+@hookspec
+def fscuc_register_predictors(register: Register) -> None:
+    """Register frequency-security predictors.
+
+    :param register: call ``register(predictor)`` for each predictor; a predictor satisfies
+        :class:`fscuc.protocols.Predictor`: ``name``, ``version``, ``uses_loss``,
+        ``check_params(params)`` and ``fit(x_train, y_train, x_val, y_val, *, params, loss,
+        limit_hz, system, seed, progress) -> TrainedModel``.  The returned model must be a
+        ReLU network over the raw feature vector (a single layer is a linear model), so the
+        MILP can embed it exactly.
+    :return: nothing; results are passed through ``register``.
+    """
+
+
+# -- MILP backends ------------------------------------------------------------------------
+
+
+@hookspec
+def fscuc_register_backends(register: Register) -> None:
+    """Register MILP solver backends.
+
+    :param register: call ``register(backend)`` for each backend; a backend satisfies
+        :class:`fscuc.protocols.Backend`: ``name``, ``version``, ``check_params(params)``,
+        ``new_model(name) -> mip.Model`` and ``optimize(model, *, time_limit_s, mip_gap,
+        threads, progress) -> dict`` with status, objective, best bound, gap, wall seconds,
+        time to first incumbent and nodes.
+    :return: nothing; results are passed through ``register``.
+    """
+
+
+# -- executors ----------------------------------------------------------------------------
+
+
+@hookspec
+def fscuc_register_executors(register: Register) -> None:
+    """Register executors that run independent units of work.
+
+    :param register: call ``register(executor)`` for each executor; an executor satisfies
+        :class:`fscuc.protocols.Executor`: ``name``, ``version``, ``check_params(params)`` and
+        ``map(fn, tasks, *, jobs, progress)`` yielding ``(index, result)`` pairs as tasks
+        finish (an exception object as the result of a failed task).  Executors never touch
+        the store: the runner alone writes results.
+    :return: nothing; results are passed through ``register``.
+    """

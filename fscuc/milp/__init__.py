@@ -1,0 +1,1 @@
+"""The unit-commitment MILP with embedded frequency-security predictors."""

@@ -1,0 +1,326 @@
+"""The frequency-security constraint of eqs. (5)-(8), one network copy per hour (or per
+online unit and hour), built on top of a :class:`fscuc.milp.uc.UCModel`.
+
+Criteria
+--------
+``largest-unit`` (the paper): the trip slot of eq. (2) holds the output of the unit with the
+largest output, chosen by binaries ``mu``.  The encoding follows the tie rule of
+:func:`fscuc.system.features.largest_unit` exactly (lowest index among online units within
+``TIE_TOL_MW`` of the max)::
+
+    mu_g = 1  =>  u_g = 1,  P_g >= P_k - a  (k > g),  P_g >= P_k + b*u_k  (k < g)
+
+with ``a = 0.9 TIE_TOL`` and ``b = 1.1 TIE_TOL``.  Any solution with ``mu_g = 1`` makes
+``features()`` pick g too, even with solver noise up to ``0.1 TIE_TOL`` (max <= P_g + a + eps
+keeps g inside the tie window; every lower-index unit is at least b - eps > TIE_TOL below).
+The only schedules it forbids are pairs whose outputs differ by a value in (a, b), a band of
+0.2 TIE_TOL = 0.2 kW; exact ties go to the lower index, as in ``features()``.  An hour with no
+unit online is covered by a continuous ``mu_none`` (all slots zero).
+
+``every-online-unit``: for each hour and unit g, the network with g's output in slot g must be
+>= bound whenever u_g = 1, gated by ``(1 - u_g)`` times the smallest valid big-M (bound minus
+the network's lower bound with g offline).  No mu binaries, no ties.
+
+Formulations
+------------
+``tight`` (default): per-neuron bounds from :mod:`fscuc.milp.bounds`, stable neurons folded,
+copies proven always-secure dropped, units proven always-insecure fixed off.
+``paper``: one constant big-M for every neuron and the eq. (7c) pairwise ``mu`` encoding with a
+constant Gamma, as published (ties are then the optimiser's choice; ``exactness_err`` shows it).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import mip
+import numpy as np
+
+from fscuc.milp import bounds as bd
+from fscuc.milp.uc import UCModel
+from fscuc.types import TIE_TOL_MW, TrainedModel
+
+TIE_BELOW = 0.9 * TIE_TOL_MW  # a: a higher-index unit may exceed the chosen one by this
+TIE_ABOVE = 1.1 * TIE_TOL_MW  # b: the chosen one must exceed every lower-index unit by this
+
+
+@dataclass
+class NetCopy:
+    """One embedded copy of the network: its output variable and, per layer, the neurons."""
+
+    key: tuple  # (t,) for largest-unit, (t, g) for every-online-unit
+    output: mip.Var
+    layers: list[list[tuple[str, Any, Any]]]  # per hidden layer, per neuron (kind, z, a)
+
+
+@dataclass
+class Embedding:
+    copies: list[NetCopy] = field(default_factory=list)
+    mu: dict = field(default_factory=dict)  # t -> list of mu vars (largest-unit)
+    mu_none: dict = field(default_factory=dict)  # t -> continuous var
+    slots: dict = field(default_factory=dict)  # t -> list of slot vars
+    neurons_total: int = 0
+    neurons_folded: int = 0
+    copies_dropped: int = 0
+    units_fixed_off: int = 0
+    big_m: float | None = None
+    info: dict = field(default_factory=dict)
+
+
+def hour_polytopes(uc: UCModel) -> list[bd.HourPolytope]:
+    """The per-hour relaxation that bounds the features (see :mod:`fscuc.milp.bounds`)."""
+    un, s = uc.system.units, uc.settings
+    avail = uc.info["wind_avail_mw"].sum(axis=1)
+    out = []
+    for t in range(uc.hours):
+        allowed = np.ones((un.count, 3), dtype=bool)
+        allowed[uc.forced[t] > 0] = [False, True, True]
+        allowed[uc.forced[t] < 0] = [True, False, False]
+        load = float(uc.day.load_mw[t])
+        out.append(bd.HourPolytope(load, 0.0 if s["curtailment"] else float(avail[t]),
+                                   float(avail[t]), load if s["shedding"] else 0.0,
+                                   np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float),
+                                   allowed))
+    return out
+
+
+def _input_exprs(uc: UCModel, t: int, slots: list, context: bool) -> list:
+    x = [uc.u[t][g] for g in range(uc.system.units.count)] + list(slots)
+    if context:
+        x += [float(uc.day.load_mw[t]), uc.wind_expr(t)]
+    return x
+
+
+def _lin(weights: np.ndarray, bias: float, terms: list) -> mip.LinExpr:
+    """w . terms + b, skipping zero weights and constant-zero terms (folded neurons)."""
+    expr = mip.LinExpr(const=float(bias))
+    for wgt, term in zip(weights, terms):
+        if wgt != 0.0 and not (isinstance(term, float) and term == 0.0):
+            expr.add_term(term, float(wgt))
+    return expr
+
+
+def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bool,
+                const_m: float | None, name: str) -> tuple[mip.Var, list, int]:
+    """Eqs. (8a)-(8g) for one copy.  Returns (output var, neurons, folded count)."""
+    terms = x
+    neurons_per_layer = []
+    folded = 0
+    n_layers = len(net.layers)
+    for l, layer in enumerate(net.layers[:-1]):
+        lo, hi = pre[l]
+        nxt, neurons = [], []
+        for n in range(layer.weight.shape[0]):
+            z_pre = _lin(layer.weight[n], layer.bias[n], terms)
+            if fold and hi[n] <= 0:  # stably inactive: z = 0
+                nxt.append(0.0)
+                neurons.append(("off", None, None))
+                folded += 1
+                continue
+            if fold and lo[n] >= 0:  # stably active: z = Z
+                z = m.add_var(f"{name}_z{l}_{n}", lb=0.0)
+                m.add_constr(z == z_pre)
+                nxt.append(z)
+                neurons.append(("on", z, None))
+                folded += 1
+                continue
+            h_lo, h_hi = (-const_m, const_m) if const_m is not None else (lo[n], hi[n])
+            z = m.add_var(f"{name}_z{l}_{n}", lb=0.0, ub=float(max(h_hi, 0.0)))
+            a = m.add_var(f"{name}_a{l}_{n}", var_type=mip.BINARY)
+            m.add_constr(z >= z_pre)  # (8d)
+            m.add_constr(z <= z_pre - float(h_lo) * (1 - a))  # (8c)
+            m.add_constr(z <= float(h_hi) * a)  # (8e)
+            nxt.append(z)
+            neurons.append(("relu", z, a))
+        terms = nxt
+        neurons_per_layer.append(neurons)
+    last = net.layers[n_layers - 1]
+    y = m.add_var(f"{name}_y", lb=-mip.INF)
+    m.add_constr(y == _lin(last.weight[0], last.bias[0], terms))
+    return y, neurons_per_layer, folded
+
+
+def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
+          tighten: bool) -> Embedding:
+    """Add the frequency constraint of ``net`` for every hour of ``uc``."""
+    m, un = uc.model, uc.system.units
+    T, G = uc.hours, un.count
+    context = net.feature_set == "paper+context"
+    pmax = np.asarray(un.pmax_mw, float)
+    polys = hour_polytopes(uc)
+    emb = Embedding()
+    paper = formulation == "paper"
+    fold = not paper
+    n_hidden = sum(net.hidden)
+
+    # Per-copy bounds.
+    def interval_for(poly, trip_units):
+        lo, hi = bd.feature_box(poly, context)
+        mask = np.zeros(G, dtype=bool)
+        mask[list(trip_units)] = True
+        hi = hi.copy()
+        hi[G:2 * G] = np.where(mask, hi[G:2 * G], 0.0)
+        return bd.interval_forward(net.layers, lo, hi)
+
+    plans = []  # (key, bounds, trip)
+    for t in range(T):
+        poly = polys[t]
+        if criterion == "largest-unit":
+            ib = interval_for(poly, range(G))
+            if tighten:
+                parts = {g: bd.disjunct_bounds(net.layers, poly.with_status(g, True), g, context,
+                                               ib) for g in range(G)}
+                parts[None] = bd.disjunct_bounds(net.layers, poly.all_off(), None, context, ib)
+                nb = bd.hull(parts)
+            else:
+                nb = bd.NetBounds(ib)
+            plans.append(((t,), nb, None))
+        else:
+            for g in range(G):
+                ib = interval_for(poly, [g])
+                if tighten:
+                    parts = {g: bd.disjunct_bounds(net.layers, poly.with_status(g, True), g,
+                                                   context, ib),
+                             None: bd.disjunct_bounds(net.layers, poly.with_status(g, False),
+                                                      None, context, ib)}
+                    nb = bd.hull(parts)
+                else:
+                    nb = bd.NetBounds(ib)
+                plans.append(((t, g), nb, g))
+
+    if paper:  # one constant for all neurons (valid: the largest interval bound)
+        emb.big_m = float(max(max(np.abs(lo).max(), np.abs(hi).max())
+                              for _, nb, _ in plans if nb is not None
+                              for lo, hi in nb.pre[:-1])) if n_hidden else 0.0
+    gamma = float(pmax.max())
+
+    for key, nb, g in plans:
+        t = key[0]
+        emb.neurons_total += n_hidden
+        if nb is None:  # hour/unit relaxation empty: nothing to constrain
+            emb.neurons_folded += n_hidden
+            emb.copies_dropped += 1
+            continue
+        out_lo, out_hi = nb.pre[-1][0][0], nb.pre[-1][1][0]
+        if criterion == "every-online-unit":
+            on = nb.out_by_disjunct.get(g)
+            off = nb.out_by_disjunct.get(None)
+            if tighten and not paper and on is not None and on[0] >= net.bound:
+                emb.neurons_folded += n_hidden  # always secure when online: no copy needed
+                emb.copies_dropped += 1
+                continue
+            if tighten and not paper and (on is None or on[1] < net.bound):
+                uc.u[t][g].ub = 0.0  # never secure when online: the unit stays off
+                emb.units_fixed_off += 1
+                emb.neurons_folded += n_hidden
+                emb.copies_dropped += 1
+                continue
+            slots = [0.0] * G
+            slots[g] = uc.p[t][g]
+            x = _input_exprs(uc, t, slots, context)
+            y, neurons, folded = add_network(m, net, x, nb.pre, fold=fold, const_m=emb.big_m,
+                                             name=f"n{t}_{g}")
+            if paper:
+                big = max(emb.big_m or 0.0, net.bound - out_lo, 0.0) * 1.0 + 1.0
+            else:
+                big = max(0.0, net.bound - (off[0] if off is not None else out_lo))
+            m.add_constr(y >= net.bound - big * (1 - uc.u[t][g]), name=f"freq_{t}_{g}")
+        else:
+            if tighten and not paper and out_lo >= net.bound:
+                emb.neurons_folded += n_hidden  # every disjunct secure: the hour is safe
+                emb.copies_dropped += 1
+                continue
+            slots = _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, tighten)
+            x = _input_exprs(uc, t, slots, context)
+            y, neurons, folded = add_network(m, net, x, nb.pre, fold=fold, const_m=emb.big_m,
+                                             name=f"n{t}")
+            m.add_constr(y >= net.bound, name=f"freq_{t}")  # (8h)
+        emb.neurons_folded += folded
+        emb.copies.append(NetCopy(key, y, neurons))
+    return emb
+
+
+def _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, tighten):
+    """Eqs. (6)-(7): mu selects the tripped unit, slot_g = P_g * mu_g."""
+    m, un = uc.model, uc.system.units
+    G = un.count
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    u, p = uc.u[t], uc.p[t]
+    mu = [m.add_var(f"mu_{t}_{g}", var_type=mip.BINARY) for g in range(G)]
+    slots = [m.add_var(f"slot_{t}_{g}", lb=0.0, ub=float(pmax[g])) for g in range(G)]
+    if paper:
+        m.add_constr(mip.xsum(mu) == 1)  # (7d)
+        for g in range(G):
+            for k in range(G):
+                if k != g:
+                    m.add_constr(p[k] - p[g] <= gamma * (1 - mu[g]))  # (7c)
+            m.add_constr(slots[g] - p[g] >= -gamma * (1 - mu[g]))  # (7e)
+            m.add_constr(slots[g] - p[g] <= gamma * (1 - mu[g]))  # (7f)
+            m.add_constr(slots[g] <= gamma * mu[g])  # (7g)
+    else:
+        any_off = nb.out_by_disjunct.get(None) is not None
+        total = mip.xsum(mu)
+        if any_off:
+            none = m.add_var(f"mu_none_{t}", lb=0.0, ub=1.0)
+            for g in range(G):
+                m.add_constr(none <= 1 - u[g])
+            total = total + none
+            emb.mu_none[t] = none
+        m.add_constr(total == 1)
+        for g in range(G):
+            m.add_constr(mu[g] <= u[g])
+            on = nb.out_by_disjunct.get(g)
+            if tighten and (on is None or on[1] < net.bound):
+                mu[g].ub = 0.0  # g tripping is never secure: g must not be the largest
+            for k in range(G):
+                if k == g:
+                    continue
+                if k > g:  # mu_g = 1 => P_g >= P_k - a
+                    if pmax[k] <= pmin[g] + TIE_BELOW:
+                        continue
+                    m.add_constr(p[g] - p[k] >= -TIE_BELOW - float(pmax[k]) * (1 - mu[g]))
+                else:  # mu_g = 1 => P_g >= P_k + b u_k
+                    if pmax[k] + TIE_ABOVE <= pmin[g]:
+                        continue
+                    m.add_constr(p[g] - p[k] - TIE_ABOVE * u[k]
+                                 >= -float(pmax[k] + TIE_ABOVE) * (1 - mu[g]))
+            # slot_g = P_g * mu_g, exact for binary mu
+            m.add_constr(slots[g] <= float(pmax[g]) * mu[g])
+            m.add_constr(slots[g] <= p[g])
+            m.add_constr(slots[g] >= p[g] - float(pmax[g]) * (1 - mu[g]))
+    emb.mu[t] = mu
+    emb.slots[t] = slots
+    return slots
+
+
+def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dict
+                 ) -> list[tuple[mip.Var, float]]:
+    """Values of every embedding variable for given feature vectors (a complete MIP start)."""
+    out: list[tuple[mip.Var, float]] = []
+    for t, mu in emb.mu.items():
+        sel = mu_by_t[t]
+        for g, var in enumerate(mu):
+            out.append((var, 1.0 if sel == g else 0.0))
+        if t in emb.mu_none:
+            out.append((emb.mu_none[t], 1.0 if sel is None else 0.0))
+    for t, slots in emb.slots.items():
+        x = x_by_key[(t,)]
+        G = len(slots)
+        out += [(slots[g], float(x[G + g])) for g in range(G)]
+    for copy in emb.copies:
+        h = np.asarray(x_by_key[copy.key], dtype=np.float64)
+        for l, layer in enumerate(net.layers[:-1]):
+            z_pre = layer.weight @ h + layer.bias
+            h = np.maximum(z_pre, 0.0)
+            for n, (kind, z, a) in enumerate(copy.layers[l]):
+                if kind == "off":
+                    h[n] = 0.0
+                    continue
+                if kind == "on":
+                    h[n] = z_pre[n]
+                    out.append((z, float(max(z_pre[n], 0.0))))
+                    continue
+                out += [(z, float(h[n])), (a, 1.0 if z_pre[n] > 0 else 0.0)]
+        y = float(net.layers[-1].weight[0] @ h + net.layers[-1].bias[0])
+        out.append((copy.output, y))
+    return out

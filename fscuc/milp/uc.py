@@ -1,0 +1,223 @@
+"""The unit-commitment MILP of eq. (1) and the constraints the paper omits.
+
+Decision variables per hour t and unit g: commitment ``u`` (binary), output ``p`` (MW),
+start-up ``v`` and shut-down ``w`` (continuous in [0, 1]; integral whenever ``u`` is, by the
+transition equation), injected wind per farm and, optionally, shed load.  Every constraint
+family can be switched off from the ``[uc]`` settings (see :mod:`fscuc.milp.solve`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import mip
+import numpy as np
+
+from fscuc.types import Day, Network, System
+
+
+@dataclass
+class UCModel:
+    """A built UC model: the python-mip model and its variables as [T][G] lists."""
+
+    model: mip.Model
+    system: System
+    day: Day
+    settings: dict[str, Any]
+    u: list[list[mip.Var]]
+    p: list[list[mip.Var]]
+    v: list[list[mip.Var]]
+    w: list[list[mip.Var]]
+    wind: list[list[mip.Var]]
+    shed: list[mip.Var | None]
+    forced: np.ndarray  # int8 [T, G]: +1 must be on, -1 must be off, 0 free (initial state)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def hours(self) -> int:
+        return len(self.u)
+
+    def wind_expr(self, t: int) -> mip.LinExpr:
+        """Total injected wind in hour t (a variable if curtailment is allowed)."""
+        return mip.xsum(self.wind[t])
+
+    def schedule(self) -> dict[str, np.ndarray]:
+        """Read the schedule of the model's current solution."""
+        val = lambda row: [x.x for x in row]  # noqa: E731
+        u = np.rint(np.array([val(r) for r in self.u], dtype=np.float64)).astype(np.int8)
+        p = np.array([val(r) for r in self.p], dtype=np.float64) * u
+        wind = np.array([val(r) for r in self.wind], dtype=np.float64).reshape(self.hours, -1)
+        shed = np.array([0.0 if s is None else s.x for s in self.shed], dtype=np.float64)
+        return {"commitment": u, "dispatch_mw": p, "wind_used_mw": wind, "shed_mw": shed}
+
+    def start_values(self, commitment: np.ndarray, dispatch_mw: np.ndarray,
+                     wind_mw: np.ndarray, shed_mw: np.ndarray) -> list[tuple[mip.Var, float]]:
+        """A complete assignment of the UC variables for a given schedule (a MIP start)."""
+        u = np.asarray(commitment, dtype=np.float64)
+        u_prev = np.vstack([self._u0(u), u[:-1]])
+        v = np.maximum(u - u_prev, 0.0)
+        w = np.maximum(u_prev - u, 0.0)
+        out: list[tuple[mip.Var, float]] = []
+        for t in range(self.hours):
+            for g in range(u.shape[1]):
+                out += [(self.u[t][g], u[t, g]), (self.p[t][g], float(dispatch_mw[t, g])),
+                        (self.v[t][g], v[t, g]), (self.w[t][g], w[t, g])]
+            out += [(x, float(val)) for x, val in zip(self.wind[t], wind_mw[t])]
+            if self.shed[t] is not None:
+                out.append((self.shed[t], float(shed_mw[t])))
+        return out
+
+    def _u0(self, u: np.ndarray) -> np.ndarray:
+        if self.settings["initial_state"]:
+            return np.asarray(self.system.units.init_on, dtype=np.float64)[None, :]
+        return u[:1]  # no transition into the first hour (eq. 1 counts starts from t = 2)
+
+
+def ptdf(network: Network) -> np.ndarray:
+    """DC power-transfer distribution factors [branch, bus], slack at the first bus."""
+    bus_index = {int(b): i for i, b in enumerate(network.bus)}
+    nb, nl = len(network.bus), len(network.branch_from)
+    a = np.zeros((nl, nb))
+    a[np.arange(nl), [bus_index[int(b)] for b in network.branch_from]] = 1.0
+    a[np.arange(nl), [bus_index[int(b)] for b in network.branch_to]] = -1.0
+    y = 1.0 / np.asarray(network.branch_x_pu, dtype=np.float64)
+    bbus = a.T @ (y[:, None] * a)
+    theta = np.zeros((nb, nb))
+    theta[1:, 1:] = np.linalg.pinv(bbus[1:, 1:])
+    return (y[:, None] * a) @ theta
+
+
+def forced_status(system: System, hours: int, use_initial: bool) -> np.ndarray:
+    """+1/-1 where the initial state forces a unit on/off (remaining min up/down time)."""
+    un = system.units
+    forced = np.zeros((hours, un.count), dtype=np.int8)
+    if not use_initial:
+        return forced
+    for g in range(un.count):
+        if un.init_on[g]:
+            left = int(max(0, un.min_up_h[g] - un.init_hours[g]))
+            forced[:left, g] = 1
+        else:
+            left = int(max(0, un.min_down_h[g] - un.init_hours[g]))
+            forced[:left, g] = -1
+    return forced
+
+
+def build_uc(model: mip.Model, system: System, day: Day, settings: dict[str, Any]) -> UCModel:
+    """Add the UC of eq. (1) to ``model`` (empty) and return its variables.
+
+    ``settings`` is the normalised ``[uc]`` table from :func:`fscuc.milp.solve.check_uc_settings`.
+    """
+    un, wf = system.units, system.wind
+    T, G, W = day.hours, un.count, len(wf.name)
+    load = np.asarray(day.load_mw, dtype=np.float64)
+    avail = np.minimum(np.asarray(day.wind_mw, dtype=np.float64).reshape(T, W),
+                       np.asarray(wf.capacity_mw, dtype=np.float64)[None, :])
+    forced = forced_status(system, T, settings["initial_state"])
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+
+    u = [[model.add_var(f"u_{t}_{g}", var_type=mip.BINARY,
+                        lb=1.0 if forced[t, g] > 0 else 0.0,
+                        ub=0.0 if forced[t, g] < 0 else 1.0) for g in range(G)] for t in range(T)]
+    p = [[model.add_var(f"p_{t}_{g}", lb=0.0, ub=float(pmax[g])) for g in range(G)]
+         for t in range(T)]
+    v = [[model.add_var(f"v_{t}_{g}", lb=0.0, ub=1.0) for g in range(G)] for t in range(T)]
+    w = [[model.add_var(f"w_{t}_{g}", lb=0.0, ub=1.0) for g in range(G)] for t in range(T)]
+    curtail = settings["curtailment"]
+    wind = [[model.add_var(f"wind_{t}_{k}", lb=0.0 if curtail else float(avail[t, k]),
+                           ub=float(avail[t, k])) for k in range(W)] for t in range(T)]
+    shed: list[mip.Var | None] = [
+        model.add_var(f"shed_{t}", lb=0.0, ub=float(load[t])) if settings["shedding"] else None
+        for t in range(T)]
+
+    for t in range(T):
+        # Power balance: thermal + injected wind + shed load = load.
+        model.add_constr(mip.xsum(p[t]) + mip.xsum(wind[t])
+                         + (shed[t] if shed[t] is not None else 0.0) == float(load[t]),
+                         name=f"balance_{t}")
+        for g in range(G):
+            model.add_constr(p[t][g] >= float(pmin[g]) * u[t][g], name=f"pmin_{t}_{g}")
+            model.add_constr(p[t][g] <= float(pmax[g]) * u[t][g], name=f"pmax_{t}_{g}")
+
+    # Start-up / shut-down logic (u_t - u_{t-1} = v_t - w_t).
+    init_on = np.asarray(un.init_on, dtype=np.float64)
+    for t in range(T):
+        for g in range(G):
+            if t == 0:
+                if settings["initial_state"]:
+                    model.add_constr(u[0][g] - float(init_on[g]) == v[0][g] - w[0][g])
+                else:
+                    v[0][g].ub = 0.0
+                    w[0][g].ub = 0.0
+            else:
+                model.add_constr(u[t][g] - u[t - 1][g] == v[t][g] - w[t][g])
+
+    if settings["min_up_down"]:
+        for g in range(G):
+            up, down = int(un.min_up_h[g]), int(un.min_down_h[g])
+            for t in range(T):
+                if up > 1:
+                    model.add_constr(mip.xsum(v[k][g] for k in range(max(0, t - up + 1), t + 1))
+                                     <= u[t][g])
+                if down > 1:
+                    model.add_constr(mip.xsum(w[k][g] for k in range(max(0, t - down + 1), t + 1))
+                                     <= 1 - u[t][g])
+
+    if settings["ramps"]:
+        init_p = np.asarray(un.init_p_mw, dtype=np.float64) * init_on
+        for g in range(G):
+            ru = float(un.ramp_mw_per_h[g])
+            if not (0 < ru < pmax[g]):
+                continue  # the ramp cannot bind
+            su = max(float(un.startup_ramp_mw[g]), float(pmin[g]))
+            sd = max(float(un.shutdown_ramp_mw[g]), float(pmin[g]))
+            for t in range(T):
+                if t == 0 and not settings["initial_state"]:
+                    continue
+                p_prev = p[t - 1][g] if t else float(init_p[g])
+                u_prev = u[t - 1][g] if t else float(init_on[g])
+                model.add_constr(p[t][g] - p_prev <= ru * u_prev + su * v[t][g])
+                model.add_constr(p_prev - p[t][g] <= ru * u[t][g] + sd * w[t][g])
+
+    if settings["reserve_frac"] > 0 or settings["reserve_largest_unit"]:
+        for t in range(T):
+            head = mip.xsum(float(pmax[g]) * u[t][g] - p[t][g] for g in range(G))
+            if settings["reserve_frac"] > 0:
+                model.add_constr(head >= settings["reserve_frac"] * float(load[t]),
+                                 name=f"reserve_{t}")
+            if settings["reserve_largest_unit"]:
+                for g in range(G):  # cover the loss of any online unit's output
+                    model.add_constr(head - (float(pmax[g]) * u[t][g] - p[t][g]) >= p[t][g])
+
+    n_lines = 0
+    net = system.network
+    rating = np.asarray(net.branch_rating_mw, dtype=np.float64)
+    if settings["line_limits"] and len(rating) and np.any(rating > 0):
+        sf = ptdf(net)
+        bus_index = {int(b): i for i, b in enumerate(net.bus)}
+        gb = np.array([bus_index[int(b)] for b in un.bus])
+        wb = np.array([bus_index[int(b)] for b in wf.bus], dtype=int)
+        load_sf = sf @ np.asarray(net.load_share, dtype=np.float64)
+        for ln in np.flatnonzero(rating > 0):
+            cg, cw = sf[ln, gb], sf[ln, wb] if W else np.zeros(0)
+            for t in range(T):
+                terms = [float(cg[g]) * p[t][g] for g in range(G) if abs(cg[g]) > 1e-9]
+                terms += [float(cw[k]) * wind[t][k] for k in range(W) if abs(cw[k]) > 1e-9]
+                flow = mip.xsum(terms) - float(load_sf[ln]) * float(load[t])
+                if shed[t] is not None and abs(load_sf[ln]) > 1e-9:
+                    flow = flow + float(load_sf[ln]) * shed[t]
+                model.add_constr(flow <= float(rating[ln]), name=f"line_{ln}_{t}_up")
+                model.add_constr(flow >= -float(rating[ln]), name=f"line_{ln}_{t}_dn")
+                n_lines += 2
+
+    # Eq. (1): no-load, energy and start-up costs, plus lost load and curtailment.
+    cost = mip.xsum(float(un.cost_noload_per_h[g]) * u[t][g] + float(un.cost_per_mwh[g]) * p[t][g]
+                    + float(un.cost_startup[g]) * v[t][g] for t in range(T) for g in range(G))
+    if settings["shedding"]:
+        cost = cost + settings["voll_per_mwh"] * mip.xsum(shed)
+    if curtail and settings["curtail_cost_per_mwh"] > 0:
+        cost = cost + settings["curtail_cost_per_mwh"] * mip.xsum(
+            float(avail[t, k]) - wind[t][k] for t in range(T) for k in range(W))
+    model.objective = mip.minimize(cost)
+    return UCModel(model, system, day, settings, u, p, v, w, wind, shed, forced,
+                   info={"line_constraints": n_lines, "wind_avail_mw": avail})

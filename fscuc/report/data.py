@@ -1,0 +1,164 @@
+"""Everything a report shows, read from the store alone (nothing is re-run)."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fscuc.store import Store
+
+
+@dataclass
+class ReportData:
+    study: dict[str, Any]
+    run: dict[str, Any] | None
+    dataset: dict[str, Any] | None
+    models: list[dict[str, Any]]
+    cases: list[dict[str, Any]]
+    schedules: dict[str, dict[str, np.ndarray]]  # case -> {"u", "p", "pmax"}
+    fidelity: list[dict[str, Any]]
+    failures: list[dict[str, Any]]
+    missing: list[str] = field(default_factory=list)
+    baseline_case: str | None = None
+
+
+def _rows(con, sql: str, params: list) -> list[dict[str, Any]]:
+    cur = con.execute(sql, params)
+    cols = [d[0] for d in cur.description]
+    return [dict(zip(cols, r)) for r in cur.fetchall()]
+
+
+def resolve_study(db_path: str, ref: str | None) -> str | None:
+    """A study hash from a hash, a study name, a study file, or None (the latest run)."""
+    with Store(db_path).reader() as con:
+        if ref is None:
+            row = con.execute("SELECT study_hash FROM runs ORDER BY started_at DESC LIMIT 1"
+                              ).fetchone()
+            return row[0] if row else None
+        row = con.execute("SELECT study_hash FROM studies WHERE study_hash = ? OR name = ? OR "
+                          "path = ? OR path LIKE '%' || ? ORDER BY created_at DESC LIMIT 1",
+                          [ref, ref, ref, ref.lstrip("./")]).fetchone()
+        return row[0] if row else None
+
+
+def collect(db_path: str, study_hash: str) -> ReportData:
+    import tomllib
+
+    with Store(db_path).reader() as con:
+        study = _rows(con, "SELECT * FROM studies WHERE study_hash = ?", [study_hash])[0]
+        run = (_rows(con, "SELECT * FROM runs WHERE study_hash = ? ORDER BY started_at DESC "
+                          "LIMIT 1", [study_hash]) or [None])[0]
+        items = _rows(con, "SELECT stage, item, key FROM study_items WHERE study_hash = ?",
+                      [study_hash])
+        keys = {(r["stage"], r["item"]): r["key"] for r in items}
+        missing = [f"{stage} {item!r}" for (stage, item), k in sorted(keys.items()) if k is None]
+        limit = study["limit_hz"]
+
+        dataset = None
+        ds_key = keys.get(("dataset", "dataset"))
+        if ds_key:
+            dataset = _rows(con, "SELECT d.*, (SELECT avg((nadir_hz < ?)::INT) FROM samples s "
+                                 "WHERE s.dataset_key = d.dataset_key AND converged) AS "
+                                 "share_below, (SELECT min(nadir_hz) FROM samples s WHERE "
+                                 "s.dataset_key = d.dataset_key AND converged) AS min_nadir, "
+                                 "(SELECT max(nadir_hz) FROM samples s WHERE s.dataset_key = "
+                                 "d.dataset_key AND converged) AS max_nadir "
+                                 "FROM datasets d WHERE dataset_key = ?", [limit, ds_key])[0]
+
+        models = []
+        for (stage, item), key in sorted(keys.items()):
+            if stage != "model" or key is None:
+                continue
+            m = _rows(con, "SELECT m.*, t.mae_hz, t.rmse_hz, t.r2, t.conservative_share, "
+                           "t.max_over_prediction_hz, t.false_secure_rate, t.false_alarm_rate, "
+                           "t.n AS n_test FROM models m LEFT JOIN metrics t ON "
+                           "t.model_key = m.model_key AND t.split = 'test' WHERE m.model_key = ?",
+                      [key])[0]
+            m["item"] = item
+            models.append(m)
+        model_by_key = {m["model_key"]: m for m in models}
+
+        cases, schedules = [], {}
+        order = [i["item"] for i in items if i["stage"] == "solve"]
+        for item in order:
+            key = keys.get(("solve", item))
+            if key is None:
+                continue
+            c = _rows(con, "SELECT * FROM solves WHERE solve_key = ?", [key])[0]
+            c["item"] = item
+            m = model_by_key.get(c["model_key"])
+            c["predictor_name"] = m["item"] if m else "none"
+            c["false_secure_rate"] = m["false_secure_rate"] if m else None
+            vals = []
+            for (stage, vitem), vkey in keys.items():
+                if stage == "validation" and vitem.split("@")[0] == item and vkey:
+                    vals += _rows(con, "SELECT * FROM validations WHERE validation_key = ?",
+                                  [vkey])
+            c["validations"] = sorted(vals, key=lambda v: v["simulator"])
+            ke = c.get("kinetic_energy_mws")
+            c["mean_ke_gws"] = float(np.mean(ke)) / 1e3 if ke else None
+            hours = _rows(con, "SELECT hour, shed_mw, predicted FROM solve_hours WHERE "
+                               "solve_key = ? ORDER BY hour", [key])
+            c["shed_mwh"] = float(sum(h["shed_mw"] or 0 for h in hours))
+            preds = [min(h["predicted"]) for h in hours if h["predicted"]]
+            c["min_predicted"] = min(preds) if preds else None
+            cases.append(c)
+            sch = con.execute("SELECT hour, unit, commitment, dispatch_mw FROM schedules WHERE "
+                              "solve_key = ? ORDER BY hour, unit", [key]).fetchnumpy()
+            if len(sch["hour"]):
+                t_n, g_n = int(sch["hour"].max()) + 1, int(sch["unit"].max()) + 1
+                schedules[item] = {
+                    "u": np.asarray(sch["commitment"]).reshape(t_n, g_n),
+                    "p": np.asarray(sch["dispatch_mw"], dtype=float).reshape(t_n, g_n)}
+        fidelity = []
+        failures = _rows(con, "SELECT stage, item, plugin, error, failed_at FROM failures WHERE "
+                              "study_hash = ? AND run_id = ?",
+                         [study_hash, run["run_id"] if run else ""])
+    try:
+        rep = tomllib.loads(study["toml"]).get("report", {})
+    except Exception:
+        rep = {}
+    baseline = rep.get("baseline_case")
+    if baseline is None:
+        baseline = next((c["item"] for c in cases if c["model_key"] is None), None)
+    return ReportData(study=study, run=run, dataset=dataset, models=models, cases=cases,
+                      schedules=schedules, fidelity=fidelity, failures=failures,
+                      missing=missing, baseline_case=baseline)
+
+
+def pareto(points: list[tuple[float, float]]) -> list[bool]:
+    """Non-dominated flags for (cost, risk) pairs, both minimised."""
+    flags = []
+    for i, (c, r) in enumerate(points):
+        dominated = any((c2 <= c and r2 <= r) and (c2 < c or r2 < r)
+                        for j, (c2, r2) in enumerate(points) if j != i)
+        flags.append(not dominated)
+    return flags
+
+
+def plugin_versions(run: dict[str, Any] | None) -> str:
+    if not run or not run.get("plugin_versions"):
+        return "-"
+    pv = run["plugin_versions"]
+    if isinstance(pv, dict):
+        items = pv.items()
+    else:
+        items = zip(pv["key"], pv["value"]) if isinstance(pv, dict) else pv
+    return ", ".join(f"{k} {v}" for k, v in sorted(items))
+
+
+def fmt(v: Any, spec: str = ".4g", none: str = "-") -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return none
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def settings(c: dict[str, Any]) -> dict[str, Any]:
+    try:
+        return json.loads(c.get("settings") or "{}")
+    except Exception:
+        return {}

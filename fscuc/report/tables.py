@@ -1,0 +1,113 @@
+"""The report's tables as plain rows, shared by the terminal and Markdown renderers."""
+from __future__ import annotations
+
+from typing import Any
+
+from fscuc.report.data import ReportData, fmt, pareto
+
+
+def header_lines(d: ReportData) -> list[str]:
+    st, run = d.study, d.run
+    lines = [f"study {st['name']!r}  hash {st['study_hash']}  seed {st['seed']}  "
+             f"limit {st['limit_hz']} Hz  file {st['path']}"]
+    if run:
+        lines.append(f"run {run['run_id']} ({run['status']}, {run['started_at']:%Y-%m-%d %H:%M}) "
+                     f"fscuc {run['fscuc_version']}")
+    if d.dataset:
+        ds = d.dataset
+        lines.append(
+            f"dataset {ds['dataset_key']}: {ds['n_samples']} samples of {ds['n_points']} points "
+            f"({ds['contingencies']}), {ds['n_converged']} converged, simulator "
+            f"{ds['simulator']} {ds['simulator_version']}; nadir {fmt(ds['min_nadir'], '.3f')}–"
+            f"{fmt(ds['max_nadir'], '.3f')} Hz, {fmt(100 * (ds['share_below'] or 0), '.1f')} % "
+            f"below the limit; {fmt(ds['wall_s'], '.1f')} s")
+    return lines
+
+
+PREDICTOR_COLUMNS = ["predictor", "type", "loss", "hidden", "margin Hz", "conservative %",
+                     "MAE Hz", "R²", "false-secure %", "false-alarm %", "max over Hz",
+                     "train s", "params"]
+
+
+def _loss_label(m: dict[str, Any]) -> str:
+    import json
+
+    if not m.get("loss"):
+        return "-"
+    p = json.loads(m.get("loss_params") or "{}")
+    if "c_plus" in p and "c_minus" in p:
+        return f"{m['loss']} C+/C-={p['c_plus'] / p['c_minus']:g}"
+    if "tau" in p:
+        return f"{m['loss']} τ={p['tau']:g}"
+    return m["loss"]
+
+
+def predictor_rows(d: ReportData) -> list[list[str]]:
+    rows = []
+    for m in d.models:
+        pct = lambda v: fmt(None if v is None else 100 * v, ".2f")  # noqa: E731
+        rows.append([m["item"], m["predictor"], _loss_label(m),
+                     str(list(m["hidden"])) if m["hidden"] is not None else "-",
+                     fmt(m["margin_hz"], ".4f"), pct(m["conservative_share"]),
+                     fmt(m["mae_hz"], ".4f"), fmt(m["r2"], ".4f"), pct(m["false_secure_rate"]),
+                     pct(m["false_alarm_rate"]), fmt(m["max_over_prediction_hz"], ".3f"),
+                     fmt(m["train_s"], ".1f"), str(m["n_parameters"])])
+    return rows
+
+
+CASE_COLUMNS = ["case", "predictor", "status", "UC cost $", "vs baseline", "gap %", "solve s",
+                "binaries", "folded", "exact err", "mean KE GW·s", "shed MWh",
+                "min pred", "viol. hours (sim)", "min nadir Hz (sim)"]
+
+
+def case_rows(d: ReportData) -> list[list[str]]:
+    base = next((c for c in d.cases if c["item"] == d.baseline_case), None)
+    rows = []
+    for c in d.cases:
+        rel = "-"
+        if base and base["objective"] and c["objective"] is not None:
+            rel = f"{100 * (c['objective'] / base['objective'] - 1):+.2f} %"
+        viol = "; ".join(f"{v['violation_hours']}/{24 if v['criterion'] == 'largest-unit' else '24'}"
+                         f" {v['simulator']}" for v in c["validations"]) or "-"
+        nadir = "; ".join(fmt(v["min_nadir_hz"], ".3f") for v in c["validations"]) or "-"
+        rows.append([c["item"], c["predictor_name"], c["status"], fmt(c["objective"], ",.0f"),
+                     rel, fmt(None if c["gap"] is None else 100 * c["gap"], ".3f"),
+                     fmt(c["wall_s"], ".1f"), str(c["n_binaries"]), str(c["neurons_folded"]),
+                     fmt(c["exactness_err"], ".1e"), fmt(c["mean_ke_gws"], ".1f"),
+                     fmt(c["shed_mwh"], ".0f"), fmt(c["min_predicted"], ".3f"), viol, nadir])
+    return rows
+
+
+def tradeoff_rows(d: ReportData) -> tuple[list[str], list[list[str]]]:
+    """Each case as a point: risk (simulated violation hours) against cost and solve time."""
+    pts, rows = [], []
+    for c in d.cases:
+        if c["objective"] is None:
+            continue
+        v = c["validations"][0] if c["validations"] else None
+        risk = v["violations"] if v else (c["false_secure_rate"] or 0.0)
+        pts.append((c["objective"], float(risk)))
+        rows.append([c["item"], fmt(c["objective"], ",.0f"), fmt(c["wall_s"], ".1f"),
+                     str(v["violations"]) if v else "-",
+                     fmt(None if c["false_secure_rate"] is None else 100 * c["false_secure_rate"],
+                         ".2f")])
+    for row, front in zip(rows, pareto(pts)):
+        row.append("★" if front else "")
+    return (["case", "UC cost $", "solve s", "simulated violations", "false-secure %",
+             "Pareto"], rows)
+
+
+def contradictions(d: ReportData) -> list[str]:
+    """Plain statements where the stored results contradict the paper's claims."""
+    out = []
+    base = next((c for c in d.cases if c["item"] == d.baseline_case), None)
+    if base and base["validations"]:
+        if base["validations"][0]["violation_hours"] == 0:
+            out.append(f"baseline {base['item']!r} has no simulated violation hour: the "
+                       "frequency constraint is not binding on this day")
+    for c in d.cases:
+        if base is None or c is base or c["mean_ke_gws"] is None or base["mean_ke_gws"] is None:
+            continue
+        if c["mean_ke_gws"] < base["mean_ke_gws"]:
+            out.append(f"case {c['item']!r} commits less kinetic energy than the baseline")
+    return out

@@ -1,0 +1,429 @@
+"""The runner: dataset → train → solve → validate, each result keyed by what it depends on.
+
+Every stored item has a content key: the hash of exactly the study sections, plugin names and
+versions, and seed it depends on.  A rerun looks each key up and recomputes only what is
+missing, so editing the ``[uc]`` section re-solves without re-simulating or re-training.
+Only this process writes the store, one short transaction per item; executors hand results
+back here.  A failing item is recorded in ``failures`` and the study goes on.
+"""
+from __future__ import annotations
+
+import time
+import traceback
+import uuid
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+import fscuc
+from fscuc.plugins import Registry
+from fscuc.protocols import Progress
+from fscuc.store import Store
+from fscuc.store import records
+from fscuc.study import Study, content_hash
+from fscuc.system.features import features, largest_unit
+from fscuc.types import Labels, OperatingPoints, System, TrainedModel
+
+# -- keys ----------------------------------------------------------------------------------
+
+
+def system_hash(system: System) -> str:
+    d = asdict(system)
+    d.pop("source", None)
+    return content_hash(d)
+
+
+def derive_seed(*parts: Any) -> int:
+    """A task seed from its content, so results do not depend on execution order."""
+    return int(content_hash(list(parts))[:8], 16)
+
+
+def _ref(registry: Registry, kind: str, ref) -> dict[str, Any]:
+    return {"name": ref.name, "version": registry.entry(kind, ref.name).version,
+            "params": ref.params}
+
+
+def dataset_key(study: Study, registry: Registry) -> str:
+    return content_hash({"stage": "dataset", "system": system_hash(study.system),
+                         "samples": study.samples, "sampler": study.sampler,
+                         "contingencies": study.contingencies,
+                         "simulator": _ref(registry, "simulator", study.simulator),
+                         "seed": study.seed})
+
+
+def model_key(study: Study, registry: Registry, ds_key: str, spec) -> str:
+    return content_hash({"stage": "model", "dataset": ds_key, "split": study.split,
+                         "limit_hz": study.limit_hz, "seed": study.seed,
+                         "predictor": _ref(registry, "predictor", spec.predictor),
+                         "loss": _ref(registry, "loss", spec.loss) if spec.loss else None,
+                         "feature_set": spec.feature_set, "margin": spec.margin})
+
+
+def solve_key(study: Study, registry: Registry, case, m_key: str | None) -> str:
+    return content_hash({"stage": "solve", "system": system_hash(study.system),
+                         "day": study.day, "uc": case.uc, "model": m_key,
+                         "backend": _ref(registry, "backend", case.backend),
+                         "limit_hz": study.limit_hz})
+
+
+def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz: float) -> str:
+    return content_hash({"stage": "validation", "solve": s_key, "criterion": criterion,
+                         "simulator": _ref(registry, "simulator", sim), "limit_hz": limit_hz})
+
+
+# -- worker-side task functions (picklable; they never touch the store) ---------------------
+
+_WORKER_REGISTRY: Registry | None = None
+
+
+def _registry() -> Registry:
+    global _WORKER_REGISTRY
+    if _WORKER_REGISTRY is None:
+        from fscuc.plugins import load_registry
+
+        _WORKER_REGISTRY = load_registry()
+    return _WORKER_REGISTRY
+
+
+def simulate_task(task: tuple) -> Labels:
+    name, params, system, points = task
+    sim = _registry().get("simulator", name)
+    return sim.simulate(system, points, params)
+
+
+def _take(points: OperatingPoints, idx: np.ndarray) -> OperatingPoints:
+    return OperatingPoints(points.commitment[idx], points.dispatch_mw[idx], points.wind_mw[idx],
+                           points.load_mw[idx], points.tripped[idx],
+                           None if points.group is None else points.group[idx])
+
+
+def _concat_labels(parts: list[Labels], order: list[np.ndarray], n: int) -> Labels:
+    out = {}
+    for fld in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s", "nadir_bus",
+                "converged", "wall_s"):
+        first = getattr(parts[0], fld)
+        arr = np.empty(n, dtype=np.asarray(first).dtype)
+        for lab, idx in zip(parts, order):
+            arr[idx] = getattr(lab, fld)
+        out[fld] = arr
+    return Labels(**out, simulator=parts[0].simulator, simulator_version=parts[0].simulator_version)
+
+
+# -- the runner ----------------------------------------------------------------------------
+
+
+@dataclass
+class RunOptions:
+    jobs: int = 1
+    executor: str = "local"
+    executor_params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunSummary:
+    run_id: str
+    study_hash: str
+    computed: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class Runner:
+    def __init__(self, study: Study, registry: Registry, store: Store, ui, options: RunOptions):
+        self.study, self.registry, self.store, self.ui = study, registry, store, ui
+        self.options = options
+        self.executor = registry.get("executor", options.executor)
+        self.summary = RunSummary(run_id=uuid.uuid4().hex[:12], study_hash=study.hash)
+        self._datasets: dict[str, tuple[OperatingPoints, Labels]] = {}
+        self._models: dict[str, TrainedModel] = {}
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def _plugin_versions(self) -> dict[str, str]:
+        out = {"fscuc": fscuc.__version__}
+        for kind, table in self.registry.entries.items():
+            for name, e in table.items():
+                out[f"{kind}:{name}"] = e.version
+        return out
+
+    def _start(self, argv: str) -> None:
+        s = self.study
+        with self.store.transaction() as con:
+            con.execute("INSERT OR REPLACE INTO studies (study_hash, name, path, toml, seed, "
+                        "limit_hz) VALUES (?,?,?,?,?,?)",
+                        [s.hash, s.name, str(s.path), s.text, s.seed, s.limit_hz])
+            pv = self._plugin_versions()
+            con.execute("INSERT INTO runs (run_id, study_hash, started_at, status, "
+                        "fscuc_version, plugin_versions, argv) VALUES (?,?,now(),'running',?,"
+                        "MAP(?, ?),?)", [self.summary.run_id, s.hash, fscuc.__version__,
+                                         list(pv), list(pv.values()), argv])
+            # Every item the study expects, so a report can say what is still missing.
+            expected = [("dataset", "dataset")] + [("model", p.name) for p in s.predictors] + \
+                [("solve", c.name) for c in s.cases] + \
+                [("validation", f"{c.name}@{v.name}") for c in s.cases
+                 for v in (s.validation_simulators if s.validation_enabled else [])]
+            for stage, item in expected:
+                con.execute("INSERT OR IGNORE INTO study_items VALUES (?, ?, ?, NULL)",
+                            [s.hash, stage, item])
+
+    def finish(self, status: str) -> None:
+        sm = self.summary
+        with self.store.transaction() as con:
+            con.execute("UPDATE runs SET finished_at = now(), status = ?, computed = ?, "
+                        "reused = ?, failed = ? WHERE run_id = ?",
+                        [status, sm.computed, sm.reused, sm.failed, sm.run_id])
+
+    def _fail(self, stage: str, item: str, key: str, plugin: str, exc: BaseException) -> None:
+        text = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+        self.summary.failed.append(f"{stage}:{item}")
+        records.write_failure(self.store, run_id=self.summary.run_id,
+                              study_hash=self.study.hash, stage=stage, item=item, key=key,
+                              plugin=plugin, error=text)
+        self.ui.warn(f"{stage} {item!r} failed in plugin {plugin!r}: {text}")
+        if self.ui.debug:
+            traceback.print_exception(exc)
+
+    def _have(self, table: str, key: str, stage: str, item: str) -> bool:
+        with self.store.transaction() as con:
+            if records.exists(con, table, key):
+                records.link(con, self.study.hash, stage, item, key)
+                self.summary.reused.append(f"{stage}:{item}")
+                return True
+        return False
+
+    # -- stages --------------------------------------------------------------------------
+    def run(self, argv: str = "") -> RunSummary:
+        t0 = time.perf_counter()
+        self._start(argv)
+        ds = self.stage_dataset()
+        models = self.stage_train(ds) if ds else {}
+        solves = self.stage_solve(models)
+        self.stage_validate(solves)
+        self.summary.wall_s = time.perf_counter() - t0
+        return self.summary
+
+    def stage_dataset(self) -> str | None:
+        s, reg = self.study, self.registry
+        key = dataset_key(s, reg)
+        if self._have("datasets", key, "dataset", "dataset"):
+            return key
+        from fscuc.system.sampler import check_points, expand_contingencies, \
+            sample_operating_points
+
+        t0 = time.perf_counter()
+        try:
+            points = sample_operating_points(s.system, s.samples, s.seed, s.sampler)
+            points = expand_contingencies(points, s.contingencies)
+            check_points(s.system, points)
+            labels = self._simulate(s.simulator, points, "dataset", f"simulating {len(points)} "
+                                    f"samples ({s.simulator.name})")
+        except Exception as exc:
+            self._fail("dataset", "dataset", key, s.simulator.name, exc)
+            return None
+        meta = {"run_id": self.summary.run_id, "system_hash": system_hash(s.system),
+                "system_name": s.system.name, "simulator": s.simulator.name,
+                "simulator_version": reg.entry("simulator", s.simulator.name).version,
+                "simulator_params": s.simulator.params, "sampler_params": s.sampler,
+                "contingencies": s.contingencies, "seed": s.seed,
+                "wall_s": time.perf_counter() - t0, "unit_names": s.system.units.name}
+        records.write_dataset(self.store, key=key, meta=meta, points=points, labels=labels,
+                              study_hash=s.hash, item="dataset")
+        self._datasets[key] = (points, labels)
+        self.summary.computed.append("dataset:dataset")
+        return key
+
+    def _simulate(self, ref, points: OperatingPoints, stage: str, label: str) -> Labels:
+        n = len(points)
+        jobs = max(1, self.options.jobs)
+        n_chunks = 1 if jobs == 1 else min(n, jobs * 4)
+        order = np.array_split(np.arange(n), n_chunks)
+        tasks = [(ref.name, ref.params, self.study.system, _take(points, idx)) for idx in order]
+        if jobs == 1:
+            global _WORKER_REGISTRY
+            _WORKER_REGISTRY = self.registry
+        parts: list[Labels | None] = [None] * len(tasks)
+        with self.ui.task(label, total=n) as advance:
+            for i, res in self.executor.map(simulate_task, tasks, jobs=jobs):
+                if isinstance(res, BaseException):
+                    raise res
+                parts[i] = res
+                advance(len(order[i]))
+        return _concat_labels(parts, order, n)
+
+    def _dataset(self, key: str) -> tuple[OperatingPoints, Labels]:
+        if key not in self._datasets:
+            with self.store.transaction() as con:
+                self._datasets[key] = records.read_dataset(con, key)
+        return self._datasets[key]
+
+    def split_indices(self, ds_key: str, points: OperatingPoints, ok: np.ndarray
+                      ) -> dict[str, np.ndarray]:
+        """Deterministic split by operating point (all trips of a point stay together)."""
+        group = points.group if points.group is not None else np.arange(len(points))
+        groups = np.unique(group[ok])
+        rng = np.random.default_rng(derive_seed(ds_key, self.study.split, self.study.seed))
+        perm = rng.permutation(groups)
+        bounds = np.cumsum([0] + [round(f * len(perm)) for f in self.study.split.values()])
+        bounds[-1] = len(perm)
+        out = {}
+        for (name, _), lo, hi in zip(self.study.split.items(), bounds[:-1], bounds[1:]):
+            chosen = np.isin(group, perm[lo:hi]) & ok
+            out[name] = np.flatnonzero(chosen)
+        return out
+
+    def stage_train(self, ds_key: str) -> dict[str, str]:
+        s, reg = self.study, self.registry
+        out: dict[str, str] = {}
+        todo = []
+        for spec in s.predictors:
+            key = model_key(s, reg, ds_key, spec)
+            out[spec.name] = key
+            if not self._have("models", key, "model", spec.name):
+                todo.append((spec, key))
+        if not todo:
+            return out
+        from fscuc.margins import conformal_margin
+        from fscuc.metrics import model_metrics
+
+        points, labels = self._dataset(ds_key)
+        ok = labels.converged & np.isfinite(labels.nadir_hz)
+        splits = self.split_indices(ds_key, points, ok)
+        for spec, key in todo:
+            x = features(points.commitment, points.dispatch_mw, points.tripped,
+                         feature_set=spec.feature_set, load_mw=points.load_mw,
+                         wind_mw=points.wind_mw)
+            y = labels.nadir_hz
+            comp = reg.get("predictor", spec.predictor.name)
+            try:
+                loss_fn = reg.get("loss", spec.loss.name).make(spec.loss.params) \
+                    if spec.loss else None
+                tr, va = splits["train"], splits["val"]
+                with self.ui.task(f"training {spec.name}", total=None) as advance:
+                    t0 = time.perf_counter()
+                    model = comp.fit(x[tr], y[tr], x[va], y[va], params=spec.predictor.params,
+                                     loss=loss_fn, limit_hz=s.limit_hz, system=s.system,
+                                     seed=derive_seed(key), progress=self.ui.progress_fn(advance))
+                    model.info.setdefault("train_s", time.perf_counter() - t0)
+                model.feature_set = spec.feature_set
+                kind = spec.margin.get("kind", "none")
+                if kind != "none":
+                    if model.output != "nadir_hz":
+                        raise ValueError(f"margin {kind!r} applies to nadir regressors only, "
+                                         f"not to {model.output!r} models")
+                    if kind == "conformal":
+                        cal = splits["calibration"]
+                        margin = conformal_margin(model, x[cal], y[cal], spec.margin["coverage"])
+                    else:
+                        margin = float(spec.margin["hz"])
+                    model.margin_hz = float(margin)
+                    model.bound = s.limit_hz + model.margin_hz
+                metrics = {name: {"n": len(idx), **model_metrics(model, x[idx], y[idx],
+                                                                 s.limit_hz)}
+                           for name, idx in splits.items() if len(idx)}
+            except Exception as exc:
+                self._fail("train", spec.name, key, spec.predictor.name, exc)
+                out.pop(spec.name)
+                continue
+            meta = {"dataset_key": ds_key, "run_id": self.summary.run_id,
+                    "predictor_version": reg.entry("predictor", spec.predictor.name).version,
+                    "loss": spec.loss.name if spec.loss else None,
+                    "loss_version": reg.entry("loss", spec.loss.name).version if spec.loss
+                    else None, "loss_params": spec.loss.params if spec.loss else {},
+                    "limit_hz": s.limit_hz, "margin_kind": kind, "seed": derive_seed(key)}
+            records.write_model(self.store, key=key, meta=meta, model=model, metrics=metrics,
+                                study_hash=s.hash, item=spec.name)
+            self._models[key] = model
+            self.summary.computed.append(f"model:{spec.name}")
+        return out
+
+    def _model(self, key: str) -> TrainedModel:
+        if key not in self._models:
+            with self.store.transaction() as con:
+                self._models[key] = records.read_model(con, key)
+        return self._models[key]
+
+    def stage_solve(self, models: dict[str, str]) -> dict[str, tuple[str, Any]]:
+        s, reg = self.study, self.registry
+        from fscuc.system.day import make_day
+
+        day = make_day(s.system, s.day)
+        out: dict[str, tuple[str, Any]] = {}
+        for case in s.cases:
+            if case.predictor is not None and case.predictor not in models:
+                self.summary.failed.append(f"solve:{case.name}")
+                self.ui.warn(f"case {case.name!r} skipped: predictor {case.predictor!r} has no "
+                             f"trained model (see failures)")
+                continue
+            m_key = models.get(case.predictor) if case.predictor else None
+            key = solve_key(s, reg, case, m_key)
+            out[case.name] = (key, case)
+            if self._have("solves", key, "solve", case.name):
+                continue
+            from fscuc.milp.solve import solve_uc
+
+            backend = reg.get("backend", case.backend.name)
+            model = self._model(m_key) if m_key else None
+            try:
+                with self.ui.task(f"solving {case.name} ({case.backend.name})",
+                                  total=None) as advance:
+                    sol = solve_uc(s.system, day, model, case.uc, backend,
+                                   progress=self.ui.progress_fn(advance))
+            except Exception as exc:
+                self._fail("solve", case.name, key, case.backend.name, exc)
+                out.pop(case.name)
+                continue
+            ke = (sol.commitment @ s.system.units.kinetic_energy_mws
+                  if sol.commitment is not None else None)
+            meta = {"run_id": self.summary.run_id, "model_key": m_key,
+                    "backend": case.backend.name,
+                    "backend_version": reg.entry("backend", case.backend.name).version,
+                    "formulation": case.uc.get("formulation"),
+                    "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed}
+            records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
+                                unit_names=s.system.units.name, kinetic_energy=ke,
+                                study_hash=s.hash, item=case.name)
+            self.summary.computed.append(f"solve:{case.name}")
+            if sol.commitment is None:
+                self.ui.warn(f"case {case.name!r}: {sol.status} ({sol.message})")
+        return out
+
+    def stage_validate(self, solves: dict[str, tuple[str, Any]]) -> None:
+        s, reg = self.study, self.registry
+        if not s.validation_enabled:
+            return
+        from fscuc.closedloop import schedule_points
+        from fscuc.system.day import make_day
+
+        day = make_day(s.system, s.day)
+        for case_name, (s_key, case) in solves.items():
+            criterion = case.uc.get("criterion", "largest-unit")
+            for sim in s.validation_simulators:
+                item = f"{case_name}@{sim.name}"
+                key = validation_key(reg, s_key, sim, criterion, s.limit_hz)
+                if self._have("validations", key, "validation", item):
+                    continue
+                with self.store.transaction() as con:
+                    sched = records.read_schedule(con, s_key)
+                if sched is None:
+                    continue  # no schedule to check (solver fault, recorded with the solve)
+                t0 = time.perf_counter()
+                try:
+                    hour, points = schedule_points(s.system, day, *sched, criterion=criterion)
+                    labels = self._simulate(sim, points, "validate",
+                                            f"re-simulating {case_name} ({sim.name})")
+                except Exception as exc:
+                    self._fail("validate", item, key, sim.name, exc)
+                    continue
+                meta = {"run_id": self.summary.run_id, "solve_key": s_key,
+                        "simulator": sim.name,
+                        "simulator_version": reg.entry("simulator", sim.name).version,
+                        "criterion": criterion, "wall_s": time.perf_counter() - t0,
+                        "seed": s.seed}
+                records.write_validation(self.store, key=key, meta=meta, hour=hour,
+                                         points=points, labels=labels, limit_hz=s.limit_hz,
+                                         study_hash=s.hash, item=item)
+                self.summary.computed.append(f"validation:{item}")
+
+
+__all__ = ["Runner", "RunOptions", "RunSummary", "derive_seed", "largest_unit", "Progress"]

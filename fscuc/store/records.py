@@ -1,0 +1,239 @@
+"""Reading and writing each stage's results.  Every ``write_*`` runs in ONE transaction."""
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import duckdb
+import numpy as np
+
+from fscuc.store import Store, insert_columns
+from fscuc.types import Labels, Layer, OperatingPoints, Solution, TrainedModel
+
+KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve_key",
+              "validations": "validation_key"}
+
+
+def _json(obj: Any) -> str:
+    from fscuc.study import canonical
+
+    return canonical(obj)
+
+
+def exists(con: duckdb.DuckDBPyConnection, table: str, key: str) -> bool:
+    col = KEY_COLUMN[table]
+    return con.execute(f"SELECT count(*) FROM {table} WHERE {col} = ?", [key]).fetchone()[0] > 0
+
+
+def link(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str, key: str):
+    con.execute("INSERT OR REPLACE INTO study_items VALUES (?, ?, ?, ?)",
+                [study_hash, stage, item, key])
+
+
+# -- datasets ------------------------------------------------------------------------------
+
+def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: OperatingPoints,
+                  labels: Labels, study_hash: str, item: str) -> None:
+    n = len(points)
+    group = points.group if points.group is not None else np.arange(n)
+    lost = points.dispatch_mw[np.arange(n), points.tripped]
+    with store.transaction() as con:
+        if exists(con, "datasets", key):
+            link(con, study_hash, "dataset", item, key)
+            return
+        con.execute(
+            "INSERT INTO datasets (dataset_key, study_hash, run_id, system_hash, system_name, "
+            "simulator, simulator_version, simulator_params, sampler_params, contingencies, seed,"
+            " n_points, n_samples, n_converged, wall_s, unit_names) VALUES "
+            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, study_hash, meta["run_id"], meta["system_hash"], meta["system_name"],
+             labels.simulator or meta["simulator"], labels.simulator_version or
+             meta["simulator_version"], _json(meta["simulator_params"]),
+             _json(meta["sampler_params"]), meta["contingencies"], meta["seed"],
+             int(len(np.unique(group))), n, int(np.sum(labels.converged)), meta["wall_s"],
+             list(meta["unit_names"])])
+        insert_columns(con, "samples", {
+            "dataset_key": key, "sample_idx": np.arange(n, dtype=np.int64),
+            "point_idx": np.asarray(group, dtype=np.int64),
+            "commitment": points.commitment.astype(np.int8), "dispatch_mw": points.dispatch_mw,
+            "wind_mw": points.wind_mw, "load_mw": points.load_mw,
+            "tripped": points.tripped.astype(np.int64), "lost_mw": lost,
+            "nadir_hz": labels.nadir_hz, "coi_nadir_hz": labels.coi_nadir_hz,
+            "rocof_hz_s": labels.rocof_hz_s, "qss_hz": labels.qss_hz,
+            "t_nadir_s": labels.t_nadir_s, "nadir_bus": labels.nadir_bus.astype(np.int64),
+            "converged": labels.converged.astype(bool), "wall_s": labels.wall_s})
+        link(con, study_hash, "dataset", item, key)
+
+
+def _stack(col: np.ndarray, dtype) -> np.ndarray:
+    if len(col) == 0:
+        return np.zeros((0, 0), dtype=dtype)
+    return np.stack([np.asarray(v, dtype=dtype) for v in col])
+
+
+def read_dataset(con: duckdb.DuckDBPyConnection, key: str) -> tuple[OperatingPoints, Labels]:
+    r = con.execute("SELECT * FROM samples WHERE dataset_key = ? ORDER BY sample_idx",
+                    [key]).fetchnumpy()
+    meta = con.execute("SELECT simulator, simulator_version FROM datasets WHERE dataset_key=?",
+                       [key]).fetchone()
+    points = OperatingPoints(
+        commitment=_stack(r["commitment"], np.int8), dispatch_mw=_stack(r["dispatch_mw"], float),
+        wind_mw=_stack(r["wind_mw"], float), load_mw=np.asarray(r["load_mw"], dtype=float),
+        tripped=np.asarray(r["tripped"], dtype=np.int64),
+        group=np.asarray(r["point_idx"], dtype=np.int64))
+    f = lambda c: np.asarray(r[c], dtype=float)  # noqa: E731
+    labels = Labels(nadir_hz=f("nadir_hz"), coi_nadir_hz=f("coi_nadir_hz"),
+                    rocof_hz_s=f("rocof_hz_s"), qss_hz=f("qss_hz"), t_nadir_s=f("t_nadir_s"),
+                    nadir_bus=np.asarray(r["nadir_bus"], dtype=np.int64),
+                    converged=np.asarray(r["converged"], dtype=bool), wall_s=f("wall_s"),
+                    simulator=meta[0], simulator_version=meta[1])
+    return points, labels
+
+
+# -- models --------------------------------------------------------------------------------
+
+def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedModel,
+                metrics: dict[str, dict[str, float]], study_hash: str, item: str) -> None:
+    with store.transaction() as con:
+        if exists(con, "models", key):
+            link(con, study_hash, "model", item, key)
+            return
+        con.execute(
+            "INSERT INTO models (model_key, dataset_key, study_hash, run_id, name, predictor, "
+            "predictor_version, loss, loss_version, params, loss_params, feature_set, output, "
+            "bound, limit_hz, margin_kind, margin_hz, hidden, n_parameters, train_s, info, seed)"
+            " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, meta["dataset_key"], study_hash, meta["run_id"], item, model.predictor,
+             meta["predictor_version"], meta["loss"], meta["loss_version"],
+             _json(model.params), _json(meta["loss_params"]), model.feature_set, model.output,
+             float(model.bound), meta["limit_hz"], meta["margin_kind"], float(model.margin_hz),
+             model.hidden, model.n_parameters, float(model.info.get("train_s", float("nan"))),
+             _json(model.info), meta["seed"]])
+        for i, layer in enumerate(model.layers):
+            con.execute("INSERT INTO model_layers VALUES (?,?,?,?,?,?)",
+                        [key, i, int(layer.weight.shape[0]), int(layer.weight.shape[1]),
+                         layer.weight.ravel().tolist(), layer.bias.tolist()])
+        for split, m in metrics.items():
+            con.execute(
+                "INSERT INTO metrics VALUES (?,?,?,?,?,?,?,?,?,?)",
+                [key, split, int(m.get("n", 0)), m.get("mae_hz"), m.get("rmse_hz"), m.get("r2"),
+                 m.get("conservative_share"), m.get("max_over_prediction_hz"),
+                 m.get("false_secure_rate"), m.get("false_alarm_rate")])
+        link(con, study_hash, "model", item, key)
+
+
+def read_model(con: duckdb.DuckDBPyConnection, key: str) -> TrainedModel:
+    row = con.execute("SELECT predictor, output, bound, feature_set, margin_hz, params, info "
+                      "FROM models WHERE model_key = ?", [key]).fetchone()
+    if row is None:
+        raise KeyError(key)
+    layers = []
+    for n_out, n_in, w, b in con.execute(
+            "SELECT n_out, n_in, weight, bias FROM model_layers WHERE model_key = ? "
+            "ORDER BY layer_idx", [key]).fetchall():
+        layers.append(Layer(np.asarray(w, dtype=np.float64).reshape(n_out, n_in),
+                            np.asarray(b, dtype=np.float64)))
+    return TrainedModel(predictor=row[0], layers=layers, output=row[1], bound=row[2],
+                        feature_set=row[3], margin_hz=row[4], params=json.loads(row[5]),
+                        info=json.loads(row[6]))
+
+
+# -- solves --------------------------------------------------------------------------------
+
+def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, day,
+                unit_names, kinetic_energy, study_hash: str, item: str) -> None:
+    def num(v):
+        return None if v is None or (isinstance(v, float) and not np.isfinite(v)) else float(v)
+
+    with store.transaction() as con:
+        if exists(con, "solves", key):
+            link(con, study_hash, "solve", item, key)
+            return
+        con.execute(
+            "INSERT INTO solves (solve_key, study_hash, run_id, case_name, model_key, backend, "
+            "backend_version, formulation, criterion, settings, status, objective, best_bound, "
+            "gap, wall_s, first_incumbent_s, nodes, root_lp, n_vars, n_binaries, n_constraints,"
+            " neurons_total, neurons_folded, exactness_err, kinetic_energy_mws, message, seed, "
+            "info) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, study_hash, meta["run_id"], item, meta["model_key"], meta["backend"],
+             meta["backend_version"], meta["formulation"], meta["criterion"],
+             _json(meta["settings"]), sol.status, num(sol.objective), num(sol.best_bound),
+             num(sol.gap), num(sol.wall_s), num(sol.first_incumbent_s),
+             None if sol.nodes is None else int(sol.nodes), num(sol.root_lp), int(sol.n_vars),
+             int(sol.n_binaries), int(sol.n_constraints), int(sol.neurons_total),
+             int(sol.neurons_folded), num(sol.exactness_err),
+             None if kinetic_energy is None else [float(v) for v in kinetic_energy],
+             sol.message, meta["seed"], _json(sol.info)])
+        if sol.commitment is not None:
+            t_n, g_n = sol.commitment.shape
+            hours = np.repeat(np.arange(t_n), g_n)
+            units = np.tile(np.arange(g_n), t_n)
+            insert_columns(con, "schedules", {
+                "solve_key": key, "hour": hours, "unit": units,
+                "unit_name": np.asarray(unit_names, dtype=object)[units].astype(str),
+                "commitment": sol.commitment.ravel().astype(np.int8),
+                "dispatch_mw": sol.dispatch_mw.ravel()})
+            pred = sol.predicted_nadir
+            cols = {"solve_key": key, "hour": np.arange(t_n), "load_mw": day.load_mw,
+                    "wind_available_mw": day.wind_mw.sum(axis=1),
+                    "wind_used_mw": (sol.wind_used_mw.sum(axis=1) if sol.wind_used_mw is not None
+                                     else day.wind_mw.sum(axis=1)),
+                    "shed_mw": sol.shed_mw if sol.shed_mw is not None else np.zeros(t_n)}
+            if pred is not None:
+                cols["predicted"] = np.asarray(pred, dtype=float).reshape(t_n, -1)
+            insert_columns(con, "solve_hours", cols)
+        link(con, study_hash, "solve", item, key)
+
+
+def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
+    """(commitment [T,G], dispatch_mw [T,G], shed_mw [T], wind_used_mw [T]) of a solve."""
+    r = con.execute("SELECT hour, unit, commitment, dispatch_mw FROM schedules WHERE "
+                    "solve_key = ? ORDER BY hour, unit", [key]).fetchnumpy()
+    if len(r["hour"]) == 0:
+        return None
+    t_n, g_n = int(r["hour"].max()) + 1, int(r["unit"].max()) + 1
+    h = con.execute("SELECT shed_mw, wind_used_mw FROM solve_hours WHERE solve_key = ? "
+                    "ORDER BY hour", [key]).fetchnumpy()
+    return (np.asarray(r["commitment"]).reshape(t_n, g_n),
+            np.asarray(r["dispatch_mw"], dtype=float).reshape(t_n, g_n),
+            np.asarray(h["shed_mw"], dtype=float), np.asarray(h["wind_used_mw"], dtype=float))
+
+
+# -- validations ---------------------------------------------------------------------------
+
+def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.ndarray,
+                     points: OperatingPoints, labels: Labels, limit_hz: float,
+                     study_hash: str, item: str) -> None:
+    n = len(points)
+    lost = points.dispatch_mw[np.arange(n), points.tripped]
+    margin = labels.nadir_hz - limit_hz
+    violation = labels.converged & (labels.nadir_hz < limit_hz)
+    with store.transaction() as con:
+        if exists(con, "validations", key):
+            link(con, study_hash, "validation", item, key)
+            return
+        conv = labels.converged
+        con.execute(
+            "INSERT INTO validations (validation_key, solve_key, study_hash, run_id, simulator, "
+            "simulator_version, criterion, limit_hz, n_checks, violations, violation_hours, "
+            "min_nadir_hz, n_unconverged, wall_s, seed) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, meta["solve_key"], study_hash, meta["run_id"], labels.simulator or
+             meta["simulator"], labels.simulator_version or meta["simulator_version"],
+             meta["criterion"], limit_hz, n, int(violation.sum()),
+             int(len(np.unique(hour[violation]))),
+             float(np.min(labels.nadir_hz[conv])) if conv.any() else None,
+             int((~conv).sum()), meta["wall_s"], meta["seed"]])
+        insert_columns(con, "validation_checks", {
+            "validation_key": key, "hour": hour.astype(np.int64),
+            "tripped": points.tripped.astype(np.int64), "lost_mw": lost,
+            "nadir_hz": labels.nadir_hz, "margin_hz": margin, "violation": violation,
+            "converged": conv.astype(bool)})
+        link(con, study_hash, "validation", item, key)
+
+
+def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, item: str,
+                  key: str, plugin: str, error: str) -> None:
+    with store.transaction() as con:
+        con.execute("INSERT INTO failures (run_id, study_hash, stage, item, key, plugin, error) "
+                    "VALUES (?,?,?,?,?,?,?)", [run_id, study_hash, stage, item, key, plugin,
+                                                error])

@@ -1,0 +1,83 @@
+"""The DuckDB schema, as ordered, named migration steps recorded in ``schema_migrations``.
+
+Each step runs once, inside the transaction that records it.  A store whose newest recorded
+step is unknown to this fscuc was written by a newer version and is refused, not touched.
+The README's "Store schema" section documents these tables.
+"""
+from __future__ import annotations
+
+MIGRATIONS: list[tuple[str, str]] = [
+    ("0001_core", """
+    CREATE TABLE studies (
+        study_hash VARCHAR PRIMARY KEY,   -- content hash of the normalised study
+        name VARCHAR, path VARCHAR, toml VARCHAR, seed BIGINT, limit_hz DOUBLE,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE runs (
+        run_id VARCHAR PRIMARY KEY, study_hash VARCHAR, started_at TIMESTAMP,
+        finished_at TIMESTAMP, status VARCHAR, fscuc_version VARCHAR,
+        plugin_versions MAP(VARCHAR, VARCHAR), computed VARCHAR[], reused VARCHAR[],
+        failed VARCHAR[], argv VARCHAR);
+    -- Which stored item (by content key) fills which slot of a study.
+    CREATE TABLE study_items (
+        study_hash VARCHAR, stage VARCHAR, item VARCHAR, key VARCHAR,
+        PRIMARY KEY (study_hash, stage, item));
+    CREATE TABLE datasets (
+        dataset_key VARCHAR PRIMARY KEY, study_hash VARCHAR, run_id VARCHAR,
+        system_hash VARCHAR, system_name VARCHAR, simulator VARCHAR, simulator_version VARCHAR,
+        simulator_params VARCHAR, sampler_params VARCHAR, contingencies VARCHAR, seed BIGINT,
+        n_points INTEGER, n_samples INTEGER, n_converged INTEGER, wall_s DOUBLE,
+        unit_names VARCHAR[], created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE samples (
+        dataset_key VARCHAR, sample_idx INTEGER, point_idx INTEGER,
+        commitment TINYINT[], dispatch_mw DOUBLE[], wind_mw DOUBLE[], load_mw DOUBLE,
+        tripped INTEGER, lost_mw DOUBLE,
+        nadir_hz DOUBLE, coi_nadir_hz DOUBLE, rocof_hz_s DOUBLE, qss_hz DOUBLE,
+        t_nadir_s DOUBLE, nadir_bus INTEGER, converged BOOLEAN, wall_s DOUBLE,
+        PRIMARY KEY (dataset_key, sample_idx));
+    CREATE TABLE models (
+        model_key VARCHAR PRIMARY KEY, dataset_key VARCHAR, study_hash VARCHAR, run_id VARCHAR,
+        name VARCHAR, predictor VARCHAR, predictor_version VARCHAR, loss VARCHAR,
+        loss_version VARCHAR, params VARCHAR, loss_params VARCHAR, feature_set VARCHAR,
+        output VARCHAR, bound DOUBLE, limit_hz DOUBLE, margin_kind VARCHAR, margin_hz DOUBLE,
+        hidden INTEGER[], n_parameters INTEGER, train_s DOUBLE, info VARCHAR, seed BIGINT,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE model_layers (
+        model_key VARCHAR, layer_idx INTEGER, n_out INTEGER, n_in INTEGER,
+        weight DOUBLE[], bias DOUBLE[], PRIMARY KEY (model_key, layer_idx));
+    CREATE TABLE metrics (
+        model_key VARCHAR, split VARCHAR, n INTEGER, mae_hz DOUBLE, rmse_hz DOUBLE, r2 DOUBLE,
+        conservative_share DOUBLE, max_over_prediction_hz DOUBLE, false_secure_rate DOUBLE,
+        false_alarm_rate DOUBLE, PRIMARY KEY (model_key, split));
+    CREATE TABLE solves (
+        solve_key VARCHAR PRIMARY KEY, study_hash VARCHAR, run_id VARCHAR, case_name VARCHAR,
+        model_key VARCHAR, backend VARCHAR, backend_version VARCHAR, formulation VARCHAR,
+        criterion VARCHAR, settings VARCHAR, status VARCHAR, objective DOUBLE,
+        best_bound DOUBLE, gap DOUBLE, wall_s DOUBLE, first_incumbent_s DOUBLE, nodes BIGINT,
+        root_lp DOUBLE, n_vars INTEGER, n_binaries INTEGER, n_constraints INTEGER,
+        neurons_total INTEGER, neurons_folded INTEGER, exactness_err DOUBLE,
+        kinetic_energy_mws DOUBLE[], message VARCHAR, seed BIGINT, info VARCHAR,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE schedules (
+        solve_key VARCHAR, hour INTEGER, unit INTEGER, unit_name VARCHAR,
+        commitment TINYINT, dispatch_mw DOUBLE, PRIMARY KEY (solve_key, hour, unit));
+    CREATE TABLE solve_hours (
+        solve_key VARCHAR, hour INTEGER, load_mw DOUBLE, wind_available_mw DOUBLE,
+        wind_used_mw DOUBLE, shed_mw DOUBLE, predicted DOUBLE[],
+        PRIMARY KEY (solve_key, hour));
+    CREATE TABLE validations (
+        validation_key VARCHAR PRIMARY KEY, solve_key VARCHAR, study_hash VARCHAR,
+        run_id VARCHAR, simulator VARCHAR, simulator_version VARCHAR, criterion VARCHAR,
+        limit_hz DOUBLE, n_checks INTEGER, violations INTEGER, violation_hours INTEGER,
+        min_nadir_hz DOUBLE, n_unconverged INTEGER, wall_s DOUBLE, seed BIGINT,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE validation_checks (
+        validation_key VARCHAR, hour INTEGER, tripped INTEGER, lost_mw DOUBLE,
+        nadir_hz DOUBLE, margin_hz DOUBLE, violation BOOLEAN, converged BOOLEAN,
+        PRIMARY KEY (validation_key, hour, tripped));
+    CREATE TABLE failures (
+        run_id VARCHAR, study_hash VARCHAR, stage VARCHAR, item VARCHAR, key VARCHAR,
+        plugin VARCHAR, error VARCHAR, failed_at TIMESTAMP DEFAULT current_timestamp);
+    """),
+]
+
+LATEST = len(MIGRATIONS)

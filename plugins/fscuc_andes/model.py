@@ -1,0 +1,337 @@
+"""One ANDES run per operating point: build the case, solve the power flow, trip, label.
+
+Everything here runs inside a worker process (or in-process for ``processes = 1``) and imports
+ANDES lazily, so the plugin itself imports without it.
+
+The full-order model is ANDES' own ``ieee39/ieee39_full.xlsx`` (GENROU + TGOV1N + IEEEX1 +
+IEEEST) with the fscuc :class:`~fscuc.types.System` written over it, so that ``swing`` and
+``andes`` simulate the same units:
+
+* 50 Hz (or ``system.f_nominal_hz``): ``System.freq`` and ``fn`` of every GENROU, BusFreq and
+  Shunt (the device data are 60 Hz; BusFreq reports per unit of its own ``fn``).
+* Each unit is the GENROU at the unit's bus: ``Sn = mva``, ``M = 2H`` (machine base),
+  ``xd1``, and its TGOV1N gets ``R, T1, T2, T3`` with ``Tn = pmax_mw`` (droop on the MW rating)
+  and ``VMAX = gov_pmax_pu, VMIN = 0`` (output limited to the rating).  GENROU ``D`` stays 0:
+  the case's ``d_pu`` stands in for damper windings, which GENROU models itself, and ANDES'
+  ``D`` would act on absolute speed (an extra governor) rather than on speed relative to the COI.
+* Static generators are rebuilt per point: a PV per online unit, and the Slack on the online,
+  not-tripped unit with the most headroom (so AC losses are not added to the lost unit and the
+  slack stays under its governor limit).  Offline units: ``u = 0`` on GENROU and its generator.
+* Wind farms are static PV injections (no inertia, no droop; ``synthetic_h_s``/``droop_r_pu``
+  are not modelled) at ``v0 = 1.0`` with +-0.33 pu of rating reactive capability.  The
+  calibration runs showed REGCA1/REECA1 diverging on most points, static PV on none.
+* Load: ``load_mw`` spread over buses by ``network.load_share`` at each bus's shipped power
+  factor (the mean one where the case has no load), constant power in voltage
+  (``PQ.p2p = 1``).  With ``load_damping`` the loads become ANDES ``FLoad`` with frequency
+  exponent ``system.load_damping_pu`` (the same 1 %/1 % sensitivity the swing model uses).
+* A BusFreq on every bus; the trip is the case's ``Toggle`` on the unit's GENROU (never on its
+  PV/Slack) at ``t_trip_s``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from fscuc.types import System
+
+CASE = "ieee39/ieee39_full.xlsx"
+#: Reactive capability of a wind farm's static PV, share of its rating (0.95 power factor).
+WIND_Q_SHARE = 0.33
+
+LABEL_KEYS = ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s")
+
+
+class WallClockExceeded(BaseException):
+    """Raised from the TDS step callback; a BaseException so ANDES cannot swallow it."""
+
+
+class CaseMismatch(ValueError):
+    """The fscuc System does not fit ieee39_full (a unit bus with no GENROU, ...)."""
+
+
+def _andes():
+    import andes  # noqa: PLC0415 - lazy on purpose: the plugin must import without ANDES
+
+    # ANDES logs every failed step at ERROR; a failed sample is data here, not an error.
+    andes.config_logger(stream_level=logging.CRITICAL + 1)
+    logging.getLogger("andes").setLevel(logging.CRITICAL + 1)
+    return andes
+
+
+def _set(model, name: str, uid: int, value) -> None:
+    """Write a parameter of a device before ``setup`` (input values, device base)."""
+    getattr(model, name).v[uid] = value
+
+
+def _uid(model, name: str) -> dict:
+    return {v: i for i, v in enumerate(getattr(model, name).v)}
+
+
+def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, Any]):
+    """Return an ANDES System (set up, power flow not yet run) for one operating point.
+
+    :param point: ``commitment`` [G], ``dispatch_mw`` [G], ``wind_mw`` [W], ``load_mw``,
+        ``tripped`` (unit index, or -1 for no trip).
+    :raises CaseMismatch: when the System cannot be mapped onto the ANDES case.
+    """
+    andes = _andes()
+    ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
+    units, wind, net = system.units, system.wind, system.network
+    base = float(ss.config.mva)
+    f0 = float(system.f_nominal_hz)
+    commitment = np.asarray(point["commitment"]) > 0
+    dispatch = np.asarray(point["dispatch_mw"], dtype=np.float64)
+    tripped = int(point["tripped"])
+
+    ss.config.freq = f0
+    for model in (ss.GENROU, ss.BusFreq, ss.Shunt):
+        for i in range(model.n):
+            _set(model, "fn", i, f0)
+
+    # -- units onto GENROU / TGOV1N by terminal bus -----------------------------------------
+    gen_of_bus = _uid(ss.GENROU, "bus")
+    gov_of_syn = _uid(ss.TGOV1N, "syn")
+    genrou = []
+    for g in range(units.count):
+        j = gen_of_bus.get(int(units.bus[g]))
+        if j is None:
+            raise CaseMismatch(f"unit {units.name[g]} at bus {units.bus[g]} has no GENROU in "
+                               f"{CASE}")
+        genrou.append(j)
+    unmapped = set(range(ss.GENROU.n)) - set(genrou)
+
+    headroom = np.where(commitment, units.pmax_mw - dispatch, -np.inf)
+    if 0 <= tripped < units.count:
+        headroom[tripped] = -np.inf
+    if not np.isfinite(headroom).any():
+        raise CaseMismatch("no online unit is left to hold the slack")
+    slack = int(np.argmax(headroom))
+
+    # Old static generators off; one new PV/Slack per unit, linked from its GENROU.
+    static_data: dict[int, dict] = {}
+    for model in (ss.PV, ss.Slack):
+        for i in range(model.n):
+            static_data[model.idx.v[i]] = {k: getattr(model, k).v[i]
+                                           for k in ("Vn", "v0", "qmax", "qmin", "ra", "xs")}
+            _set(model, "u", i, 0)
+    for j in unmapped:
+        _set(ss.GENROU, "u", j, 0)
+    for g, j in enumerate(genrou):
+        old = static_data[ss.GENROU.gen.v[j]]
+        sg = dict(idx=f"SG_{units.name[g]}", name=f"SG_{units.name[g]}",
+                  u=int(commitment[g]), bus=int(units.bus[g]), Sn=float(units.mva[g]),
+                  Vn=old["Vn"], p0=dispatch[g] / base, q0=0.0, v0=old["v0"],
+                  pmax=units.pmax_mw[g] / base, pmin=0.0, qmax=old["qmax"],
+                  qmin=old["qmin"], ra=old["ra"], xs=old["xs"])
+        # ss.add consumes its dict: pass copies
+        ss.add("Slack", dict(sg, a0=0.0)) if g == slack else ss.add("PV", dict(sg))
+        _set(ss.GENROU, "gen", j, sg["idx"])
+        _set(ss.GENROU, "u", j, int(commitment[g]))
+        _set(ss.GENROU, "Sn", j, float(units.mva[g]))
+        _set(ss.GENROU, "M", j, 2.0 * float(units.h_s[g]))
+        _set(ss.GENROU, "D", j, 0.0)
+        _set(ss.GENROU, "xd1", j, float(units.xd1_pu[g]))
+        k = gov_of_syn.get(ss.GENROU.idx.v[j])
+        if k is not None:
+            _set(ss.TGOV1N, "Tn", k, float(units.pmax_mw[g]))
+            _set(ss.TGOV1N, "R", k, float(units.gov_r_pu[g]))
+            _set(ss.TGOV1N, "T1", k, float(units.gov_t1_s[g]))
+            _set(ss.TGOV1N, "T2", k, float(units.gov_t2_s[g]))
+            _set(ss.TGOV1N, "T3", k, float(units.gov_t3_s[g]))
+            _set(ss.TGOV1N, "VMAX", k, float(units.gov_pmax_pu[g]))
+            _set(ss.TGOV1N, "VMIN", k, 0.0)
+
+    # -- wind farms: static PV, no inertia ---------------------------------------------------
+    bus_uid = _uid(ss.Bus, "idx")
+    wind_mw = np.asarray(point["wind_mw"], dtype=np.float64)
+    for w in range(len(wind.name)):
+        b = int(wind.bus[w])
+        cap = float(wind.capacity_mw[w])
+        ss.add("PV", dict(idx=f"WIND_{wind.name[w]}", name=f"WIND_{wind.name[w]}", bus=b,
+                          Sn=cap, Vn=ss.Bus.Vn.v[bus_uid[b]], p0=wind_mw[w] / base, q0=0.0,
+                          v0=1.0, pmax=cap / base, pmin=0.0, qmax=WIND_Q_SHARE * cap / base,
+                          qmin=-WIND_Q_SHARE * cap / base))
+
+    # -- load over the buses by share, at each bus's shipped power factor --------------------
+    pq_of_bus = _uid(ss.PQ, "bus")
+    p_ship = np.array(ss.PQ.p0.v, dtype=np.float64)
+    q_ship = np.array(ss.PQ.q0.v, dtype=np.float64)
+    q_ratio_mean = q_ship.sum() / p_ship.sum()
+    load_bus_mw = float(point["load_mw"]) * np.asarray(net.load_share, dtype=np.float64)
+    covered = set()
+    for b, p_mw in zip(net.bus, load_bus_mw):
+        b = int(b)
+        i = pq_of_bus.get(b)
+        if i is not None:
+            covered.add(i)
+            ratio = q_ship[i] / p_ship[i] if p_ship[i] else q_ratio_mean
+            _set(ss.PQ, "p0", i, p_mw / base)
+            _set(ss.PQ, "q0", i, ratio * p_mw / base)
+        elif p_mw > 0:
+            ss.add("PQ", dict(idx=f"PQ_bus{b}", name=f"PQ_bus{b}", bus=b,
+                              Vn=ss.Bus.Vn.v[bus_uid[b]], p0=p_mw / base,
+                              q0=q_ratio_mean * p_mw / base))
+    for i in set(range(len(p_ship))) - covered:
+        _set(ss.PQ, "u", i, 0)
+    ss.PQ.config.p2p, ss.PQ.config.p2i, ss.PQ.config.p2z = 1.0, 0.0, 0.0
+
+    # -- all-bus frequency, frequency-dependent load -----------------------------------------
+    have = set(ss.BusFreq.bus.v)
+    for b in ss.Bus.idx.v:
+        if b not in have:
+            ss.add("BusFreq", dict(idx=f"BF_{b}", name=f"BF_{b}", bus=b, Tf=0.02, Tw=0.02,
+                                   fn=f0))
+    if params["load_damping"] and system.load_damping_pu:
+        for i in range(ss.PQ.n):
+            if ss.PQ.u.v[i]:
+                ss.add("FLoad", dict(idx=f"FL_{ss.PQ.idx.v[i]}", pq=ss.PQ.idx.v[i],
+                                     kp=100.0, kq=100.0, ap=0.0, aq=2.0,
+                                     bp=float(system.load_damping_pu), bq=0.0))
+
+    # -- the trip ------------------------------------------------------------------------------
+    if 0 <= tripped < units.count:
+        _set(ss.Toggle, "u", 0, 1)
+        _set(ss.Toggle, "model", 0, "GENROU")
+        _set(ss.Toggle, "dev", 0, ss.GENROU.idx.v[genrou[tripped]])
+        _set(ss.Toggle, "t", 0, float(params["t_trip_s"]))
+    else:
+        _set(ss.Toggle, "u", 0, 0)
+
+    ss.setup()
+    ss._fscuc_genrou = genrou  # GENROU uid of each unit, for the labels
+    return ss
+
+
+def _unconverged(reason: str, wall_s: float, t_end: float = math.nan) -> dict:
+    out = {k: math.nan for k in LABEL_KEYS}
+    out.update(nadir_bus=-1, converged=False, wall_s=wall_s, reason=reason, t_end_s=t_end)
+    return out
+
+
+def simulate_point(system: System, point: Mapping[str, Any],
+                   params: Mapping[str, Any]) -> dict:
+    """Simulate one operating point; never raises (a failure is ``converged=False``)."""
+    start = time.perf_counter()
+    deadline = start + float(params["timeout_s"])
+    try:
+        return _simulate(system, point, params, start, deadline)
+    except WallClockExceeded:
+        return _unconverged("timeout", time.perf_counter() - start)
+    except CaseMismatch as exc:
+        return _unconverged(f"case: {exc}", time.perf_counter() - start)
+    except Exception as exc:  # noqa: BLE001 - any solver failure is an unconverged sample
+        return _unconverged(f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
+
+
+def _simulate(system, point, params, start, deadline) -> dict:
+    tripped = int(point["tripped"])
+    commitment = np.asarray(point["commitment"]) > 0
+    if 0 <= tripped < len(commitment) and not commitment[tripped]:
+        return _unconverged("tripped unit is offline", time.perf_counter() - start)
+    ss = build_case(system, point, params)
+    if time.perf_counter() > deadline:
+        raise WallClockExceeded
+    ss.PFlow.run()
+    if not ss.PFlow.converged:
+        return _unconverged("power flow", time.perf_counter() - start)
+
+    f0 = float(system.f_nominal_hz)
+    t_trip = float(params["t_trip_s"])
+    tstep = float(params["tstep_s"])
+    t_end = float(params["t_end_s"])
+    genrou = np.asarray(ss._fscuc_genrou)
+
+    def guard(_t, _system):
+        if time.perf_counter() > deadline:
+            raise WallClockExceeded
+
+    tds = ss.TDS
+    tds.config.tstep = tstep
+    tds.config.criteria = 0  # ANDES' angle check counts the tripped machine; ours does not
+    tds.config.no_tqdm = 1
+    tds.callpert = guard
+
+    # Machines that stay: online and not tripped; COI weights M·Sn (kinetic energy, eq. M=2H).
+    stay = np.zeros(ss.GENROU.n, dtype=bool)
+    stay[genrou[commitment]] = True
+    if 0 <= tripped < len(commitment):
+        stay[genrou[tripped]] = False
+    weight = np.asarray(ss.GENROU.M.v) * stay  # system base already includes Sn
+    bus_f = np.asarray(ss.BusFreq.bus.v)
+    bus_keep = np.ones(len(bus_f), dtype=bool)
+    if 0 <= tripped < len(commitment):
+        bus_keep &= bus_f != system.units.bus[tripped]
+
+    # Run to t_trip + min_after_trip_s, then on in steps while the frequency still falls.
+    tf = min(t_end, t_trip + float(params["min_after_trip_s"]))
+    while True:
+        tds.config.tf = _on_grid(tf, tstep)
+        tds.run(no_summary=True)
+        if tds.busted:
+            return _unconverged(f"tds: {tds.err_msg}", time.perf_counter() - start,
+                                float(ss.dae.t))
+        res = _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params)
+        if res["reason"]:
+            return _unconverged(res["reason"], time.perf_counter() - start, float(ss.dae.t))
+        if tf >= t_end - 1e-9 or res["nadir_passed"]:
+            break
+        tf = min(t_end, tf + float(params["extend_s"]))
+    res.pop("nadir_passed")
+    res.update(converged=True, wall_s=time.perf_counter() - start, t_end_s=float(ss.dae.t))
+    return res
+
+
+def _on_grid(t: float, tstep: float) -> float:
+    """ANDES reports success only if the run ends exactly on tf: keep tf on the step grid."""
+    return round(t / tstep) * tstep
+
+
+def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
+    ts = ss.dae.ts
+    ts.unpack()
+    t = np.asarray(ts.t)
+    f_bus = ts.y[:, ss.BusFreq.f.a] * f0  # BusFreq is per unit of its own fn (= f0)
+    omega = ts.x[:, ss.GENROU.omega.a]
+    delta = ts.x[:, ss.GENROU.delta.a]
+    f_coi = (omega @ weight) / weight.sum() * f0
+    out = {"reason": ""}
+    if not (np.isfinite(f_bus).all() and np.isfinite(f_coi).all()):
+        out["reason"] = "non-finite state"
+        return out
+    if np.abs(f_coi - f0).max() > float(params["diverged_hz"]):
+        out["reason"] = "frequency outside the divergence band"
+        return out
+    stay = weight > 0
+    if stay.sum() > 1:
+        d = delta[:, stay]
+        spread = np.degrees((d.max(axis=1) - d.min(axis=1)))
+        if spread.max() > float(params["out_of_step_deg"]):
+            out["reason"] = "loss of synchronism"
+            return out
+
+    # eq. label: minimum over buses after the trip; the tripped unit's bus is left out, and
+    # the first spike_s after the trip too (every bus angle jumps when the machine drops out,
+    # and the BusFreq derivative shows that jump as a one-step spike on neighbouring buses).
+    after = t >= t_trip
+    window = t > t_trip + float(params["spike_s"])
+    fb = np.where(window[:, None] & bus_keep[None, :], f_bus, np.inf)
+    k, j = np.unravel_index(np.argmin(fb), fb.shape)
+    out["nadir_hz"] = float(fb[k, j])
+    out["nadir_bus"] = int(bus_f[j])
+    out["t_nadir_s"] = float(t[k] - t_trip)
+    coi_after = f_coi[after]
+    out["coi_nadir_hz"] = float(coi_after.min())
+    w = float(params["rocof_window_s"])
+    out["rocof_hz_s"] = float((np.interp(t_trip + w, t, f_coi) - f0) / w)
+    out["qss_hz"] = float(f_coi[-1])
+    # Nadir passed: the bus minimum is at least extend_s old and the COI is rising again.
+    t_last = float(t[-1])
+    tail = t >= t_last - 0.5
+    rising = coi_after.size > 1 and f_coi[tail][-1] >= f_coi[tail][0]
+    out["nadir_passed"] = bool(t[k] <= t_last - float(params["extend_s"]) and rising)
+    return out

@@ -1,0 +1,1 @@
+"""fscuc_sklearn: the ``logistic`` predictor, a secure/insecure classifier (scikit-learn)."""

@@ -1,0 +1,323 @@
+"""Batched multi-machine swing model of a unit trip (the physics of the ``swing`` simulator).
+
+Model (all powers in MW, speed deviations ``w`` in pu of nominal, angles in rad):
+
+* Network: the linearised (DC, x-only) network of the case plus each online machine's
+  transient reactance x'd from its terminal bus to an internal node.  Eliminating the buses
+  (Kron reduction) gives ``Pe = K delta + L P_bus``: ``K`` the reduced [G, G] synchronising
+  matrix, ``L`` [G, B] maps bus injections to machine powers.  Bus angles are a linear map of
+  the internal angles, ``theta = Gamma delta + Z P_bus``, so bus frequencies are
+  ``w_bus = Gamma w`` (rows of Gamma sum to 1: a weighted mean of nearby machine speeds; the
+  small term from the rate of change of frequency-dependent injections is neglected).
+* Machines: ``2 H_i S_i dw_i/dt = Pm_i - Pe_i - D_i S_i (w_i - w_coi)``,
+  ``d delta_i/dt = 2 pi f0 w_i``.  Damping acts on the speed relative to the centre of inertia
+  (damper windings see slip against the network, not against 50 Hz), so it damps inter-machine
+  swings without adding steady-state frequency support.
+* Governor-turbine (TGOV1-like, per unit of the MW rating P_r): valve
+  ``T1 dv/dt = P0 - (P_r / R) w - v`` limited to ``[0, gov_pmax * P_r]`` (non-windup),
+  turbine lead-lag ``Pm = (1 + s T2) / (1 + s T3) v``.
+* Loads: constant power at the case's bus shares, with frequency sensitivity
+  ``P_load_b (1 + D_load w_bus_b)``.  Wind farms inject constant power; if the case gives
+  ``synthetic_h_s`` / ``droop_r_pu`` they add ``-2 H C dw_bus/dt - (C / R) w_bus`` (droop
+  limited to the farm's unused capacity and its output), C the farm capacity.
+* Event: at ``t_trip_s`` the tripped unit's internal node is removed (its power and inertia
+  are lost).  The pre-trip state is the DC power-flow equilibrium, so nothing moves before the
+  trip and integration starts at the trip (fixed-step RK4).
+
+Everything is batched: samples are the leading axis of every array; the only Python loop is
+over time steps.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fscuc.types import OperatingPoints, System
+
+
+@dataclass
+class Prepared:
+    """Per-sample matrices of the post-trip system (leading axis: sample)."""
+
+    kd: np.ndarray  # [n, G, 2G]: Pe = kd @ [delta, w] + c
+    c: np.ndarray  # [n, G]
+    minv: np.ndarray  # [n, G, G] or [n, G] (diagonal) inverse of the inertia matrix, 1/(MW s)
+    m: np.ndarray  # [n, G] 2 H S of post-trip online machines (0 otherwise)
+    d_rel: np.ndarray  # [n, G] D S of post-trip online machines
+    k_gov: np.ndarray  # [n, G] P_r / R of post-trip online machines
+    v_max: np.ndarray  # [n, G]
+    p0: np.ndarray  # [n, G] governor set-point (pre-trip dispatch; 0 if off or tripped)
+    gamma: np.ndarray  # [n, B, G] bus-frequency map
+    bus_mask: np.ndarray  # [n, B] True where a bus counts for the nadir
+    delta0: np.ndarray  # [n, G]
+    lw: np.ndarray | None  # [n, G, W] wind-bus columns of L (droop)
+    gamma_w: np.ndarray | None  # [n, W, G]
+    droop_k: np.ndarray | None  # [n, W] C / R (MW per pu), 0 where off
+    droop_lo: np.ndarray | None  # [n, W]
+    droop_hi: np.ndarray | None  # [n, W]
+    p_trip: np.ndarray  # [n] MW lost
+    headroom: np.ndarray  # [n, G] governor headroom (MW) of post-trip online machines
+    load_eff: np.ndarray  # [n] MW of load (after absorbing the small balance mismatch)
+
+
+def _reduced(system: System, online: np.ndarray):
+    """For online masks [n, G]: X = Z E^T [n, B, G] and the machine admittances (system pu)."""
+    net, units = system.network, system.units
+    base = net.base_mva
+    nb = len(net.bus)
+    index = {b: i for i, b in enumerate(net.bus.tolist())}
+    fb = np.array([index[b] for b in net.branch_from.tolist()])
+    tb = np.array([index[b] for b in net.branch_to.tolist()])
+    yb = 1.0 / net.branch_x_pu
+    bbus = np.zeros((nb, nb))
+    np.add.at(bbus, (fb, fb), yb)
+    np.add.at(bbus, (tb, tb), yb)
+    np.add.at(bbus, (fb, tb), -yb)
+    np.add.at(bbus, (tb, fb), -yb)
+    gb = np.array([index[b] for b in units.bus.tolist()])
+    y = units.mva / (units.xd1_pu * base)  # 1 / x'd on the system base
+    uy = online * y[None, :]  # [n, G]
+    n = online.shape[0]
+    bbb = np.broadcast_to(bbus, (n, nb, nb)).copy()
+    # Several machines may share a bus: accumulate their admittances on the diagonal.
+    diag = np.zeros((n, nb))
+    np.add.at(diag.T, gb, uy.T)
+    bbb[:, np.arange(nb), np.arange(nb)] += diag
+    # Buses unreachable from any online machine cannot occur (the network is connected and at
+    # least one machine is online), so B_bb is non-singular.
+    e_t = np.zeros((nb, len(gb)))
+    e_t[gb, np.arange(len(gb))] = 1.0
+    x = np.linalg.solve(bbb, np.broadcast_to(e_t, (n, nb, len(gb))))  # Z E^T
+    return x, uy, gb
+
+
+def prepare(system: System, points: OperatingPoints, *, wind_response: bool = True) -> Prepared:
+    units, net, wind = system.units, system.network, system.wind
+    base = net.base_mva
+    index = {b: i for i, b in enumerate(net.bus.tolist())}
+    u0 = points.commitment.astype(np.float64)
+    n, g = u0.shape
+    rows = np.arange(n)
+    tripped = points.tripped.astype(np.int64)
+    has_trip = tripped >= 0
+    u1 = u0.copy()
+    u1[rows[has_trip], tripped[has_trip]] = 0.0
+    p = points.dispatch_mw * u0
+    w_mw = np.asarray(points.wind_mw, dtype=np.float64).reshape(n, -1)
+    # Absorb the (tolerated) balance mismatch into the load so the pre-trip state is exact.
+    load_eff = p.sum(axis=1) + w_mw.sum(axis=1)
+    p_bus = -load_eff[:, None] * net.load_share[None, :]
+    wb = np.array([index[b] for b in wind.bus.tolist()], dtype=np.int64)
+    if len(wb):
+        np.add.at(p_bus.T, wb, w_mw.T)
+    p_bus_pu = p_bus / base
+
+    # Pre-trip equilibrium angles: K0 delta = P/base - L0 P_bus, pinned by u^T delta = 0.
+    x0, uy0, gb = _reduced(system, u0)
+    zgg0 = x0[:, gb, :]  # [n, G, G]
+    k0 = uy0[:, :, None] * (np.eye(g)[None] * 1.0) - uy0[:, :, None] * zgg0 * uy0[:, None, :]
+    k0 = np.where(np.eye(g, dtype=bool)[None], k0 * u0[:, :, None] + (1.0 - u0[:, :, None]), k0)
+    l0p = -uy0 * np.einsum("nbg,nb->ng", x0, p_bus_pu)
+    rhs = (p / base - l0p) * u0
+    scale = np.abs(k0).max(axis=(1, 2), keepdims=True)
+    delta0 = np.linalg.solve(k0 + scale * u0[:, :, None] * u0[:, None, :], rhs[..., None])[..., 0]
+    delta0 *= u0
+
+    # Post-trip network.
+    x1, uy1, _ = _reduced(system, u1)
+    zgg1 = x1[:, gb, :]
+    k1 = (uy1[:, :, None] * np.eye(g)[None] - uy1[:, :, None] * zgg1 * uy1[:, None, :]) * base
+    gamma = x1 * uy1[:, None, :]  # [n, B, G]
+    lmat = -uy1[:, :, None] * np.transpose(x1, (0, 2, 1))  # [n, G, B]
+    c = np.einsum("ngb,nb->ng", lmat, p_bus)
+    load_bus = load_eff[:, None] * net.load_share[None, :]
+    dn = -np.einsum("ngb,nb,nbk->ngk", lmat, system.load_damping_pu * load_bus, gamma)
+
+    m = 2.0 * units.h_s * units.mva * u1
+    m_safe = np.where(u1 > 0, m, 1.0)
+    lw = gamma_w = droop_k = droop_lo = droop_hi = None
+    minv: np.ndarray = 1.0 / m_safe
+    if wind_response and len(wb):
+        injecting = w_mw > 0
+        h_w = wind.synthetic_h_s[None, :] * injecting
+        r_w = wind.droop_r_pu
+        k_w = np.where(r_w > 0, wind.capacity_mw / np.where(r_w > 0, r_w, 1.0), 0.0)
+        lw = lmat[:, :, wb]
+        gamma_w = gamma[:, wb, :]
+        if np.any(h_w > 0):
+            a = -np.einsum("ngw,nw,nwk->ngk", lw, 2.0 * h_w * wind.capacity_mw[None, :], gamma_w)
+            minv = np.linalg.inv(np.eye(g)[None] * m_safe[:, :, None] + a * u1[:, :, None]
+                                 * u1[:, None, :])
+        if np.any(k_w > 0):
+            droop_k = k_w[None, :] * np.ones((n, 1))
+            droop_lo = -w_mw
+            droop_hi = wind.capacity_mw[None, :] - w_mw
+        else:
+            lw = gamma_w = None
+
+    p0 = p * u1
+    v_max = np.maximum(units.gov_pmax_pu * units.pmax_mw, 0.0)[None, :] * u1
+    v_max = np.maximum(v_max, p0)  # a set-point above the limit is not clipped at t = 0
+    k_gov = units.pmax_mw / units.gov_r_pu * u1
+    p_trip = np.where(has_trip, p[rows, np.maximum(tripped, 0)], 0.0)
+    bus_mask = np.ones((n, len(net.bus)), dtype=bool)
+    bus_mask[rows[has_trip], gb[tripped[has_trip]]] = False
+    return Prepared(
+        kd=np.concatenate([k1, dn], axis=2), c=c, minv=minv, m=m,
+        d_rel=units.d_pu * units.mva * u1, k_gov=k_gov, v_max=v_max, p0=p0,
+        gamma=gamma, bus_mask=bus_mask, delta0=delta0 * u1, lw=lw, gamma_w=gamma_w,
+        droop_k=droop_k, droop_lo=droop_lo, droop_hi=droop_hi, p_trip=p_trip,
+        headroom=np.maximum(v_max - p0, 0.0) * u1, load_eff=load_eff,
+    )
+
+
+def _take(pr: Prepared, keep: np.ndarray) -> Prepared:
+    return Prepared(**{k: (None if v is None else v[keep]) for k, v in pr.__dict__.items()})
+
+
+def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
+    """Exact post-trip equilibrium speed deviation (pu) of the model, per sample.
+
+    With all speeds equal to ``w = -x`` (x >= 0), governors give ``min(k_i x, h_i)`` (h the
+    headroom to the valve limit), loads relieve ``D_load P_load x`` and wind droop
+    ``min(k_w x, h_w)``: solve ``sum = P_trip`` on the piecewise-linear increasing function.
+    """
+    k = pr.k_gov
+    h = pr.headroom
+    lin = load_damping_pu * pr.load_eff
+    if pr.droop_k is not None:
+        k = np.concatenate([k, pr.droop_k], axis=1)
+        h = np.concatenate([h, np.maximum(pr.droop_hi, 0.0)], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bp = np.where(k > 0, h / np.where(k > 0, k, 1.0), np.inf)  # [n, J] breakpoints
+    bp = np.sort(np.where(np.isfinite(bp), bp, np.inf), axis=1)
+    bp_f = np.where(np.isfinite(bp), bp, 0.0)
+
+    def f(x):  # x [n, P] -> [n, P]
+        return np.minimum(k[:, None, :] * x[:, :, None], h[:, None, :]).sum(axis=2) \
+            + lin[:, None] * x
+
+    fb = np.where(np.isfinite(bp), f(bp_f), np.inf)
+    target = pr.p_trip[:, None]
+    # Segment: the last breakpoint with f <= target (or 0); slope beyond it is constant.
+    below = fb <= target
+    j = below.sum(axis=1)  # number of breakpoints below the target
+    x_lo = np.where(j > 0, np.take_along_axis(bp_f, np.maximum(j - 1, 0)[:, None], 1)[:, 0], 0.0)
+    f_lo = f(x_lo[:, None])[:, 0]
+    # Slope just above x_lo: governors not yet at their limit plus the load term.
+    free = (k * (x_lo[:, None] + 1e-12) < h) & (k > 0)
+    slope = (k * free).sum(axis=1) + lin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = x_lo + (pr.p_trip - f_lo) / slope
+    x = np.where(pr.p_trip > 0, x, 0.0)
+    return -x
+
+
+def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, dt_s: float,
+                    t_trip_s: float, stop_after_nadir: bool, hold_s: float, settle_hz: float,
+                    qss: str, wind_response: bool) -> dict[str, np.ndarray]:
+    """Simulate one batch; returns label arrays (see :class:`fscuc.types.Labels`)."""
+    start = time.perf_counter()
+    f0 = system.f_nominal_hz
+    pr = prepare(system, points, wind_response=wind_response)
+    n, g = pr.m.shape
+    two_pi_f0 = 2.0 * np.pi * f0
+    t1 = system.units.gov_t1_s[None, :]
+    t2 = system.units.gov_t2_s[None, :]
+    t3 = system.units.gov_t3_s[None, :]
+    diag_minv = pr.minv.ndim == 2
+    msum = np.maximum(pr.m.sum(axis=1), 1e-12)
+
+    def deriv(pr_, delta, w, v, x2):
+        state = np.concatenate([delta, w], axis=1)
+        pe = np.matmul(pr_.kd, state[:, :, None])[:, :, 0] + pr_.c
+        if pr_.droop_k is not None:
+            w_w = np.matmul(pr_.gamma_w, w[:, :, None])[:, :, 0]
+            dp_w = np.clip(-pr_.droop_k * w_w, pr_.droop_lo, pr_.droop_hi)
+            pe = pe + np.matmul(pr_.lw, dp_w[:, :, None])[:, :, 0]
+        w_coi = (pr_.m * w).sum(axis=1, keepdims=True) / np.maximum(
+            pr_.m.sum(axis=1, keepdims=True), 1e-12)
+        pm = x2 + (t2 / t3) * (v - x2)
+        acc = pm - pe - pr_.d_rel * (w - w_coi)
+        if diag_minv:
+            dw = acc * pr_.minv
+        else:
+            dw = np.matmul(pr_.minv, acc[:, :, None])[:, :, 0]
+        dw = dw * (pr_.m > 0)
+        dv = (pr_.p0 - pr_.k_gov * w - v) / t1
+        dv = np.where(((v >= pr_.v_max) & (dv > 0)) | ((v <= 0.0) & (dv < 0)), 0.0, dv)
+        dx2 = (v - x2) / t3
+        return two_pi_f0 * w, dw, dv, dx2
+
+    delta = pr.delta0.copy()
+    w = np.zeros((n, g))
+    v = pr.p0.copy()
+    x2 = pr.p0.copy()
+    _, dw0, _, _ = deriv(pr, delta, w, v, x2)
+    rocof = f0 * (pr.m * dw0).sum(axis=1) / msum
+
+    nadir = np.full(n, f0)
+    t_nadir = np.zeros(n)
+    nadir_bus_idx = np.zeros(n, dtype=np.int64)
+    coi_nadir = np.full(n, f0)
+    ok = np.ones(n, dtype=bool)
+    w_end = np.zeros(n)
+    active = np.arange(n)
+    cur = pr
+    steps = int(round((t_end_s - t_trip_s) / dt_s))
+    # Stop a sample once its nadir lies hold_s behind, frequency has recovered by settle_hz and
+    # the COI is rising; finished samples leave the arrays so later steps cost less.
+    for step in range(1, steps + 1):
+        t = step * dt_s
+        a1 = deriv(cur, delta, w, v, x2)
+        s2 = [x + 0.5 * dt_s * d for x, d in zip((delta, w, v, x2), a1)]
+        a2 = deriv(cur, *s2)
+        s3 = [x + 0.5 * dt_s * d for x, d in zip((delta, w, v, x2), a2)]
+        a3 = deriv(cur, *s3)
+        s4 = [x + dt_s * d for x, d in zip((delta, w, v, x2), a3)]
+        a4 = deriv(cur, *s4)
+        delta, w, v, x2 = [x + dt_s / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4) for x, d1, d2, d3, d4
+                           in zip((delta, w, v, x2), a1, a2, a3, a4)]
+        v = np.clip(v, 0.0, cur.v_max)
+        f_bus = f0 * (1.0 + np.matmul(cur.gamma, w[:, :, None])[:, :, 0])
+        f_bus = np.where(cur.bus_mask, f_bus, np.inf)
+        j = np.argmin(f_bus, axis=1)
+        f_min = f_bus[np.arange(len(j)), j]
+        msum_a = np.maximum(cur.m.sum(axis=1), 1e-12)
+        w_coi = (cur.m * w).sum(axis=1) / msum_a
+        f_coi = f0 * (1.0 + w_coi)
+        lower = f_min < nadir[active]
+        nadir[active] = np.where(lower, f_min, nadir[active])
+        t_nadir[active] = np.where(lower, t, t_nadir[active])
+        nadir_bus_idx[active] = np.where(lower, j, nadir_bus_idx[active])
+        coi_nadir[active] = np.minimum(coi_nadir[active], f_coi)
+        w_end[active] = w_coi
+        bad = ~np.isfinite(f_min) | (np.abs(w).max(axis=1) > 0.5)
+        if bad.any():
+            ok[active[bad]] = False
+        if stop_after_nadir and step % 10 == 0:
+            dcoi = (cur.m * a4[1]).sum(axis=1) / msum_a
+            done = bad | ((t - t_nadir[active] >= hold_s) & (dcoi >= 0.0)
+                          & (f_min - nadir[active] > settle_hz))
+            if done.all():
+                break
+            if done.any():
+                keep = ~done
+                active = active[keep]
+                cur = _take(cur, keep)
+                delta, w, v, x2 = delta[keep], w[keep], v[keep], x2[keep]
+    w_eq = equilibrium_w(pr, system.load_damping_pu)
+    qss_hz = f0 * (1.0 + w_eq) if qss == "equilibrium" else f0 * (1.0 + w_end)
+    nadir_bus = system.network.bus[nadir_bus_idx]
+    no_trip = pr.p_trip <= 0
+    # With nothing lost the trajectory is flat: the nadir is nominal at the trip bus-free grid.
+    t_nadir = np.where(no_trip & (nadir >= f0), 0.0, t_nadir)
+    wall = time.perf_counter() - start
+    out = dict(nadir_hz=nadir, coi_nadir_hz=coi_nadir, rocof_hz_s=rocof, qss_hz=qss_hz,
+               t_nadir_s=t_nadir, nadir_bus=nadir_bus.astype(np.int64), converged=ok,
+               wall_s=np.full(n, wall / max(n, 1)))
+    for key in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s"):
+        out[key] = np.where(ok, out[key], np.nan)
+    return out

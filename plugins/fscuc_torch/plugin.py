@@ -1,0 +1,249 @@
+"""The ``mlp`` predictor: a ReLU multilayer perceptron regressing the frequency nadir (Hz).
+
+Trained with torch on CPU with whatever loss component the study names (eqs. 9-12, pinball,
+or a third party's).  Features and target are standardised during training and the scaling is
+then folded into the first and last layers, so the returned :class:`fscuc.types.TrainedModel`
+maps raw eq. (2) features straight to Hz and the MILP embeds it as is (eqs. 8a-8h).
+
+Params (all optional): ``hidden`` (list of layer widths, default [32]), ``epochs`` (500),
+``batch_size`` (64), ``lr`` (1e-3), ``weight_decay`` (0, AdamW's decoupled decay),
+``patience`` (50 epochs without a better validation loss stop training), ``scale_features``
+and ``scale_target`` (true), ``threads`` (1: with one thread results do not depend on the
+machine's core count).
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+import fscuc
+from fscuc.errors import ParamError, check_keys, number
+from fscuc.protocols import Progress, no_progress
+from fscuc.system.features import FEATURE_SETS, n_features
+from fscuc.types import Layer, System, TrainedModel
+
+MIN_SAMPLES = 10
+
+DEFAULTS: dict[str, Any] = {
+    "hidden": [32],
+    "epochs": 500,
+    "batch_size": 64,
+    "lr": 1e-3,
+    "weight_decay": 0.0,
+    "patience": 50,
+    "scale_features": True,
+    "scale_target": True,
+    "threads": 1,
+}
+
+
+def _flag(p: dict, key: str) -> bool:
+    value = p.get(key, DEFAULTS[key])
+    if not isinstance(value, bool):
+        raise ParamError(key, f"expected true or false, got {value!r}")
+    return value
+
+
+def check_hidden(value: Any) -> list[int]:
+    """Validate a topology: a non-empty list of positive integer widths, e.g. [32] or [8, 16, 8]."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ParamError("hidden", f"expected a non-empty list of layer widths such as [32] or "
+                                   f"[8, 16, 8], got {value!r}")
+    out = []
+    for w in value:
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not float(w).is_integer() \
+                or w < 1:
+            raise ParamError("hidden", f"layer widths must be integers >= 1, got {value!r}")
+        out.append(int(w))
+    return out
+
+
+def feature_set_of(n_cols: int, system: System) -> str:
+    """Which eq. (2) feature set a matrix with ``n_cols`` columns belongs to."""
+    for fs in FEATURE_SETS:
+        if n_features(system.units.count, fs) == n_cols:
+            return fs
+    raise ParamError("features", f"{n_cols} columns match no feature set for "
+                                 f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
+
+
+def check_samples(x_train, y_train, x_val, y_val) -> tuple[np.ndarray, ...]:
+    x_train = np.asarray(x_train, dtype=np.float64)
+    y_train = np.asarray(y_train, dtype=np.float64).reshape(-1)
+    x_val = np.asarray(x_val, dtype=np.float64).reshape(-1, x_train.shape[1])
+    y_val = np.asarray(y_val, dtype=np.float64).reshape(-1)
+    if x_train.ndim != 2 or x_train.shape[0] != y_train.shape[0] or x_val.shape[0] != y_val.shape[0]:
+        raise ParamError("samples", "features and labels disagree in length")
+    if x_train.shape[0] < MIN_SAMPLES:
+        raise ParamError("samples", f"{x_train.shape[0]} training samples; at least {MIN_SAMPLES} "
+                                    f"are needed")
+    for name, a in (("training features", x_train), ("training labels", y_train),
+                    ("validation features", x_val), ("validation labels", y_val)):
+        if not np.all(np.isfinite(a)):
+            raise ParamError("samples", f"{name} contain NaN or inf (drop unconverged samples)")
+    return x_train, y_train, x_val, y_val
+
+
+def fold_scaling(layers: list[Layer], x_mean: np.ndarray, x_std: np.ndarray, y_mean: float,
+                 y_std: float) -> list[Layer]:
+    """Fold x_s = (x - x_mean) / x_std into the first layer and y = y_std·out + y_mean into the
+    last, so the network maps raw features to raw targets (exact up to float64 rounding)."""
+    out = [Layer(layer.weight.copy(), layer.bias.copy()) for layer in layers]
+    w1 = out[0].weight / x_std  # scales column j by 1 / x_std[j]
+    out[0] = Layer(w1, out[0].bias - w1 @ x_mean)
+    last = out[-1]
+    out[-1] = Layer(last.weight * y_std, last.bias * y_std + y_mean)
+    return out
+
+
+class MLP:
+    name = "mlp"
+    version = "1"
+    uses_loss = True
+
+    def check_params(self, params: Mapping[str, Any]) -> dict[str, Any]:
+        p = dict(params or {})
+        check_keys(p, DEFAULTS)
+        return {
+            "hidden": check_hidden(p.get("hidden", DEFAULTS["hidden"])),
+            "epochs": number(p, "epochs", DEFAULTS["epochs"], lo=1, integer=True),
+            "batch_size": number(p, "batch_size", DEFAULTS["batch_size"], lo=1, integer=True),
+            "lr": number(p, "lr", DEFAULTS["lr"], lo=0.0, lo_open=True),
+            "weight_decay": number(p, "weight_decay", DEFAULTS["weight_decay"], lo=0.0),
+            "patience": number(p, "patience", DEFAULTS["patience"], lo=1, integer=True),
+            "scale_features": _flag(p, "scale_features"),
+            "scale_target": _flag(p, "scale_target"),
+            "threads": number(p, "threads", DEFAULTS["threads"], lo=1, integer=True),
+        }
+
+    def fit(
+        self,
+        x_train: np.ndarray,
+        y_train: np.ndarray,
+        x_val: np.ndarray,
+        y_val: np.ndarray,
+        *,
+        params: Mapping[str, Any],
+        loss: Callable[[Any, Any], Any] | None,
+        limit_hz: float,
+        system: System,
+        seed: int,
+        progress: Progress = no_progress,
+    ) -> TrainedModel:
+        import torch
+
+        p = self.check_params(params)
+        if loss is None:
+            raise ParamError("loss", "the mlp predictor needs a loss (e.g. mae, linlin)")
+        x_train, y_train, x_val, y_val = check_samples(x_train, y_train, x_val, y_val)
+        feature_set = feature_set_of(x_train.shape[1], system)
+
+        # Standardise with training statistics; a constant column (a unit always on) keeps
+        # scale 1 so folding never divides by zero.
+        if p["scale_features"]:
+            x_mean = x_train.mean(axis=0)
+            x_std = x_train.std(axis=0)
+            x_std[x_std < 1e-12] = 1.0
+        else:
+            x_mean = np.zeros(x_train.shape[1])
+            x_std = np.ones(x_train.shape[1])
+        if p["scale_target"]:
+            y_mean = float(y_train.mean())
+            y_std = float(y_train.std()) or 1.0
+        else:
+            y_mean, y_std = 0.0, 1.0
+
+        threads_before = torch.get_num_threads()
+        deterministic_before = torch.are_deterministic_algorithms_enabled()
+        t0 = time.perf_counter()
+        try:
+            torch.set_num_threads(p["threads"])
+            torch.use_deterministic_algorithms(True)
+            # A private RNG stream: the caller's global torch RNG state is left untouched.
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                layers, history = _train(
+                    (x_train - x_mean) / x_std, y_train, (x_val - x_mean) / x_std, y_val,
+                    y_mean, y_std, p, loss, seed, progress)
+        finally:
+            torch.set_num_threads(threads_before)
+            torch.use_deterministic_algorithms(deterministic_before)
+        train_s = time.perf_counter() - t0
+
+        return TrainedModel(
+            predictor=self.name,
+            layers=fold_scaling(layers, x_mean, x_std, y_mean, y_std),
+            output="nadir_hz",
+            bound=float(limit_hz),
+            feature_set=feature_set,
+            params=p,
+            info={"train_s": train_s, "seed": int(seed), "n_train": int(x_train.shape[0]),
+                  "n_val": int(x_val.shape[0]), **history},
+        )
+
+
+def _train(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, seed, progress):
+    """Adam(W) on standardised features; the loss sees predictions in Hz, as its contract says.
+
+    Returns the layers (in scaled coordinates) of the epoch with the best validation loss.
+    """
+    import torch
+
+    dt = torch.float64  # small nets: float64 costs little and keeps the fold exact
+    widths = [xs_train.shape[1], *p["hidden"], 1]
+    mods: list[Any] = []
+    for i in range(len(widths) - 1):
+        mods.append(torch.nn.Linear(widths[i], widths[i + 1], dtype=dt))
+        if i < len(widths) - 2:
+            mods.append(torch.nn.ReLU())
+    net = torch.nn.Sequential(*mods)
+    linears = [m for m in net if isinstance(m, torch.nn.Linear)]
+    opt = torch.optim.AdamW(net.parameters(), lr=p["lr"], weight_decay=p["weight_decay"])
+
+    xt = torch.from_numpy(xs_train)
+    yt = torch.from_numpy(y_train)
+    # Without a validation split, early stopping watches the training loss.
+    xv = torch.from_numpy(xs_val) if len(y_val) else xt
+    yv = torch.from_numpy(y_val) if len(y_val) else yt
+    n = xt.shape[0]
+    bs = min(p["batch_size"], n)
+    gen = torch.Generator().manual_seed(int(seed))  # batch order
+
+    def predict_hz(x):
+        return net(x).squeeze(-1) * y_std + y_mean
+
+    best = float("inf")
+    best_epoch = 0
+    best_state = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
+    epochs_run = 0
+    for epoch in range(1, p["epochs"] + 1):
+        net.train()
+        perm = torch.randperm(n, generator=gen)
+        for start in range(0, n, bs):
+            idx = perm[start:start + bs]
+            opt.zero_grad(set_to_none=True)
+            loss(yt[idx], predict_hz(xt[idx])).backward()
+            opt.step()
+        with torch.no_grad():
+            val = float(loss(yv, predict_hz(xv)))
+        epochs_run = epoch
+        progress(1, total=p["epochs"])
+        if val < best:
+            best, best_epoch = val, epoch
+            best_state = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
+        elif epoch - best_epoch >= p["patience"]:
+            break
+    layers = [Layer(w.numpy().astype(np.float64), b.numpy().astype(np.float64))
+              for w, b in best_state]
+    return layers, {"epochs_run": epochs_run, "best_epoch": best_epoch, "best_val_loss": best,
+                    "stopped_early": epochs_run < p["epochs"]}
+
+
+@fscuc.hookimpl
+def fscuc_register_predictors(register):
+    register(MLP())
