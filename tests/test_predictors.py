@@ -105,6 +105,17 @@ def test_mlp_model_maps_raw_features_to_hz():
         float(np.mean(np.abs(model.forward(XVA) - YVA))), rel=1e-9)
 
 
+def test_mlp_asymmetric_loss_is_more_conservative():
+    params = {**FAST, "epochs": 150, "patience": 150}
+    share = {}
+    for name, lp in (("mae", {}), ("linlin", {"c_plus": 5.0, "c_minus": 1.0})):
+        model = MLP().fit(XTR, YTR, XVA, YVA, params=params, loss=LOSS[name].make(lp),
+                          limit_hz=LIMIT_HZ, system=SYSTEM, seed=0)
+        share[name] = float(np.mean(model.forward(XTR) <= YTR))
+    assert share["linlin"] > share["mae"] + 0.15
+    assert share["linlin"] > 0.7
+
+
 def test_folded_scaling_equals_scaled_network():
     rng = np.random.default_rng(1)
     widths = [12, 8, 5, 1]
@@ -146,6 +157,7 @@ def test_mlp_progress_once_per_epoch():
     ({"lr": 0}, "lr"),
     ({"batch_size": 1.5}, "batch_size"),
     ({"scale_target": "yes"}, "scale_target"),
+    ({"scale_features": "minmax"}, "scale_features"),
     ({"hiden": [8]}, "hiden"),
 ])
 def test_mlp_bad_params(params, key):

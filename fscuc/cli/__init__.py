@@ -47,9 +47,8 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(exc.exit_code)
     except click.ClickException as exc:  # bad flags and arguments
         ctx = getattr(exc, "ctx", None)
-        cmd = f" {ctx.command_path}" if ctx is not None else ""
-        click.echo(f"fscuc: error:{cmd and cmd[len(' fscuc'):]} {exc.format_message()}"
-                   .replace("  ", " "), err=True)
+        cmd = ctx.command_path if ctx is not None else "fscuc"
+        click.echo(f"{cmd}: error: {exc.format_message()}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:
         click.echo("fscuc: interrupted", err=True)
@@ -59,3 +58,9 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(130)
     except BrokenPipeError:
         os._exit(0)
+    except Exception as exc:  # a bug, not bad input: still one line unless debugging
+        if os.environ.get("FSCUC_DEBUG"):
+            raise
+        click.echo(f"fscuc: internal error: {type(exc).__name__}: {exc} (set FSCUC_DEBUG=1 "
+                   f"for the traceback)", err=True)
+        sys.exit(1)

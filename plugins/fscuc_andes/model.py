@@ -282,8 +282,43 @@ def _simulate(system, point, params, start, deadline) -> dict:
             break
         tf = min(t_end, tf + float(params["extend_s"]))
     res.pop("nadir_passed")
+    if params["qss"] == "equilibrium":
+        res["qss_hz"] = f0 * (1.0 + equilibrium_w(ss, system, point, genrou, stay, params))
     res.update(converged=True, wall_s=time.perf_counter() - start, t_end_s=float(ss.dae.t))
     return res
+
+
+def equilibrium_w(ss, system, point, genrou, stay, params) -> float:
+    """Settled speed deviation (pu) after the trip, from the static balance of the model.
+
+    Each remaining governor gives ``min(Tn/R · x, VMAX·Tn − Pm0)`` for a speed drop ``x``
+    (TGOV1N is a pure droop in steady state), loads relieve ``D_load · P_load · x``; solve
+    ``sum = P_lost`` (monotone, so bisection).  ``Pm0`` is the machine's power-flow output (the
+    slack carries the AC losses); voltage and loss changes after the trip are neglected.
+    """
+    units = system.units
+    tripped = int(point["tripped"])
+    if not 0 <= tripped < units.count:
+        return 0.0
+    base = float(ss.config.mva)
+    pm0 = np.asarray(ss.GENROU.tm0.v) * base  # initial mechanical power, MW
+    p_lost = float(pm0[genrou[tripped]])
+    j = genrou
+    on = stay[j]
+    k = np.where(on, units.pmax_mw / units.gov_r_pu, 0.0)
+    head = np.where(on, np.maximum(units.gov_pmax_pu * units.pmax_mw - pm0[j], 0.0), 0.0)
+    lin = system.load_damping_pu * float(point["load_mw"]) if params["load_damping"] else 0.0
+
+    def relief(x):
+        return np.minimum(k * x, head).sum() + lin * x
+
+    lo, hi = 0.0, 1.0
+    if relief(hi) < p_lost:
+        return -hi  # cannot settle within 100 % speed drop; the run says what happens
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if relief(mid) < p_lost else (lo, mid)
+    return -0.5 * (lo + hi)
 
 
 def _on_grid(t: float, tstep: float) -> float:
@@ -326,9 +361,11 @@ def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
     out["t_nadir_s"] = float(t[k] - t_trip)
     coi_after = f_coi[after]
     out["coi_nadir_hz"] = float(coi_after.min())
+    # RoCoF: COI slope over the first rocof_window_s (the ANDES steps are too coarse and the
+    # electrical transient too fast for an instantaneous derivative).
     w = float(params["rocof_window_s"])
     out["rocof_hz_s"] = float((np.interp(t_trip + w, t, f_coi) - f0) / w)
-    out["qss_hz"] = float(f_coi[-1])
+    out["qss_hz"] = float(f_coi[-1])  # replaced by the equilibrium when qss = "equilibrium"
     # Nadir passed: the bus minimum is at least extend_s old and the COI is rising again.
     t_last = float(t[-1])
     tail = t >= t_last - 0.5

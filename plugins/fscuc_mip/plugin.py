@@ -123,6 +123,9 @@ class HighsBackend(MipBackend):
             return None
         solver = model.solver
         lib = solver._lib
+        # HiGHS keeps one global thread pool sized at its first run; a later run asking for
+        # another thread count fails ("Unknown error"), so rebuild the pool for every solve.
+        lib.Highs_resetGlobalScheduler(1)
 
         def on_event(kind, _msg, data_out, _data_in, _user):
             try:

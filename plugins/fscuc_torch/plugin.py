@@ -8,8 +8,11 @@ maps raw eq. (2) features straight to Hz and the MILP embeds it as is (eqs. 8a-8
 Params (all optional): ``hidden`` (list of layer widths, default [32]), ``epochs`` (500),
 ``batch_size`` (64), ``lr`` (1e-3), ``weight_decay`` (0, AdamW's decoupled decay),
 ``patience`` (50 epochs without a better validation loss stop training), ``scale_features``
-and ``scale_target`` (true), ``threads`` (1: with one thread results do not depend on the
-machine's core count).
+("system": centre on the training mean and divide by the physical range -- 1 for a
+commitment, the unit's Pmax for its trip slot, total capacity for load and wind -- so a trip
+slot seen only a few times in training cannot blow up to tens of standard deviations;
+"standard": training mean and standard deviation; "none"), ``scale_target`` (true: standardise
+the nadir), ``threads`` (1: results do not depend on the machine's core count).
 """
 from __future__ import annotations
 
@@ -20,12 +23,13 @@ from typing import Any
 import numpy as np
 
 import fscuc
-from fscuc.errors import ParamError, check_keys, number
+from fscuc.errors import ParamError, check_keys, choice, number
 from fscuc.protocols import Progress, no_progress
 from fscuc.system.features import FEATURE_SETS, n_features
 from fscuc.types import Layer, System, TrainedModel
 
 MIN_SAMPLES = 10
+SCALINGS = ("system", "standard", "none")
 
 DEFAULTS: dict[str, Any] = {
     "hidden": [32],
@@ -34,7 +38,7 @@ DEFAULTS: dict[str, Any] = {
     "lr": 1e-3,
     "weight_decay": 0.0,
     "patience": 50,
-    "scale_features": True,
+    "scale_features": "system",
     "scale_target": True,
     "threads": 1,
 }
@@ -70,6 +74,18 @@ def feature_set_of(n_cols: int, system: System) -> str:
             return fs
     raise ParamError("features", f"{n_cols} columns match no feature set for "
                                  f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
+
+
+def feature_ranges(system: System, n_cols: int) -> np.ndarray:
+    """Physical size of each eq. (2) feature: 1 per commitment, Pmax per trip slot, and total
+    unit and wind capacity for the context load and wind columns."""
+    u = system.units
+    pmax = np.asarray(u.pmax_mw, dtype=np.float64)
+    scale = np.concatenate([np.ones(u.count), np.where(pmax > 0, pmax, 1.0)])
+    if n_cols > scale.size:  # paper+context
+        wind = float(np.sum(system.wind.capacity_mw))
+        scale = np.concatenate([scale, [max(float(pmax.sum()) + wind, 1.0), max(wind, 1.0)]])
+    return scale
 
 
 def check_samples(x_train, y_train, x_val, y_val) -> tuple[np.ndarray, ...]:
@@ -116,7 +132,7 @@ class MLP:
             "lr": number(p, "lr", DEFAULTS["lr"], lo=0.0, lo_open=True),
             "weight_decay": number(p, "weight_decay", DEFAULTS["weight_decay"], lo=0.0),
             "patience": number(p, "patience", DEFAULTS["patience"], lo=1, integer=True),
-            "scale_features": _flag(p, "scale_features"),
+            "scale_features": choice(p, "scale_features", SCALINGS, DEFAULTS["scale_features"]),
             "scale_target": _flag(p, "scale_target"),
             "threads": number(p, "threads", DEFAULTS["threads"], lo=1, integer=True),
         }
@@ -143,9 +159,11 @@ class MLP:
         x_train, y_train, x_val, y_val = check_samples(x_train, y_train, x_val, y_val)
         feature_set = feature_set_of(x_train.shape[1], system)
 
-        # Standardise with training statistics; a constant column (a unit always on) keeps
-        # scale 1 so folding never divides by zero.
-        if p["scale_features"]:
+        if p["scale_features"] == "system":
+            x_mean = x_train.mean(axis=0)
+            x_std = feature_ranges(system, x_train.shape[1])
+        elif p["scale_features"] == "standard":
+            # a constant column (a unit always on) keeps scale 1: folding never divides by 0
             x_mean = x_train.mean(axis=0)
             x_std = x_train.std(axis=0)
             x_std[x_std < 1e-12] = 1.0

@@ -1,0 +1,146 @@
+"""Benchmark the UC MILP with embedded networks: ``paper`` vs ``tight`` formulations, both
+criteria, CBC and HiGHS, on networks sized like the paper's Tables 2-3.
+
+Networks: a plain-MSE torch MLP trained for a few hundred full-batch Adam epochs on operating
+points from :func:`fscuc.system.sampler.sample_operating_points` labelled by the ``swing``
+simulator (plugins/fscuc_swing); input standardisation is folded into the first layer, so the
+TrainedModel maps raw eq. (2) features.  Limit 49.2 Hz (0.8 Hz below 50 Hz, as in the paper).
+
+    python benchmarks/bench_milp.py --time-limit 60 --nets 2,4,8,32 --backends cbc,highs
+
+Columns: status, wall s, time to 1 % gap (HiGHS only: CBC gives no progress log), gap at the
+limit, root LP bound, objective, binaries, neurons folded / total, exactness error (Hz).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fscuc.milp.solve import solve_uc
+from fscuc.system.case import load_system
+from fscuc.system.day import make_day
+from fscuc.system.features import features
+from fscuc.system.sampler import expand_contingencies, sample_operating_points
+from fscuc.types import Layer, TrainedModel
+
+LIMIT_HZ = 49.2
+
+
+def _simulator():
+    import fscuc_swing.plugin as sp
+    for v in vars(sp).values():
+        if isinstance(v, type) and getattr(v, "name", None) == "swing":
+            return v()
+    raise RuntimeError("swing simulator not found")
+
+
+def dataset(system, criterion: str, n: int = 3000, seed: int = 0):
+    pts = sample_operating_points(system, n, seed)
+    if criterion == "every-online-unit":
+        pts = expand_contingencies(pts, "every-online-unit")
+    sim = _simulator()
+    lab = sim.simulate(system, pts, sim.check_params({}))
+    ok = lab.converged
+    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok])
+    return x, lab.nadir_hz[ok]
+
+
+def train_mlp(x: np.ndarray, y: np.ndarray, hidden: list[int], seed: int = 0,
+              epochs: int = 400) -> TrainedModel:
+    import torch
+    torch.manual_seed(seed)
+    mu, sd = x.mean(0), x.std(0) + 1e-9
+    ym, ys = y.mean(), y.std() + 1e-9
+    xt = torch.tensor((x - mu) / sd, dtype=torch.float32)
+    yt = torch.tensor((y - ym) / ys, dtype=torch.float32)[:, None]
+    mods, n_in = [], x.shape[1]
+    for h in hidden:
+        mods += [torch.nn.Linear(n_in, h), torch.nn.ReLU()]
+        n_in = h
+    mods.append(torch.nn.Linear(n_in, 1))
+    net = torch.nn.Sequential(*mods)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    for _ in range(epochs):
+        opt.zero_grad()
+        loss = torch.mean((net(xt) - yt) ** 2)
+        loss.backward()
+        opt.step()
+    lin = [m for m in net if isinstance(m, torch.nn.Linear)]
+    layers = []
+    for i, m in enumerate(lin):
+        w = m.weight.detach().double().numpy().copy()
+        b = m.bias.detach().double().numpy().copy()
+        if i == 0:  # fold the input standardisation
+            b = b - w @ (mu / sd)
+            w = w / sd[None, :]
+        if i == len(lin) - 1:  # and the output one
+            w, b = w * ys, b * ys + ym
+        layers.append(Layer(w, b))
+    model = TrainedModel("bench-mlp", layers, "nadir_hz", LIMIT_HZ)
+    pred = model.forward(x)
+    model.info["mae_hz"] = float(np.abs(pred - y).mean())
+    return model
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--time-limit", type=float, default=60.0)
+    ap.add_argument("--nets", default="2,4,8,32,128,16-16,24-8")
+    ap.add_argument("--backends", default="cbc,highs")
+    ap.add_argument("--formulations", default="paper,tight")
+    ap.add_argument("--criteria", default="largest-unit,every-online-unit")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--samples", type=int, default=3000)
+    args = ap.parse_args(argv)
+    from fscuc_mip.plugin import CbcBackend, HighsBackend
+    backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
+    system = load_system({"case": "ieee39-wind"}, Path("."))
+    day = make_day(system, {})
+    header = (f"{'criterion':17} {'net':7} {'form':5} {'solver':5} {'status':24} {'wall':>6} "
+              f"{'t1%':>6} {'gap%':>7} {'rootLP':>10} {'objective':>10} {'bins':>5} "
+              f"{'folded':>11} {'exact':>8} {'MAE':>6}")
+    print(header)
+    print("-" * len(header))
+    data = {}
+    for criterion in args.criteria.split(","):
+        if criterion not in data:
+            data[criterion] = dataset(system, criterion, args.samples)
+        x, y = data[criterion]
+        for net_name in args.nets.split(","):
+            hidden = [int(h) for h in net_name.split("-")]
+            model = train_mlp(x, y, hidden)
+            for form in args.formulations.split(","):
+                for bname in args.backends.split(","):
+                    sol = solve_uc(system, day, model,
+                                   {"criterion": criterion, "formulation": form,
+                                    "time_limit_s": args.time_limit, "threads": args.threads},
+                                   backends[bname])
+                    t1 = _time_to_gap(sol, 0.01)
+                    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+                    print(f"{criterion:17} {net_name:7} {form:5} {bname:5} {sol.status:24} "
+                          f"{sol.wall_s:6.1f} {fmt(t1, '6.1f'):>6} "
+                          f"{fmt(None if sol.gap is None else 100 * sol.gap, '7.3f'):>7} "
+                          f"{fmt(sol.root_lp, '10.0f'):>10} {fmt(sol.objective, '10.0f'):>10} "
+                          f"{sol.n_binaries:5d} {sol.neurons_folded:5d}/{sol.neurons_total:<5d} "
+                          f"{fmt(sol.exactness_err, '8.1e'):>8} {model.info['mae_hz']:6.3f}",
+                          flush=True)
+    return 0
+
+
+def _time_to_gap(sol, gap: float):
+    """Seconds until the gap first fell to ``gap``: from the backend's bound log (HiGHS), else
+    the total wall time if the final gap is within it (CBC reports no progress)."""
+    for wall, lb, ub in sol.info.get("log", []):
+        if lb is not None and ub is not None and (ub - lb) / max(abs(ub), 1e-9) <= gap:
+            return wall + sol.info.get("solver_offset_s", 0.0)
+    if sol.gap is not None and sol.gap <= gap:
+        return sol.wall_s
+    return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())

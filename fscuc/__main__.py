@@ -1,0 +1,3 @@
+from fscuc.cli import main
+
+main()

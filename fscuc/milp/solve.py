@@ -1,0 +1,287 @@
+"""Entry points the runner calls: settings validation, one UC solve, model export.
+
+``solve_uc`` never raises for a solver fault: a time limit without incumbent, infeasibility,
+numerical trouble or an exception inside the solver all come back as ``Solution.status``.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+import mip
+import numpy as np
+
+from fscuc.errors import ParamError, check_keys, choice, number
+from fscuc.milp import embed as em
+from fscuc.milp.start import heuristic_start, predicted
+from fscuc.milp.uc import UCModel, build_uc
+from fscuc.protocols import Progress, no_progress
+from fscuc.system.features import features, largest_unit
+from fscuc.types import Day, Solution, System, TrainedModel
+
+FORMULATIONS = ("tight", "paper")
+CRITERIA = ("largest-unit", "every-online-unit")
+
+#: key -> (default, kind, range) ; kind "bool", "num", "int" or a tuple of choices.
+UC_SETTINGS: dict[str, tuple] = {
+    "formulation": ("tight", FORMULATIONS, None),
+    "criterion": ("largest-unit", CRITERIA, None),
+    "time_limit_s": (60.0, "num", (0.0, 1e6)),
+    "mip_gap": (1e-4, "num", (0.0, 1.0)),
+    "threads": (2, "int", (0, 256)),
+    "reserve_frac": (0.0, "num", (0.0, 1.0)),
+    "reserve_largest_unit": (False, "bool", None),
+    "line_limits": (True, "bool", None),
+    "shedding": (True, "bool", None),
+    "voll_per_mwh": (10000.0, "num", (0.0, 1e7)),
+    "curtailment": (True, "bool", None),
+    "curtail_cost_per_mwh": (0.0, "num", (0.0, 1e5)),
+    "min_up_down": (True, "bool", None),
+    "ramps": (True, "bool", None),
+    "initial_state": (True, "bool", None),
+    "bound_tightening": (True, "bool", None),
+    "mip_start": (True, "bool", None),
+    "start_time_frac": (0.25, "num", (0.0, 0.9)),
+    "root_lp": (True, "bool", None),
+    "polish": (True, "bool", None),
+}
+
+
+def check_uc_settings(params: dict) -> dict:
+    """Validate and normalise the study's ``[uc]`` table (defaults filled in).
+
+    Unknown key -> ParamError with the closest name; out of range -> ParamError with the range.
+    """
+    params = dict(params or {})
+    check_keys(params, UC_SETTINGS)
+    out: dict[str, Any] = {}
+    for key, (default, kind, rng) in UC_SETTINGS.items():
+        if isinstance(kind, tuple):
+            out[key] = choice(params, key, kind, default)
+        elif kind == "bool":
+            value = params.get(key, default)
+            if not isinstance(value, bool):
+                raise ParamError(key, f"expected true or false, got {value!r}")
+            out[key] = value
+        else:
+            lo, hi = rng
+            lo_open = key in ("time_limit_s", "voll_per_mwh")
+            out[key] = number(params, key, default, lo=lo, hi=hi, lo_open=lo_open,
+                              integer=kind == "int")
+    return out
+
+
+@contextlib.contextmanager
+def quiet():
+    """Silence C-level stdout (CBC prints LP logs even with ``verbose = 0``)."""
+    try:
+        sys.stdout.flush()
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+def _relax(m: mip.Model, max_seconds: float) -> mip.OptimizationStatus:
+    with quiet():
+        return m.optimize(relax=True, max_seconds=max_seconds)
+
+
+def _fail(status: str, message: str, wall: float, **kw) -> Solution:
+    return Solution(status=status, objective=None, best_bound=None, gap=None, wall_s=wall,
+                    first_incumbent_s=None, nodes=None, root_lp=kw.pop("root_lp", None),
+                    n_vars=kw.pop("n_vars", 0), n_binaries=kw.pop("n_binaries", 0),
+                    n_constraints=kw.pop("n_constraints", 0), message=message, **kw)
+
+
+def build(system: System, day: Day, model: TrainedModel | None, settings: dict, backend
+          ) -> tuple[UCModel, em.Embedding | None, dict]:
+    """Build the UC (and the embedded predictor) on a fresh model of ``backend``."""
+    cfg = check_uc_settings(settings)
+    m = backend.new_model(f"fscuc-uc-{day.name}")
+    t0 = time.perf_counter()
+    uc = build_uc(m, system, day, cfg)
+    emb = None
+    if model is not None:
+        emb = em.embed(uc, model, cfg["criterion"], cfg["formulation"],
+                       cfg["bound_tightening"] and cfg["formulation"] == "tight")
+    return uc, emb, {"build_s": time.perf_counter() - t0}
+
+
+def export_model(system: System, day: Day, model: TrainedModel | None, settings: dict,
+                 backend, path: str | Path) -> Path:
+    """Write the full MILP as MPS or LP (by the file suffix) through python-mip."""
+    path = Path(path)
+    if path.suffix.lower() not in (".mps", ".lp"):
+        raise ParamError("path", f"{path.name!r}: the suffix must be .mps or .lp")
+    uc, _, _ = build(system, day, model, settings, backend)
+    uc.model.write(str(path))
+    return path
+
+
+def _features_by_key(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict) -> dict:
+    u, p = sched["commitment"], sched["dispatch_mw"]
+    T, G = u.shape
+    ctx = {}
+    if net.feature_set == "paper+context":
+        ctx = {"load_mw": np.asarray(uc.day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
+    out = {}
+    x = features(u, p, feature_set=net.feature_set, **ctx)
+    for t in range(T):
+        out[(t,)] = x[t]
+    if emb.copies and len(emb.copies[0].key) == 2:
+        for g in range(G):
+            xg = features(u, p, np.full(T, g), feature_set=net.feature_set, **ctx)
+            for t in range(T):
+                out[(t, g)] = xg[t]
+    return out
+
+
+def _start(uc: UCModel, emb: em.Embedding | None, net: TrainedModel | None, sched: dict):
+    values = uc.start_values(sched["commitment"], sched["dispatch_mw"], sched["wind_used_mw"],
+                             sched["shed_mw"])
+    if emb is not None:
+        x = _features_by_key(uc, emb, net, sched)
+        lu = largest_unit(sched["commitment"], sched["dispatch_mw"])
+        mu = {t: (int(lu[t]) if sched["commitment"][t].any() else None) for t in emb.mu}
+        values += em.start_values(emb, net, x, mu)
+    return values
+
+
+def _binaries(uc: UCModel, emb: em.Embedding | None) -> list[mip.Var]:
+    out = [v for row in uc.u for v in row]
+    if emb is not None:
+        out += [v for mu in emb.mu.values() for v in mu]
+        out += [a for c in emb.copies for layer in c.layers for kind, _, a in layer
+                if kind == "relu"]
+    return out
+
+
+def solve_uc(system: System, day: Day, model: TrainedModel | None, settings: dict, backend,
+             progress: Progress = no_progress) -> Solution:
+    """Build and solve one UC day; ``model`` None means no frequency constraint (case a)."""
+    t0 = time.perf_counter()
+    try:
+        cfg = check_uc_settings(settings)
+    except ParamError:
+        raise
+    try:
+        return _solve(system, day, model, cfg, backend, progress, t0)
+    except Exception as exc:  # a fault in building or solving is a status, not a crash
+        return _fail("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}",
+                     time.perf_counter() - t0)
+
+
+def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
+    info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
+                            "backend": getattr(backend, "name", "?")}
+    limit = cfg["time_limit_s"]
+    start = None
+    if cfg["mip_start"] and net is not None:
+        hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
+        info["start_log"] = hs["log"]
+        info["start_s"] = hs["wall_s"]
+        start = hs["schedule"]
+    uc, emb, binfo = build(system, day, net, cfg, backend)
+    info.update(binfo)
+    m = uc.model
+    sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
+    if emb is not None:
+        info.update({"copies": len(emb.copies), "copies_dropped": emb.copies_dropped,
+                     "units_fixed_off": emb.units_fixed_off, "big_m": emb.big_m})
+
+    root_lp = None
+    if cfg["root_lp"]:
+        tr = time.perf_counter()
+        m.threads = cfg["threads"]
+        st = _relax(m, max(1.0, 0.1 * limit))
+        if st == mip.OptimizationStatus.OPTIMAL:
+            root_lp = float(m.objective_value)
+        info["root_lp_s"] = time.perf_counter() - tr
+
+    if start is not None:
+        m.start = _start(uc, emb, net, start)
+    left = max(1.0, limit - (time.perf_counter() - t0))
+    info["solver_offset_s"] = time.perf_counter() - t0
+    res = backend.optimize(m, time_limit_s=left, mip_gap=cfg["mip_gap"],
+                           threads=cfg["threads"], progress=progress)
+    info["solver_s"] = res["wall_s"]
+    info["solver_message"] = res.get("message", "")
+    info["log"] = res.get("log", [])  # (wall s into the solve, bound, incumbent) if reported
+    first = res["first_incumbent_s"]
+    if start is not None:  # the start is an incumbent from the moment the solver starts
+        first = min(first, info["start_s"]) if first is not None else info["start_s"]
+    elif first is not None:
+        first += time.perf_counter() - t0 - res["wall_s"]
+    status = {"no_incumbent": "time_limit_no_incumbent"}.get(res["status"], res["status"])
+    common = dict(root_lp=root_lp, info=info, neurons_total=emb.neurons_total if emb else 0,
+                  neurons_folded=emb.neurons_folded if emb else 0, **sizes)
+    if res["objective"] is None:
+        sol = _fail(status, res.get("message") or f"solver returned {res['status']}",
+                    time.perf_counter() - t0, **common)
+        sol.best_bound = res["best_bound"]
+        sol.nodes = res["nodes"]
+        return sol
+
+    sched = uc.schedule()
+    y_mip = {c.key: float(c.output.x) for c in emb.copies} if emb else {}
+    objective = res["objective"]
+    if cfg["polish"]:
+        polished = _polish(uc, emb, cfg)
+        if polished is not None:
+            sched, y_mip, objective = polished
+            info["polished"] = True
+    best = res["best_bound"]
+    gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
+    sol = Solution(status=status, objective=objective, best_bound=best, gap=gap,
+                   wall_s=time.perf_counter() - t0, first_incumbent_s=first,
+                   nodes=res["nodes"], message=res.get("message", ""), **common, **sched)
+    sol.info["incumbent_objective"] = res["objective"]
+    if sched["shed_mw"].sum() > 1e-6:
+        sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
+    if net is not None:
+        sol.predicted_nadir = predicted(net, cfg["criterion"], day, sched)
+        x = _features_by_key(uc, emb, net, sched)
+        errs = [abs(y - float(net.forward(x[k]))) for k, y in y_mip.items()]
+        sol.exactness_err = float(max(errs)) if errs else 0.0
+        pn = sol.predicted_nadir
+        sol.info["insecure_hours"] = int((np.nan_to_num(pn, nan=np.inf).min(axis=-1)
+                                          if pn.ndim == 2 else pn) .__lt__(net.bound).sum())
+    return sol
+
+
+def _polish(uc: UCModel, emb, cfg):
+    """Fix every binary at its rounded value and re-solve the LP: continuous values then
+    satisfy the network equations to LP precision (no integrality-tolerance leak through
+    big-M), and the dispatch is optimal for the commitment found."""
+    m = uc.model
+    bins = _binaries(uc, emb)
+    saved = [(v, v.lb, v.ub) for v in bins]
+    try:
+        for v in bins:
+            val = float(np.rint(v.x))
+            v.lb = v.ub = val
+        st = _relax(m, 30)
+        if st != mip.OptimizationStatus.OPTIMAL:
+            return None
+        sched = uc.schedule()
+        y = {c.key: float(c.output.x) for c in emb.copies} if emb else {}
+        return sched, y, float(m.objective_value)
+    except Exception:
+        return None
+    finally:
+        for v, lb, ub in saved:
+            v.lb, v.ub = lb, ub
