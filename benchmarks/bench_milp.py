@@ -53,7 +53,9 @@ def train_mlp(x: np.ndarray, y: np.ndarray, hidden: list[int], seed: int = 0,
               epochs: int = 400) -> TrainedModel:
     import torch
     torch.manual_seed(seed)
-    mu, sd = x.mean(0), x.std(0) + 1e-9
+    mu, sd = x.mean(0), x.std(0)
+    # A constant feature (a unit never tripped in the data) must not get a 1/0 weight.
+    sd = np.where(sd < 1e-6, 1.0, sd)
     ym, ys = y.mean(), y.std() + 1e-9
     xt = torch.tensor((x - mu) / sd, dtype=torch.float32)
     yt = torch.tensor((y - ym) / ys, dtype=torch.float32)[:, None]

@@ -26,7 +26,7 @@ def _append(extra: str):
 
 # (id, mutation of tiny.toml, substrings the one-line error must contain)
 CATALOGUE = [
-    ("toml-syntax", _sub("samples = 160", "samples = = 160"), ["TOML syntax error", ":15"]),
+    ("toml-syntax", _sub("samples = 160", "samples = = 160"), ["TOML syntax error", ":11"]),
     ("unknown-section", _sub("[dataset]", "[datasett]"), ["datasett", "did you mean 'dataset'"]),
     ("unknown-key", _sub("samples = 160", "sample = 160"),
      ["dataset.sample", "did you mean 'samples'"]),

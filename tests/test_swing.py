@@ -161,6 +161,32 @@ def test_batch_equals_single_runs(system):
     assert np.allclose(small.nadir_hz, batch.nadir_hz, atol=1e-9, rtol=0)
 
 
+def test_terminal_buses_give_the_all_bus_minimum(system):
+    pts = expand_contingencies(sample_operating_points(system, 15, 2, {}), "every-online-unit")
+    terminals = SIM.simulate(system, pts, {})
+    every_bus = SIM.simulate(system, pts, {"buses": "all"})
+    assert np.allclose(terminals.nadir_hz, every_bus.nadir_hz, atol=1e-9, rtol=0)
+    assert np.all(terminals.nadir_bus != system.units.bus[pts.tripped])
+
+
+def test_no_machine_left_is_unconverged(system):
+    pts = _points(system, [500.0])
+    only = np.zeros((1, 10), np.int8)
+    only[0, 9] = 1
+    one = OperatingPoints(commitment=only, dispatch_mw=np.where(only > 0, 800.0, 0.0),
+                          wind_mw=np.zeros((1, 4)), load_mw=np.array([800.0]),
+                          tripped=np.array([9]))
+    both = OperatingPoints(
+        commitment=np.vstack([one.commitment, pts.commitment]),
+        dispatch_mw=np.vstack([one.dispatch_mw, pts.dispatch_mw]),
+        wind_mw=np.vstack([one.wind_mw, pts.wind_mw]),
+        load_mw=np.concatenate([one.load_mw, pts.load_mw]),
+        tripped=np.concatenate([one.tripped, pts.tripped]))
+    lab = SIM.simulate(system, both, {})
+    assert lab.converged.tolist() == [False, True]
+    assert np.isnan(lab.nadir_hz[0]) and np.isfinite(lab.nadir_hz[1])
+
+
 def test_rejects_bad_points(system):
     pts = _points(system, [500.0])
     pts.dispatch_mw[0, 0] += 50.0  # unbalanced

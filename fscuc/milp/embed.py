@@ -42,6 +42,9 @@ from fscuc.types import TIE_TOL_MW, TrainedModel
 
 TIE_BELOW = 0.9 * TIE_TOL_MW  # a: a higher-index unit may exceed the chosen one by this
 TIE_ABOVE = 1.1 * TIE_TOL_MW  # b: the chosen one must exceed every lower-index unit by this
+#: The MILP asks forward(x) >= bound + FEAS_EPS_HZ so that solver feasibility tolerance can
+#: never leave the float64 forward pass of the returned schedule below the bound.
+FEAS_EPS_HZ = 1e-6
 
 
 @dataclass
@@ -223,8 +226,8 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
             if paper:
                 big = max(emb.big_m or 0.0, net.bound - out_lo, 0.0) * 1.0 + 1.0
             else:
-                big = max(0.0, net.bound - (off[0] if off is not None else out_lo))
-            m.add_constr(y >= net.bound - big * (1 - uc.u[t][g]), name=f"freq_{t}_{g}")
+                big = max(0.0, net.bound + FEAS_EPS_HZ - (off[0] if off is not None else out_lo))
+            m.add_constr(y >= net.bound + FEAS_EPS_HZ - big * (1 - uc.u[t][g]), name=f"freq_{t}_{g}")
         else:
             if tighten and not paper and out_lo >= net.bound:
                 emb.neurons_folded += n_hidden  # every disjunct secure: the hour is safe
@@ -234,7 +237,7 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
             x = _input_exprs(uc, t, slots, context)
             y, neurons, folded = add_network(m, net, x, nb.pre, fold=fold, const_m=emb.big_m,
                                              name=f"n{t}")
-            m.add_constr(y >= net.bound, name=f"freq_{t}")  # (8h)
+            m.add_constr(y >= net.bound + FEAS_EPS_HZ, name=f"freq_{t}")  # (8h)
         emb.neurons_folded += folded
         emb.copies.append(NetCopy(key, y, neurons))
     return emb

@@ -241,15 +241,17 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     objective = res["objective"]
     if cfg["polish"]:
         polished = _polish(uc, emb, cfg)
+        info["polished"] = polished is not None
         if polished is not None:
             sched, y_mip, objective = polished
-            info["polished"] = True
     best = res["best_bound"]
     gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
     sol = Solution(status=status, objective=objective, best_bound=best, gap=gap,
                    wall_s=time.perf_counter() - t0, first_incumbent_s=first,
                    nodes=res["nodes"], message=res.get("message", ""), **common, **sched)
     sol.info["incumbent_objective"] = res["objective"]
+    if "polish_status" in uc.info:
+        sol.info["polish_status"] = uc.info["polish_status"]
     if sched["shed_mw"].sum() > 1e-6:
         sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     if net is not None:
@@ -274,13 +276,15 @@ def _polish(uc: UCModel, emb, cfg):
         for v in bins:
             val = float(np.rint(v.x))
             v.lb = v.ub = val
-        st = _relax(m, 30)
+        st = _relax(m, 1e5)  # HiGHS counts time since the model's first run
         if st != mip.OptimizationStatus.OPTIMAL:
+            uc.info["polish_status"] = st.name
             return None
         sched = uc.schedule()
         y = {c.key: float(c.output.x) for c in emb.copies} if emb else {}
         return sched, y, float(m.objective_value)
-    except Exception:
+    except Exception as exc:
+        uc.info["polish_status"] = f"{type(exc).__name__}: {exc}"
         return None
     finally:
         for v, lb, ub in saved:

@@ -85,8 +85,8 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
         u, p = sched["commitment"], sched["dispatch_mw"]
         for t in np.flatnonzero(bad):
             caps[t] = 0.9 * float(p[t].max())
-            for c in cap_cons.get(t, []):
-                m.remove(c)
+            # Caps only fall and counts only rise, so earlier rounds' constraints stay valid
+            # and are simply kept (removing rows is fragile in some python-mip backends).
             cons = []
             for g in range(G):
                 pmin_g = float(system.units.pmin_mw[g])
@@ -96,7 +96,8 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
                     cons.append(m.add_constr(uc.p[t][g] <= pmin_g))
                 else:  # its minimum exceeds the cap: keep it off
                     cons.append(m.add_constr(uc.u[t][g] <= 0))
-            can_run = int(sum(1 for g in range(G) if uc.forced[t, g] >= 0))
+            can_run = int(sum(1 for g in range(G) if uc.forced[t, g] > 0 or (
+                uc.forced[t, g] == 0 and system.units.pmin_mw[g] <= caps[t])))
             n_on[t] = min(int(u[t].sum()) + 1, can_run)
             cons.append(m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t])))
             cap_cons[t] = cons

@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 
 from fscuc.report.data import collect, plugin_versions, resolve_study
-from fscuc.report.tables import (CASE_COLUMNS, PREDICTOR_COLUMNS, case_rows, contradictions,
-                                 header_lines, predictor_rows, tradeoff_rows)
+from fscuc.report.tables import (CASE_COLUMNS, PREDICTOR_COLUMNS, SECURITY_COLUMNS, case_rows,
+                                 contradictions, header_lines, predictor_rows, security_rows,
+                                 tradeoff_rows)
 
 __all__ = ["render_terminal", "render_markdown", "render_pngs", "resolve_study"]
 
@@ -44,8 +45,11 @@ def render_terminal(db_path: str, study_hash: str) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    import sys
+
     d = collect(db_path, study_hash)
-    con = Console()
+    # Wide tables: do not squeeze them to 80 columns when the output is a file or a pipe.
+    con = Console(width=None if sys.stdout.isatty() else 180)
     for line in header_lines(d):
         con.print(line, highlight=False)
     con.print(f"[dim]plugins: {plugin_versions(d.run)}[/]", highlight=False)
@@ -55,8 +59,14 @@ def render_terminal(db_path: str, study_hash: str) -> None:
             t.add_row(*row)
         con.print(t)
     if d.cases:
-        t = Table(*CASE_COLUMNS, title=f"UC cases (baseline {d.baseline_case!r}; cf. Fig. 5)")
+        t = Table(*CASE_COLUMNS, title=f"UC cases: cost and computation (baseline "
+                                       f"{d.baseline_case!r})")
         for row in case_rows(d):
+            t.add_row(*row)
+        con.print(t)
+        t = Table(*SECURITY_COLUMNS, title="UC cases: security (predicted, and re-simulated "
+                                           "closed loop)")
+        for row in security_rows(d):
             t.add_row(*row)
         con.print(t)
         cols, rows = tradeoff_rows(d)
@@ -95,8 +105,10 @@ def render_markdown(db_path: str, study_hash: str) -> str:
         parts += ["## Predictors (test split)", "", _md_table(PREDICTOR_COLUMNS,
                                                               predictor_rows(d)), ""]
     if d.cases:
-        parts += [f"## UC cases (baseline `{d.baseline_case}`)", "",
-                  _md_table(CASE_COLUMNS, case_rows(d)), ""]
+        parts += [f"## UC cases: cost and computation (baseline `{d.baseline_case}`)", "",
+                  _md_table(CASE_COLUMNS, case_rows(d)), "",
+                  "## UC cases: security (predicted, and re-simulated closed loop)", "",
+                  _md_table(SECURITY_COLUMNS, security_rows(d)), ""]
         cols, rows = tradeoff_rows(d)
         parts += ["## Conservativeness vs cost", "", _md_table(cols, rows), ""]
     pmax = _pmax(d)

@@ -55,26 +55,42 @@ def predictor_rows(d: ReportData) -> list[list[str]]:
     return rows
 
 
-CASE_COLUMNS = ["case", "predictor", "status", "UC cost $", "vs baseline", "gap %", "solve s",
-                "binaries", "folded", "exact err", "mean KE GW·s", "shed MWh",
-                "min pred", "viol. hours (sim)", "min nadir Hz (sim)"]
+CASE_COLUMNS = ["case", "predictor", "status", "UC cost $", "vs base", "gap %", "solve s",
+                "1st inc s", "binaries", "folded", "exact err"]
+SECURITY_COLUMNS = ["case", "mean KE GW·s", "shed MWh", "min pred", "false-secure %",
+                    "viol. hours (sim)", "violations (sim)", "min nadir Hz (sim)"]
+
+
+def _baseline(d: ReportData):
+    return next((c for c in d.cases if c["item"] == d.baseline_case), None)
 
 
 def case_rows(d: ReportData) -> list[list[str]]:
-    base = next((c for c in d.cases if c["item"] == d.baseline_case), None)
+    base = _baseline(d)
     rows = []
     for c in d.cases:
         rel = "-"
         if base and base["objective"] and c["objective"] is not None:
             rel = f"{100 * (c['objective'] / base['objective'] - 1):+.2f} %"
-        viol = "; ".join(f"{v['violation_hours']}/{24 if v['criterion'] == 'largest-unit' else '24'}"
-                         f" {v['simulator']}" for v in c["validations"]) or "-"
-        nadir = "; ".join(fmt(v["min_nadir_hz"], ".3f") for v in c["validations"]) or "-"
         rows.append([c["item"], c["predictor_name"], c["status"], fmt(c["objective"], ",.0f"),
                      rel, fmt(None if c["gap"] is None else 100 * c["gap"], ".3f"),
-                     fmt(c["wall_s"], ".1f"), str(c["n_binaries"]), str(c["neurons_folded"]),
-                     fmt(c["exactness_err"], ".1e"), fmt(c["mean_ke_gws"], ".1f"),
-                     fmt(c["shed_mwh"], ".0f"), fmt(c["min_predicted"], ".3f"), viol, nadir])
+                     fmt(c["wall_s"], ".1f"), fmt(c["first_incumbent_s"], ".1f"),
+                     str(c["n_binaries"]), str(c["neurons_folded"]),
+                     fmt(c["exactness_err"], ".1e")])
+    return rows
+
+
+def security_rows(d: ReportData) -> list[list[str]]:
+    rows = []
+    for c in d.cases:
+        vals = c["validations"]
+        join = lambda f: "; ".join(f(v) for v in vals) or "-"  # noqa: E731
+        fs = c["false_secure_rate"]
+        rows.append([c["item"], fmt(c["mean_ke_gws"], ".1f"), fmt(c["shed_mwh"], ".0f"),
+                     fmt(c["min_predicted"], ".3f"), fmt(None if fs is None else 100 * fs, ".2f"),
+                     join(lambda v: f"{v['violation_hours']} ({v['simulator']})"),
+                     join(lambda v: f"{v['violations']}/{v['n_checks']}"),
+                     join(lambda v: fmt(v["min_nadir_hz"], ".3f"))])
     return rows
 
 
@@ -100,7 +116,7 @@ def tradeoff_rows(d: ReportData) -> tuple[list[str], list[list[str]]]:
 def contradictions(d: ReportData) -> list[str]:
     """Plain statements where the stored results contradict the paper's claims."""
     out = []
-    base = next((c for c in d.cases if c["item"] == d.baseline_case), None)
+    base = _baseline(d)
     if base and base["validations"]:
         if base["validations"][0]["violation_hours"] == 0:
             out.append(f"baseline {base['item']!r} has no simulated violation hour: the "

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -63,6 +64,40 @@ def _andes():
     return andes
 
 
+_CACHE: dict[str, Any] = {}
+
+
+def _fresh_system():
+    """A new ANDES System of CASE, not set up (a System cannot be reused across samples).
+
+    ``andes.load`` re-parses the workbook (0.25 s) and recompiles the generated model code
+    (0.2 s where .pyc files are not written) for every System.  The first call per process
+    does that and keeps the device rows and the loaded code module; later calls add those
+    rows to an empty System (0.2 s instead of 0.5-0.9 s).  If that fast path fails (it uses
+    ``codegen._expand_pycode``, not public API), every call uses ``andes.load``.
+    """
+    andes = _andes()
+    if "rows" in _CACHE:
+        try:
+            ss = andes.System(no_undill=True, no_output=True, default_config=True)
+            ss.codegen._expand_pycode(_CACHE["pycode"])
+            ss.with_calls = True
+            for model, rows in _CACHE["rows"].items():
+                for row in rows:
+                    ss.add(model, dict(row))  # add() consumes its dict
+            return ss
+        except Exception:  # noqa: BLE001 - private ANDES API: fall back to the public one
+            _CACHE.clear()
+            _CACHE["failed"] = True
+    ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
+    pycode = sys.modules.get("pycode")
+    if "failed" not in _CACHE and pycode is not None:
+        _CACHE["pycode"] = pycode
+        _CACHE["rows"] = {name: m.as_df(vin=True).to_dict(orient="records")
+                          for name, m in ss.models.items() if m.n}
+    return ss
+
+
 def _set(model, name: str, uid: int, value) -> None:
     """Write a parameter of a device before ``setup`` (input values, device base)."""
     getattr(model, name).v[uid] = value
@@ -79,8 +114,7 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
         ``tripped`` (unit index, or -1 for no trip).
     :raises CaseMismatch: when the System cannot be mapped onto the ANDES case.
     """
-    andes = _andes()
-    ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
+    ss = _fresh_system()
     units, wind, net = system.units, system.wind, system.network
     base = float(ss.config.mva)
     f0 = float(system.f_nominal_hz)
@@ -268,7 +302,9 @@ def _simulate(system, point, params, start, deadline) -> dict:
         bus_keep &= bus_f != system.units.bus[tripped]
 
     # Run to t_trip + min_after_trip_s, then on in steps while the frequency still falls.
-    tf = min(t_end, t_trip + float(params["min_after_trip_s"]))
+    tf = t_end
+    if params["stop_after_nadir"]:
+        tf = min(t_end, t_trip + float(params["min_after_trip_s"]))
     while True:
         tds.config.tf = _on_grid(tf, tstep)
         tds.run(no_summary=True)
@@ -278,7 +314,7 @@ def _simulate(system, point, params, start, deadline) -> dict:
         res = _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params)
         if res["reason"]:
             return _unconverged(res["reason"], time.perf_counter() - start, float(ss.dae.t))
-        if tf >= t_end - 1e-9 or res["nadir_passed"]:
+        if tf >= t_end - 1e-9 or (params["stop_after_nadir"] and res["nadir_passed"]):
             break
         tf = min(t_end, tf + float(params["extend_s"]))
     res.pop("nadir_passed")
@@ -366,9 +402,9 @@ def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
     w = float(params["rocof_window_s"])
     out["rocof_hz_s"] = float((np.interp(t_trip + w, t, f_coi) - f0) / w)
     out["qss_hz"] = float(f_coi[-1])  # replaced by the equilibrium when qss = "equilibrium"
-    # Nadir passed: the bus minimum is at least extend_s old and the COI is rising again.
+    # Nadir passed: the bus minimum is at least hold_s old and the COI is rising again.
     t_last = float(t[-1])
-    tail = t >= t_last - 0.5
-    rising = coi_after.size > 1 and f_coi[tail][-1] >= f_coi[tail][0]
-    out["nadir_passed"] = bool(t[k] <= t_last - float(params["extend_s"]) and rising)
+    tail = t >= t_last - 0.25
+    rising = bool(f_coi[tail][-1] >= f_coi[tail][0])
+    out["nadir_passed"] = bool(t[k] <= t_last - float(params["hold_s"]) and rising)
     return out

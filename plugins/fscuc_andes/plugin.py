@@ -22,8 +22,10 @@ DEFAULTS: dict[str, Any] = {
     "tstep_s": 1 / 16,  # implicit-trapezoid step; 1/32 moves nadirs by < 0.01 Hz
     "t_trip_s": 1.0,  # the unit trips here
     "t_end_s": 20.0,  # longest run
-    "min_after_trip_s": 4.0,  # always simulate this long after the trip ...
-    "extend_s": 1.0,  # ... then on in these steps while the frequency still falls
+    "stop_after_nadir": True,  # stop once the nadir has passed (else run to t_end_s)
+    "min_after_trip_s": 3.0,  # always simulate this long after the trip ...
+    "extend_s": 0.5,  # ... then on in these steps until the nadir is hold_s old and the COI
+    "hold_s": 1.0,  # frequency is rising again
     "timeout_s": 60.0,  # wall-clock guard per sample
     "processes": 2,
     "load_damping": True,  # frequency-dependent loads (FLoad) with system.load_damping_pu
@@ -94,7 +96,12 @@ class AndesSimulator:
                                          lo=0.5, hi=60.0)
         out["t_end_s"] = number(p, "t_end_s", DEFAULTS["t_end_s"],
                                 lo=out["t_trip_s"] + 0.5, hi=600.0)
+        stop = p.get("stop_after_nadir", DEFAULTS["stop_after_nadir"])
+        if not isinstance(stop, bool):
+            raise ParamError("stop_after_nadir", f"expected true or false, got {stop!r}")
+        out["stop_after_nadir"] = stop
         out["extend_s"] = number(p, "extend_s", DEFAULTS["extend_s"], lo=0.1, hi=60.0)
+        out["hold_s"] = number(p, "hold_s", DEFAULTS["hold_s"], lo=0.0, hi=60.0)
         out["timeout_s"] = number(p, "timeout_s", DEFAULTS["timeout_s"], lo=1.0, hi=3600.0)
         out["processes"] = number(p, "processes", DEFAULTS["processes"], lo=1, hi=256,
                                   integer=True)

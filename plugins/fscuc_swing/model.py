@@ -45,12 +45,15 @@ class Prepared:
     c: np.ndarray  # [n, G]
     minv: np.ndarray  # [n, G, G] or [n, G] (diagonal) inverse of the inertia matrix, 1/(MW s)
     m: np.ndarray  # [n, G] 2 H S of post-trip online machines (0 otherwise)
+    coi_w: np.ndarray  # [n, G] centre-of-inertia weights m / sum(m)
     d_rel: np.ndarray  # [n, G] D S of post-trip online machines
     k_gov: np.ndarray  # [n, G] P_r / R of post-trip online machines
     v_max: np.ndarray  # [n, G]
     p0: np.ndarray  # [n, G] governor set-point (pre-trip dispatch; 0 if off or tripped)
-    gamma: np.ndarray  # [n, B, G] bus-frequency map
-    bus_mask: np.ndarray  # [n, B] True where a bus counts for the nadir
+    gamma: np.ndarray  # [n, R, G] bus-frequency map of the R buses watched for the nadir
+    bus_mask: np.ndarray  # [n, R] True where a watched bus counts for the nadir
+    bus_row: np.ndarray  # [R] index (into network.bus) of each watched bus
+    dead: np.ndarray  # [n] no machine left after the trip (reported unconverged)
     delta0: np.ndarray  # [n, G]
     lw: np.ndarray | None  # [n, G, W] wind-bus columns of L (droop)
     gamma_w: np.ndarray | None  # [n, W, G]
@@ -93,7 +96,15 @@ def _reduced(system: System, online: np.ndarray):
     return x, uy, gb
 
 
-def prepare(system: System, points: OperatingPoints, *, wind_response: bool = True) -> Prepared:
+def prepare(system: System, points: OperatingPoints, *, wind_response: bool = True,
+            all_buses: bool = False) -> Prepared:
+    """Post-trip matrices for a batch.
+
+    ``all_buses=False`` watches only the terminal buses of the machines online after the trip:
+    every other bus angle solves ``sum_j y_bj (theta_b - theta_j) = P_b``, so its frequency is a
+    weighted mean of its neighbours' and cannot be the strict minimum (discrete maximum
+    principle).  The nadir is therefore the same as over all buses (tested), at G/B the cost.
+    """
     units, net, wind = system.units, system.network, system.wind
     base = net.base_mva
     index = {b: i for i, b in enumerate(net.bus.tolist())}
@@ -104,6 +115,8 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
     has_trip = tripped >= 0
     u1 = u0.copy()
     u1[rows[has_trip], tripped[has_trip]] = 0.0
+    dead = u1.sum(axis=1) == 0
+    u1[dead] = u0[dead]  # keep the matrices regular; these samples are reported unconverged
     p = points.dispatch_mw * u0
     w_mw = np.asarray(points.wind_mw, dtype=np.float64).reshape(n, -1)
     # Absorb the (tolerated) balance mismatch into the load so the pre-trip state is exact.
@@ -162,19 +175,30 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
     v_max = np.maximum(v_max, p0)  # a set-point above the limit is not clipped at t = 0
     k_gov = units.pmax_mw / units.gov_r_pu * u1
     p_trip = np.where(has_trip, p[rows, np.maximum(tripped, 0)], 0.0)
-    bus_mask = np.ones((n, len(net.bus)), dtype=bool)
-    bus_mask[rows[has_trip], gb[tripped[has_trip]]] = False
+    if all_buses:
+        bus_row = np.arange(len(net.bus))
+        bus_mask = np.ones((n, len(net.bus)), dtype=bool)
+    else:
+        bus_row = gb
+        gamma_watch = gamma[:, gb, :]
+        bus_mask = u1 > 0
+    # The tripped unit's bus never counts (a bus shared with another unit included).
+    trip_bus = np.where(has_trip, gb[np.maximum(tripped, 0)], -1)
+    bus_mask &= bus_row[None, :] != trip_bus[:, None]
     return Prepared(
         kd=np.concatenate([k1, dn], axis=2), c=c, minv=minv, m=m,
+        coi_w=m / np.maximum(m.sum(axis=1, keepdims=True), 1e-12),
         d_rel=units.d_pu * units.mva * u1, k_gov=k_gov, v_max=v_max, p0=p0,
-        gamma=gamma, bus_mask=bus_mask, delta0=delta0 * u1, lw=lw, gamma_w=gamma_w,
+        gamma=gamma if all_buses else gamma_watch, bus_mask=bus_mask, bus_row=bus_row, dead=dead,
+        delta0=delta0 * u1, lw=lw, gamma_w=gamma_w,
         droop_k=droop_k, droop_lo=droop_lo, droop_hi=droop_hi, p_trip=p_trip,
         headroom=np.maximum(v_max - p0, 0.0) * u1, load_eff=load_eff,
     )
 
 
 def _take(pr: Prepared, keep: np.ndarray) -> Prepared:
-    return Prepared(**{k: (None if v is None else v[keep]) for k, v in pr.__dict__.items()})
+    return Prepared(**{k: (v if v is None or k == "bus_row" else v[keep])
+                       for k, v in pr.__dict__.items()})
 
 
 def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
@@ -217,100 +241,106 @@ def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
 
 def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, dt_s: float,
                     t_trip_s: float, stop_after_nadir: bool, hold_s: float, settle_hz: float,
-                    qss: str, wind_response: bool) -> dict[str, np.ndarray]:
+                    qss: str, wind_response: bool, all_buses: bool = False
+                    ) -> dict[str, np.ndarray]:
     """Simulate one batch; returns label arrays (see :class:`fscuc.types.Labels`)."""
     start = time.perf_counter()
     f0 = system.f_nominal_hz
-    pr = prepare(system, points, wind_response=wind_response)
+    pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses)
     n, g = pr.m.shape
     two_pi_f0 = 2.0 * np.pi * f0
     t1 = system.units.gov_t1_s[None, :]
     t2 = system.units.gov_t2_s[None, :]
     t3 = system.units.gov_t3_s[None, :]
     diag_minv = pr.minv.ndim == 2
-    msum = np.maximum(pr.m.sum(axis=1), 1e-12)
+    lead = t2 / t3
 
-    def deriv(pr_, delta, w, v, x2):
-        state = np.concatenate([delta, w], axis=1)
-        pe = np.matmul(pr_.kd, state[:, :, None])[:, :, 0] + pr_.c
-        if pr_.droop_k is not None:
-            w_w = np.matmul(pr_.gamma_w, w[:, :, None])[:, :, 0]
-            dp_w = np.clip(-pr_.droop_k * w_w, pr_.droop_lo, pr_.droop_hi)
-            pe = pe + np.matmul(pr_.lw, dp_w[:, :, None])[:, :, 0]
-        w_coi = (pr_.m * w).sum(axis=1, keepdims=True) / np.maximum(
-            pr_.m.sum(axis=1, keepdims=True), 1e-12)
-        pm = x2 + (t2 / t3) * (v - x2)
-        acc = pm - pe - pr_.d_rel * (w - w_coi)
+    def deriv(c: Prepared, x: np.ndarray) -> np.ndarray:
+        """d/dt of the state x = [delta, w, v, x2] ([n, 4G])."""
+        w, v, x2 = x[:, g:2 * g], x[:, 2 * g:3 * g], x[:, 3 * g:]
+        pe = np.matmul(c.kd, x[:, :2 * g, None])[:, :, 0] + c.c
+        if c.droop_k is not None:
+            w_w = np.matmul(c.gamma_w, w[:, :, None])[:, :, 0]
+            dp_w = np.clip(-c.droop_k * w_w, c.droop_lo, c.droop_hi)
+            pe += np.matmul(c.lw, dp_w[:, :, None])[:, :, 0]
+        w_coi = (c.coi_w * w).sum(axis=1, keepdims=True)
+        acc = x2 + lead * (v - x2) - pe - c.d_rel * (w - w_coi)  # offline rows are all zero
+        out = np.empty_like(x)
+        out[:, :g] = two_pi_f0 * w
         if diag_minv:
-            dw = acc * pr_.minv
+            np.multiply(acc, c.minv, out=out[:, g:2 * g])
         else:
-            dw = np.matmul(pr_.minv, acc[:, :, None])[:, :, 0]
-        dw = dw * (pr_.m > 0)
-        dv = (pr_.p0 - pr_.k_gov * w - v) / t1
-        dv = np.where(((v >= pr_.v_max) & (dv > 0)) | ((v <= 0.0) & (dv < 0)), 0.0, dv)
-        dx2 = (v - x2) / t3
-        return two_pi_f0 * w, dw, dv, dx2
+            out[:, g:2 * g] = np.matmul(c.minv, acc[:, :, None])[:, :, 0]
+        dv = (c.p0 - c.k_gov * w - v) / t1
+        dv[((v >= c.v_max) & (dv > 0)) | ((v <= 0.0) & (dv < 0))] = 0.0  # non-windup limits
+        out[:, 2 * g:3 * g] = dv
+        out[:, 3 * g:] = (v - x2) / t3
+        return out
 
-    delta = pr.delta0.copy()
-    w = np.zeros((n, g))
-    v = pr.p0.copy()
-    x2 = pr.p0.copy()
-    _, dw0, _, _ = deriv(pr, delta, w, v, x2)
-    rocof = f0 * (pr.m * dw0).sum(axis=1) / msum
+    x = np.concatenate([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0], axis=1)
+    d0 = deriv(pr, x)
+    rocof = f0 * (pr.coi_w * d0[:, g:2 * g]).sum(axis=1)
 
-    nadir = np.full(n, f0)
-    t_nadir = np.zeros(n)
+    # Results of all samples, and of the active ones (written back when samples finish).
+    nadir, t_nadir = np.full(n, f0), np.zeros(n)
     nadir_bus_idx = np.zeros(n, dtype=np.int64)
-    coi_nadir = np.full(n, f0)
-    ok = np.ones(n, dtype=bool)
-    w_end = np.zeros(n)
+    coi_nadir, w_end = np.full(n, f0), np.zeros(n)
+    ok = ~pr.dead
     active = np.arange(n)
+    a_nad, a_tn, a_bus = nadir.copy(), t_nadir.copy(), nadir_bus_idx.copy()
+    a_coi, a_wend = coi_nadir.copy(), w_end.copy()
+
+    def write_back(sel: np.ndarray) -> None:
+        idx = active[sel]
+        nadir[idx], t_nadir[idx], nadir_bus_idx[idx] = a_nad[sel], a_tn[sel], a_bus[sel]
+        coi_nadir[idx], w_end[idx] = a_coi[sel], a_wend[sel]
+
     cur = pr
     steps = int(round((t_end_s - t_trip_s) / dt_s))
-    # Stop a sample once its nadir lies hold_s behind, frequency has recovered by settle_hz and
-    # the COI is rising; finished samples leave the arrays so later steps cost less.
+    h = dt_s
+    # Stop a sample once its nadir lies hold_s behind, frequency has recovered (settle_hz, or 5 %
+    # of the dip if smaller) and the COI is rising; finished samples leave the arrays, so later
+    # steps cost less.
     for step in range(1, steps + 1):
-        t = step * dt_s
-        a1 = deriv(cur, delta, w, v, x2)
-        s2 = [x + 0.5 * dt_s * d for x, d in zip((delta, w, v, x2), a1)]
-        a2 = deriv(cur, *s2)
-        s3 = [x + 0.5 * dt_s * d for x, d in zip((delta, w, v, x2), a2)]
-        a3 = deriv(cur, *s3)
-        s4 = [x + dt_s * d for x, d in zip((delta, w, v, x2), a3)]
-        a4 = deriv(cur, *s4)
-        delta, w, v, x2 = [x + dt_s / 6.0 * (d1 + 2 * d2 + 2 * d3 + d4) for x, d1, d2, d3, d4
-                           in zip((delta, w, v, x2), a1, a2, a3, a4)]
-        v = np.clip(v, 0.0, cur.v_max)
-        f_bus = f0 * (1.0 + np.matmul(cur.gamma, w[:, :, None])[:, :, 0])
-        f_bus = np.where(cur.bus_mask, f_bus, np.inf)
+        t = step * h
+        k1 = deriv(cur, x)
+        k2 = deriv(cur, x + 0.5 * h * k1)
+        k3 = deriv(cur, x + 0.5 * h * k2)
+        k4 = deriv(cur, x + h * k3)
+        x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        np.clip(x[:, 2 * g:3 * g], 0.0, cur.v_max, out=x[:, 2 * g:3 * g])
+        w = x[:, g:2 * g]
+        f_bus = np.matmul(cur.gamma, w[:, :, None])[:, :, 0]
+        f_bus[~cur.bus_mask] = np.inf
         j = np.argmin(f_bus, axis=1)
-        f_min = f_bus[np.arange(len(j)), j]
-        msum_a = np.maximum(cur.m.sum(axis=1), 1e-12)
-        w_coi = (cur.m * w).sum(axis=1) / msum_a
-        f_coi = f0 * (1.0 + w_coi)
-        lower = f_min < nadir[active]
-        nadir[active] = np.where(lower, f_min, nadir[active])
-        t_nadir[active] = np.where(lower, t, t_nadir[active])
-        nadir_bus_idx[active] = np.where(lower, j, nadir_bus_idx[active])
-        coi_nadir[active] = np.minimum(coi_nadir[active], f_coi)
-        w_end[active] = w_coi
-        bad = ~np.isfinite(f_min) | (np.abs(w).max(axis=1) > 0.5)
-        if bad.any():
+        f_min = f0 * (1.0 + f_bus[np.arange(len(j)), j])
+        w_coi = (cur.coi_w * w).sum(axis=1)
+        lower = f_min < a_nad
+        a_nad[lower], a_tn[lower], a_bus[lower] = f_min[lower], t, j[lower]
+        np.minimum(a_coi, f0 * (1.0 + w_coi), out=a_coi)
+        a_wend[:] = w_coi
+        if step % 10 == 0 or step == steps:
+            bad = ~np.isfinite(f_min) | (np.abs(w).max(axis=1) > 0.5)
             ok[active[bad]] = False
-        if stop_after_nadir and step % 10 == 0:
-            dcoi = (cur.m * a4[1]).sum(axis=1) / msum_a
-            done = bad | ((t - t_nadir[active] >= hold_s) & (dcoi >= 0.0)
-                          & (f_min - nadir[active] > settle_hz))
-            if done.all():
-                break
+            if not stop_after_nadir:
+                continue
+            dcoi = (cur.coi_w * k4[:, g:2 * g]).sum(axis=1)
+            settle = np.minimum(settle_hz, 0.05 * (f0 - a_nad))
+            done = bad | ((t - a_tn >= hold_s) & (dcoi >= 0.0) & (f_min - a_nad >= settle))
             if done.any():
+                write_back(done)
+                if done.all():
+                    active = active[:0]
+                    break
                 keep = ~done
-                active = active[keep]
-                cur = _take(cur, keep)
-                delta, w, v, x2 = delta[keep], w[keep], v[keep], x2[keep]
+                active, cur, x = active[keep], _take(cur, keep), x[keep]
+                a_nad, a_tn, a_bus = a_nad[keep], a_tn[keep], a_bus[keep]
+                a_coi, a_wend = a_coi[keep], a_wend[keep]
+    if len(active):
+        write_back(np.ones(len(active), dtype=bool))
     w_eq = equilibrium_w(pr, system.load_damping_pu)
     qss_hz = f0 * (1.0 + w_eq) if qss == "equilibrium" else f0 * (1.0 + w_end)
-    nadir_bus = system.network.bus[nadir_bus_idx]
+    nadir_bus = system.network.bus[pr.bus_row[nadir_bus_idx]]
     no_trip = pr.p_trip <= 0
     # With nothing lost the trajectory is flat: the nadir is nominal at the trip bus-free grid.
     t_nadir = np.where(no_trip & (nadir >= f0), 0.0, t_nadir)

@@ -14,7 +14,7 @@ from fscuc.types import Labels, OperatingPoints, System
 from fscuc_swing import model
 
 PARAMS = ("t_end_s", "dt_s", "t_trip_s", "stop_after_nadir", "hold_s", "settle_hz", "qss",
-          "wind_response", "batch_size")
+          "wind_response", "batch_size", "buses")
 
 
 class SwingSimulator:
@@ -31,7 +31,9 @@ class SwingSimulator:
         ``hold_s`` (1.0) behind and frequency has recovered by ``settle_hz`` (0.002);
         ``qss`` ("equilibrium": the model's exact settled frequency, or "end": COI frequency at
         the end of the run); ``wind_response`` ("system": the case's synthetic inertia and
-        droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory).
+        droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory);
+        ``buses`` ("terminals": watch only online machines' terminal buses, which is exact
+        for the minimum, see :func:`fscuc_swing.model.prepare`; or "all").
         """
         p = dict(params or {})
         check_keys(p, PARAMS)
@@ -48,6 +50,7 @@ class SwingSimulator:
         out["qss"] = choice(p, "qss", ("equilibrium", "end"), "equilibrium")
         out["wind_response"] = choice(p, "wind_response", ("system", "none"), "system")
         out["batch_size"] = number(p, "batch_size", 2048, lo=1, integer=True)
+        out["buses"] = choice(p, "buses", ("terminals", "all"), "terminals")
         return out
 
     def simulate(self, system: System, points: OperatingPoints, params: Mapping[str, Any],
@@ -68,7 +71,8 @@ class SwingSimulator:
                         system, chunk, t_end_s=p["t_end_s"], dt_s=p["dt_s"],
                         t_trip_s=p["t_trip_s"], stop_after_nadir=p["stop_after_nadir"],
                         hold_s=p["hold_s"], settle_hz=p["settle_hz"], qss=p["qss"],
-                        wind_response=p["wind_response"] == "system")
+                        wind_response=p["wind_response"] == "system",
+                        all_buses=p["buses"] == "all")
             except np.linalg.LinAlgError:  # a singular network: report, never raise
                 m = sl.stop - sl.start
                 res = {k: np.full(m, np.nan) for k in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s",

@@ -1,8 +1,8 @@
 """The ``mlp`` predictor: a ReLU multilayer perceptron regressing the frequency nadir (Hz).
 
 Trained with torch on CPU with whatever loss component the study names (eqs. 9-12, pinball,
-or a third party's).  Features and target are standardised during training and the scaling is
-then folded into the first and last layers, so the returned :class:`fscuc.types.TrainedModel`
+or a third party's).  Features and target are scaled during training and the scaling is then
+folded into the first and last layers, so the returned :class:`fscuc.types.TrainedModel`
 maps raw eq. (2) features straight to Hz and the MILP embeds it as is (eqs. 8a-8h).
 
 Params (all optional): ``hidden`` (list of layer widths, default [32]), ``epochs`` (500),

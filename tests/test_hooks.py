@@ -1,0 +1,141 @@
+"""One test per hookspec: an in-process plugin registers a component through the hook and
+the host uses it (the datasette convention: each hook has a test named after it)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import fscuc
+from fscuc.plugins import load_registry
+from fscuc.study import load_study
+from fscuc.types import Layer, TrainedModel
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+
+
+def test_fscuc_register_simulators():
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_simulators(self, register):
+            class Slow:
+                name, version = "swing-slow", "0.1"
+
+                def check_params(self, params):
+                    return dict(params)
+
+                def simulate(self, system, points, params, progress=None):
+                    base = load_registry().get("simulator", "swing")
+                    return base.simulate(system, points, base.check_params({}))
+            register(Slow())
+
+    reg = load_registry(extra={"p": Plugin()})
+    study = load_study(TINY, reg)
+    from fscuc.system.sampler import sample_operating_points
+
+    pts = sample_operating_points(study.system, 8, 1, study.sampler)
+    labels = reg.get("simulator", "swing-slow").simulate(study.system, pts, {})
+    assert labels.nadir_hz.shape == (8,) and np.all(labels.nadir_hz < 50)
+
+
+def test_fscuc_register_losses():
+    import torch
+
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_losses(self, register):
+            class Cubic:
+                name, version = "cubic", "0.1"
+
+                def check_params(self, params):
+                    return dict(params)
+
+                def make(self, params):
+                    return lambda y, y_hat: ((y_hat - y).abs() ** 3).mean()
+            register(Cubic())
+
+    reg = load_registry(extra={"p": Plugin()})
+    fn = reg.get("loss", "cubic").make({})
+    assert float(fn(torch.zeros(2), torch.tensor([1.0, 2.0]))) == 4.5
+
+
+def test_fscuc_register_predictors():
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_predictors(self, register):
+            class Mean:
+                name, version, uses_loss = "mean", "0.1", False
+
+                def check_params(self, params):
+                    return dict(params)
+
+                def fit(self, x_train, y_train, x_val, y_val, *, params, loss, limit_hz, system,
+                        seed, progress=None):
+                    f = x_train.shape[1]
+                    return TrainedModel("mean", [Layer(np.zeros((1, f)),
+                                                       np.array([y_train.mean()]))],
+                                        "nadir_hz", limit_hz)
+            register(Mean())
+
+    reg = load_registry(extra={"p": Plugin()})
+    study = load_study(TINY, reg)
+    m = reg.get("predictor", "mean").fit(np.ones((4, 20)), np.arange(4.0), None, None,
+                                         params={}, loss=None, limit_hz=49.2,
+                                         system=study.system, seed=0)
+    assert m.forward(np.ones((3, 20))).tolist() == [1.5, 1.5, 1.5]
+
+
+def test_fscuc_register_backends():
+    import mip
+
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_backends(self, register):
+            cbc = load_registry().get("backend", "cbc")
+
+            class Wrapped:
+                name, version = "cbc-wrapped", "0.1"
+                calls = 0
+
+                def check_params(self, params):
+                    return dict(params)
+
+                def new_model(self, name):
+                    return cbc.new_model(name)
+
+                def optimize(self, model, **kw):
+                    Wrapped.calls += 1
+                    return cbc.optimize(model, **kw)
+            register(Wrapped())
+
+    reg = load_registry(extra={"p": Plugin()})
+    b = reg.get("backend", "cbc-wrapped")
+    m = b.new_model("t")
+    x = m.add_var(var_type=mip.INTEGER, ub=10)
+    m.objective = mip.maximize(x)
+    m += 2 * x <= 7
+    res = b.optimize(m, time_limit_s=10, mip_gap=1e-6, threads=1)
+    assert res["status"] == "optimal" and abs(res["objective"] - 3) < 1e-9
+    assert type(b).calls == 1
+
+
+def test_fscuc_register_executors():
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_executors(self, register):
+            class Reversed:
+                """Runs tasks in reverse order: results must not depend on order."""
+                name, version = "reversed", "0.1"
+
+                def check_params(self, params):
+                    return dict(params)
+
+                def map(self, fn, tasks, *, jobs=1, progress=None):
+                    tasks = list(tasks)
+                    for i in reversed(range(len(tasks))):
+                        yield i, fn(tasks[i])
+            register(Reversed())
+
+    reg = load_registry(extra={"p": Plugin()})
+    out = dict(reg.get("executor", "reversed").map(lambda t: t * t, [1, 2, 3], jobs=1))
+    assert out == {0: 1, 1: 4, 2: 9}

@@ -1,0 +1,138 @@
+"""End to end through the CLI: run, cache reuse, partial recomputation, reproducibility,
+reports from the store alone."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import duckdb
+import pytest
+
+from fscuc.cli import main
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+TABLES = ["studies", "runs", "study_items", "datasets", "samples", "models", "model_layers",
+          "metrics", "solves", "schedules", "solve_hours", "validations", "validation_checks"]
+
+
+def cli(argv, capsys) -> tuple[int, str, str]:
+    try:
+        main(argv)
+        code = 0
+    except SystemExit as exc:
+        code = exc.code or 0
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def content(db: Path) -> dict[str, list]:
+    """What the tiny study produced in a store, independent of run ids and timestamps."""
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        keys = con.execute("SELECT stage, item, key FROM study_items JOIN studies USING "
+                           "(study_hash) WHERE path = ? ORDER BY ALL", [str(TINY)]).fetchall()
+        solves = [k for stage, _, k in keys if stage == "solve"]
+        return {
+            "samples": con.execute("SELECT * EXCLUDE (wall_s) FROM samples ORDER BY ALL"
+                                   ).fetchall(),
+            "layers": con.execute("SELECT * FROM model_layers ORDER BY ALL").fetchall(),
+            "schedules": con.execute("SELECT * FROM schedules WHERE list_contains(?, solve_key)"
+                                     " ORDER BY ALL", [solves]).fetchall(),
+            "keys": keys,
+        }
+    finally:
+        con.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_store(tmp_path_factory) -> Path:
+    db = tmp_path_factory.mktemp("run") / "tiny.duckdb"
+    main(["run", str(TINY), "--db", str(db), "-q", "--no-report"])
+    return db
+
+
+def test_run_fills_the_store(tiny_store):
+    con = duckdb.connect(str(tiny_store), read_only=True)
+    for table in TABLES:
+        assert con.execute(f"SELECT count(*) FROM {table}").fetchone()[0] > 0, table
+    run = con.execute("SELECT status, plugin_versions['simulator:swing'], computed "
+                      "FROM runs").fetchone()
+    assert run[0] == "done" and run[1] and len(run[2]) >= 6
+    # Every stored result names the study hash and seed it came from.
+    for table in ("datasets", "models", "solves", "validations"):
+        assert con.execute(f"SELECT count(*) FROM {table} WHERE study_hash IS NULL OR "
+                           f"seed IS NULL").fetchone()[0] == 0, table
+    con.close()
+
+
+def test_rerun_recomputes_nothing(tiny_store, capsys):
+    before = content(tiny_store)
+    code, _, err = cli(["run", str(TINY), "--db", str(tiny_store), "--no-report"], capsys)
+    assert code == 0
+    assert "nothing to recompute" in err
+    assert content(tiny_store) == before
+    con = duckdb.connect(str(tiny_store), read_only=True)
+    computed = con.execute("SELECT computed FROM runs ORDER BY started_at DESC LIMIT 1"
+                           ).fetchone()[0]
+    con.close()
+    assert computed == []
+
+
+def test_editing_uc_resolves_only(tiny_store, tmp_path, capsys):
+    edited = tmp_path / "tiny.toml"
+    edited.write_text(TINY.read_text().replace("time_limit_s = 20", "time_limit_s = 21"))
+    code, _, err = cli(["run", str(edited), "--db", str(tiny_store), "--no-report", "-q"], capsys)
+    assert code == 0, err
+    con = duckdb.connect(str(tiny_store), read_only=True)
+    computed, reused = con.execute("SELECT computed, reused FROM runs ORDER BY started_at DESC "
+                                   "LIMIT 1").fetchone()
+    con.close()
+    assert not [c for c in computed if c.startswith(("dataset", "model"))]
+    assert "dataset:dataset" in reused and {"model:mlp-mae", "model:floor"} <= set(reused)
+    assert {c for c in computed if c.startswith("solve:")} == {"solve:a", "solve:b",
+                                                                "solve:floor"}
+
+
+def test_same_study_and_seed_reproduce(tiny_store, tmp_path, capsys):
+    other = tmp_path / "again.duckdb"
+    code, _, err = cli(["run", str(TINY), "--db", str(other), "-q", "--no-report"], capsys)
+    assert code == 0, err
+    a, b = content(tiny_store), content(other)
+    assert a == b
+    assert a["schedules"]
+
+
+def test_report_from_store_alone(tiny_store, tmp_path, capsys):
+    md = tmp_path / "r.md"
+    png = tmp_path / "png"
+    code, out, err = cli(["report", "tiny", "--db", str(tiny_store), "--markdown", str(md),
+                          "--png", str(png)], capsys)
+    assert code == 0, err
+    assert "Predictors" in out and "UC cases" in out
+    text = md.read_text()
+    assert "| case |" in text and "hash" in text
+    pngs = sorted(png.glob("*.png"))
+    assert len(pngs) == 2 and all(p.stat().st_size > 5000 for p in pngs)
+
+
+def test_sql_is_read_only_and_formats(tiny_store, capsys):
+    code, out, _ = cli(["sql", "SELECT count(*) AS n FROM samples", "--db", str(tiny_store),
+                        "--json"], capsys)
+    assert code == 0 and json.loads(out) == [{"n": 160}]
+    code, out, _ = cli(["sql", "SELECT 1 AS a, 'x' AS b", "--db", str(tiny_store), "--csv"],
+                       capsys)
+    assert out.splitlines() == ["a,b", "1,x"]
+    code, _, err = cli(["sql", "DROP TABLE samples", "--db", str(tiny_store)], capsys)
+    assert code == 2 and "read-only" in err
+
+
+def test_incomplete_study_reports_what_is_missing(tmp_path, capsys):
+    db = tmp_path / "partial.duckdb"
+    study = tmp_path / "partial.toml"
+    # An impossible time limit leaves solves without schedules: validations are missing.
+    study.write_text(TINY.read_text().replace("time_limit_s = 20", "time_limit_s = 0.001"))
+    code, _, err = cli(["run", str(study), "--db", str(db), "-q", "--no-report"], capsys)
+    assert code == 0, err
+    code, out, err = cli(["report", "--db", str(db)], capsys)
+    assert code == 0, err
+    assert "missing: validation" in out
