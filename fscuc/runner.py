@@ -283,7 +283,7 @@ class Runner:
                 todo.append((spec, key))
         if not todo:
             return out
-        from fscuc.margins import conformal_margin
+        from fscuc.margins import apply_margin
         from fscuc.metrics import model_metrics
 
         points, labels = self._dataset(ds_key)
@@ -307,17 +307,8 @@ class Runner:
                     model.info.setdefault("train_s", time.perf_counter() - t0)
                 model.feature_set = spec.feature_set
                 kind = spec.margin.get("kind", "none")
-                if kind != "none":
-                    if model.output != "nadir_hz":
-                        raise ValueError(f"margin {kind!r} applies to nadir regressors only, "
-                                         f"not to {model.output!r} models")
-                    if kind == "conformal":
-                        cal = splits["calibration"]
-                        margin = conformal_margin(model, x[cal], y[cal], spec.margin["coverage"])
-                    else:
-                        margin = float(spec.margin["hz"])
-                    model.margin_hz = float(margin)
-                    model.bound = s.limit_hz + model.margin_hz
+                cal = splits["calibration"]
+                apply_margin(model, spec.margin, s.limit_hz, x[cal], y[cal])
                 metrics = {name: {"n": len(idx), **model_metrics(model, x[idx], y[idx],
                                                                  s.limit_hz)}
                            for name, idx in splits.items() if len(idx)}

@@ -344,6 +344,16 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
             margin = check_margin_params(copy.deepcopy(entry.pop("margin", {}) or {}))
         except ParamError as exc:
             raise ctx.param(f"{key}.margin", exc) from None
+        if margin.get("kind") == "conformal":
+            from fscuc.margins import min_calibration_samples
+
+            need = min_calibration_samples(margin["coverage"])
+            have = int(split["calibration"] * samples)
+            if have < need:
+                raise ctx.fail(f"{key}.margin.coverage",
+                               f"a {margin['coverage']:g} conformal margin needs >= {need} "
+                               f"calibration samples, the split gives about {have}; raise "
+                               f"dataset.samples or dataset.split.calibration")
         pref = _ref(ctx, {"name": plugin, **entry}, key, registry, "predictor")
         comp = registry.get("predictor", plugin)
         if comp.uses_loss:

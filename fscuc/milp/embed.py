@@ -144,8 +144,11 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
 
 
 def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
-          tighten: bool) -> Embedding:
-    """Add the frequency constraint of ``net`` for every hour of ``uc``."""
+          tighten: bool, presolve: bool = True) -> Embedding:
+    """Add the frequency constraint of ``net`` for every hour of ``uc``.
+
+    ``presolve`` (tight formulation with tightening): drop copies proven always secure and
+    fix off units (or mu) proven never secure."""
     m, un = uc.model, uc.system.units
     T, G = uc.hours, un.count
     context = net.feature_set == "paper+context"
@@ -154,6 +157,7 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     emb = Embedding()
     paper = formulation == "paper"
     fold = not paper
+    presolve = presolve and tighten and not paper
     n_hidden = sum(net.hidden)
 
     # Per-copy bounds.
@@ -208,11 +212,11 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
         if criterion == "every-online-unit":
             on = nb.out_by_disjunct.get(g)
             off = nb.out_by_disjunct.get(None)
-            if tighten and not paper and on is not None and on[0] >= net.bound:
+            if presolve and on is not None and on[0] >= net.bound + FEAS_EPS_HZ:
                 emb.neurons_folded += n_hidden  # always secure when online: no copy needed
                 emb.copies_dropped += 1
                 continue
-            if tighten and not paper and (on is None or on[1] < net.bound):
+            if presolve and (on is None or on[1] < net.bound + FEAS_EPS_HZ):
                 uc.u[t][g].ub = 0.0  # never secure when online: the unit stays off
                 emb.units_fixed_off += 1
                 emb.neurons_folded += n_hidden
@@ -229,11 +233,11 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
                 big = max(0.0, net.bound + FEAS_EPS_HZ - (off[0] if off is not None else out_lo))
             m.add_constr(y >= net.bound + FEAS_EPS_HZ - big * (1 - uc.u[t][g]), name=f"freq_{t}_{g}")
         else:
-            if tighten and not paper and out_lo >= net.bound:
+            if presolve and out_lo >= net.bound + FEAS_EPS_HZ:
                 emb.neurons_folded += n_hidden  # every disjunct secure: the hour is safe
                 emb.copies_dropped += 1
                 continue
-            slots = _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, tighten)
+            slots = _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, presolve)
             x = _input_exprs(uc, t, slots, context)
             y, neurons, folded = add_network(m, net, x, nb.pre, fold=fold, const_m=emb.big_m,
                                              name=f"n{t}")
@@ -273,7 +277,7 @@ def _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, tighten):
         for g in range(G):
             m.add_constr(mu[g] <= u[g])
             on = nb.out_by_disjunct.get(g)
-            if tighten and (on is None or on[1] < net.bound):
+            if tighten and (on is None or on[1] < net.bound + FEAS_EPS_HZ):
                 mu[g].ub = 0.0  # g tripping is never secure: g must not be the largest
             for k in range(G):
                 if k == g:

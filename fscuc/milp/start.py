@@ -88,16 +88,10 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
             # Caps only fall and counts only rise, so earlier rounds' constraints stay valid
             # and are simply kept (removing rows is fragile in some python-mip backends).
             cons = []
-            for g in range(G):
-                pmin_g = float(system.units.pmin_mw[g])
-                if pmin_g <= caps[t]:
-                    cons.append(m.add_constr(uc.p[t][g] <= caps[t]))
-                elif uc.forced[t, g] > 0:  # must stay on (initial state): hold it at Pmin
-                    cons.append(m.add_constr(uc.p[t][g] <= pmin_g))
-                else:  # its minimum exceeds the cap: keep it off
-                    cons.append(m.add_constr(uc.u[t][g] <= 0))
-            can_run = int(sum(1 for g in range(G) if uc.forced[t, g] > 0 or (
-                uc.forced[t, g] == 0 and system.units.pmin_mw[g] <= caps[t])))
+            for g in range(G):  # a unit whose minimum exceeds the cap may still run at Pmin
+                cap_g = max(float(caps[t]), float(system.units.pmin_mw[g]))
+                cons.append(m.add_constr(uc.p[t][g] <= cap_g))
+            can_run = int((uc.forced[t] >= 0).sum())
             n_on[t] = min(int(u[t].sum()) + 1, can_run)
             cons.append(m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t])))
             cap_cons[t] = cons

@@ -96,6 +96,29 @@ def _reduced(system: System, online: np.ndarray):
     return x, uy, gb
 
 
+def _pre_trip_angles(system: System, u0: np.ndarray, p: np.ndarray, p_bus_pu: np.ndarray
+                     ) -> np.ndarray:
+    """DC power-flow angles of the internal nodes before the trip, [n, G].
+
+    Solves ``K0 delta = P / base - L0 P_bus`` pinned by ``u^T delta = 0``.  Samples sharing a
+    pre-trip state (every-online-unit expansion) are solved once.
+    """
+    base = system.network.base_mva
+    key = np.concatenate([u0, p, p_bus_pu], axis=1)
+    uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    u0, p, p_bus_pu = u0[first], p[first], p_bus_pu[first]
+    g = u0.shape[1]
+    x0, uy0, gb = _reduced(system, u0)
+    zgg0 = x0[:, gb, :]  # [m, G, G]
+    k0 = uy0[:, :, None] * np.eye(g)[None] - uy0[:, :, None] * zgg0 * uy0[:, None, :]
+    k0 = np.where(np.eye(g, dtype=bool)[None], k0 * u0[:, :, None] + (1.0 - u0[:, :, None]), k0)
+    l0p = -uy0 * np.einsum("nbg,nb->ng", x0, p_bus_pu)
+    rhs = (p / base - l0p) * u0
+    scale = np.abs(k0).max(axis=(1, 2), keepdims=True)
+    delta0 = np.linalg.solve(k0 + scale * u0[:, :, None] * u0[:, None, :], rhs[..., None])[..., 0]
+    return (delta0 * u0)[inverse.reshape(-1)]
+
+
 def prepare(system: System, points: OperatingPoints, *, wind_response: bool = True,
             all_buses: bool = False) -> Prepared:
     """Post-trip matrices for a batch.
@@ -127,19 +150,10 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
         np.add.at(p_bus.T, wb, w_mw.T)
     p_bus_pu = p_bus / base
 
-    # Pre-trip equilibrium angles: K0 delta = P/base - L0 P_bus, pinned by u^T delta = 0.
-    x0, uy0, gb = _reduced(system, u0)
-    zgg0 = x0[:, gb, :]  # [n, G, G]
-    k0 = uy0[:, :, None] * (np.eye(g)[None] * 1.0) - uy0[:, :, None] * zgg0 * uy0[:, None, :]
-    k0 = np.where(np.eye(g, dtype=bool)[None], k0 * u0[:, :, None] + (1.0 - u0[:, :, None]), k0)
-    l0p = -uy0 * np.einsum("nbg,nb->ng", x0, p_bus_pu)
-    rhs = (p / base - l0p) * u0
-    scale = np.abs(k0).max(axis=(1, 2), keepdims=True)
-    delta0 = np.linalg.solve(k0 + scale * u0[:, :, None] * u0[:, None, :], rhs[..., None])[..., 0]
-    delta0 *= u0
+    delta0 = _pre_trip_angles(system, u0, p, p_bus_pu)
 
     # Post-trip network.
-    x1, uy1, _ = _reduced(system, u1)
+    x1, uy1, gb = _reduced(system, u1)
     zgg1 = x1[:, gb, :]
     k1 = (uy1[:, :, None] * np.eye(g)[None] - uy1[:, :, None] * zgg1 * uy1[:, None, :]) * base
     gamma = x1 * uy1[:, None, :]  # [n, B, G]

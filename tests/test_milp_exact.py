@@ -1,0 +1,202 @@
+"""Exactness of the embedded networks: the MILP's network output equals the float64 forward
+pass of the features that fscuc.system.features computes from the schedule."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fscuc.milp import bounds as bd
+from fscuc.milp.solve import build, check_uc_settings, solve_uc
+from fscuc.system.features import features, largest_unit
+from fscuc.types import TIE_TOL_MW, Day, Layer, Network, System, TrainedModel, Units, WindFarms
+from fscuc_mip.plugin import CbcBackend, HighsBackend
+
+
+def small_system(g: int = 4) -> System:
+    """Four units, one wind farm, one bus (no lines): fast to solve."""
+    one = np.ones(g)
+    pmax = np.array([300.0, 250.0, 200.0, 150.0, 120.0, 100.0][:g])
+    units = Units(
+        name=tuple(f"G{i}" for i in range(g)), bus=np.ones(g, int), mva=pmax * 1.1,
+        pmin_mw=0.3 * pmax, pmax_mw=pmax, h_s=4.0 * one, d_pu=one, xd1_pu=0.3 * one,
+        gov_r_pu=0.05 * one, gov_t1_s=0.2 * one, gov_t2_s=one, gov_t3_s=5 * one,
+        gov_pmax_pu=one, cost_noload_per_h=np.linspace(500, 200, g),
+        cost_per_mwh=np.linspace(10, 40, g), cost_startup=np.linspace(3000, 500, g),
+        min_up_h=np.array([3, 2, 1, 1, 1, 1][:g]), min_down_h=np.array([2, 2, 1, 1, 1, 1][:g]),
+        ramp_mw_per_h=0.5 * pmax, startup_ramp_mw=0.5 * pmax, shutdown_ramp_mw=0.5 * pmax,
+        init_on=np.array([True, True, False, False, False, False][:g]),
+        init_hours=np.full(g, 5.0), init_p_mw=np.array([200.0, 100.0, 0, 0, 0, 0][:g]))
+    wind = WindFarms(("W0",), np.array([1]), np.array([150.0]), np.zeros(1), np.zeros(1))
+    net = Network(np.array([1]), 100.0, np.zeros(0, int), np.zeros(0, int), np.zeros(0),
+                  np.zeros(0), np.array([1.0]))
+    return System("small", 50.0, units, wind, net, 1.0)
+
+
+def small_day(hours: int = 4) -> Day:
+    load = np.array([380.0, 520.0, 640.0, 450.0, 400.0, 560.0][:hours])
+    wind = np.array([[60.0], [90.0], [30.0], [120.0], [50.0], [20.0]][:hours])
+    return Day(load, wind, "small")
+
+
+def random_net(n_in: int, hidden: list[int], seed: int, g: int) -> TrainedModel:
+    """A random ReLU net with a physically plausible sign pattern (more online units help,
+    a larger trip hurts) so that the frequency constraint is satisfiable but binding."""
+    rng = np.random.default_rng(seed)
+    layers, width = [], n_in
+    for i, h in enumerate(hidden):
+        w = rng.normal(size=(h, width))
+        if i == 0:
+            w[:, :g] = np.abs(w[:, :g]) * 0.3
+            w[:, g:2 * g] = -np.abs(w[:, g:2 * g]) * 0.004
+        layers.append(Layer(w, rng.normal(size=h) * 0.3))
+        width = h
+    last = rng.normal(size=(1, width)) * 0.2
+    if hidden:
+        last = np.abs(last)
+    else:  # linear model
+        last[0, :g], last[0, g:2 * g] = 0.15, -0.002
+    layers.append(Layer(last, np.array([49.5])))
+    return TrainedModel("random", layers, "nadir_hz", 49.2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_network_with_fixed_inputs_equals_forward(seed):
+    """Property: with the schedule fixed, the MILP network output is the forward pass."""
+    rng = np.random.default_rng(100 + seed)
+    system, day = small_system(), small_day(4)
+    G, T = system.units.count, day.hours
+    hidden = [[3], [6], [4, 3], [5, 4, 2], [8], []][seed]
+    net = random_net(2 * G, hidden, seed, G)
+    net.bound = -1e9  # keep every copy: we test the encoding, not the constraint
+    criterion = ["largest-unit", "every-online-unit"][seed % 2]
+    tighten = seed % 3 != 0
+    cfg = check_uc_settings({"criterion": criterion, "bound_tightening": tighten,
+                             "min_up_down": False, "ramps": False, "root_lp": False})
+    be = HighsBackend()
+    from fscuc.milp import embed as em
+    uc, emb, _ = build(system, day, None, cfg, be)
+    emb = em.embed(uc, net, criterion, "tight", tighten, presolve=False)
+    # A random feasible schedule: two to four units on, dispatch split within limits.
+    u = np.zeros((T, G), np.int8)
+    p = np.zeros((T, G))
+    for t in range(T):
+        while True:
+            on = rng.random(G) < 0.7
+            on[:2] |= uc.forced[t, :2] > 0
+            lo = (system.units.pmin_mw * on).sum()
+            hi = (system.units.pmax_mw * on).sum()
+            thermal = day.load_mw[t] - day.wind_mw[t, 0]
+            if on.any() and lo <= thermal <= hi and not (on & (uc.forced[t] < 0)).any():
+                break
+        share = (thermal - lo) / max(hi - lo, 1e-9)
+        p[t] = np.where(on, system.units.pmin_mw + share * (system.units.pmax_mw
+                                                            - system.units.pmin_mw), 0)
+        u[t] = on
+    for t in range(T):
+        for g in range(G):
+            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
+            uc.p[t][g].lb = uc.p[t][g].ub = float(p[t, g])
+    res = be.optimize(uc.model, time_limit_s=20, mip_gap=0.0, threads=1)
+    assert res["status"] == "optimal", res
+    for copy in emb.copies:
+        trip = None if len(copy.key) == 1 else np.array([copy.key[1]])
+        t = copy.key[0]
+        x = features(u[t:t + 1], p[t:t + 1], trip)
+        assert abs(copy.output.x - net.forward(x)[0]) <= 1e-6
+    assert len(emb.copies) == (T if criterion == "largest-unit" else T * G)
+
+
+def test_lagrangian_bound_matches_lp():
+    """The closed-form LP bound (bounds.lp_max) equals scipy's LP optimum."""
+    from scipy.optimize import linprog
+    rng = np.random.default_rng(3)
+    G = 5
+    for _ in range(30):
+        pmin = rng.uniform(0, 100, G)
+        pmax = pmin + rng.uniform(10, 300, G)
+        allowed = np.ones((G, 3), bool)
+        allowed[0] = [False, True, True]
+        poly = bd.HourPolytope(float(rng.uniform(200, 900)), 0.0, 150.0, 0.0, pmin, pmax,
+                               allowed)
+        if not poly.feasible():
+            continue
+        cu, dp = rng.normal(size=(1, G)), rng.normal(size=(1, G)) * 0.01
+        got = bd.lp_max(poly, cu, dp, np.array([0.003]), np.zeros(1))[0]
+        a_ub, b_ub = [], []
+        for g in range(G):
+            r = np.zeros(2 * G + 1); r[G + g], r[g] = -1, pmin[g]; a_ub.append(r); b_ub.append(0)
+            r = np.zeros(2 * G + 1); r[G + g], r[g] = 1, -pmax[g]; a_ub.append(r); b_ub.append(0)
+        a_eq = [np.r_[np.zeros(G), np.ones(G), 1.0]]
+        bnds = [(1, 1)] + [(0, 1)] * (G - 1) + [(0, None)] * G + [(0, 150)]
+        ref = linprog(-np.r_[cu[0], dp[0], 0.003], A_ub=a_ub, b_ub=b_ub, A_eq=a_eq,
+                      b_eq=[poly.load_mw], bounds=bnds)
+        assert ref.status == 0
+        assert abs(-ref.fun - got) < 1e-7
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_full_solve_is_exact_and_secure(criterion):
+    system, day = small_system(), small_day(5)
+    net = random_net(2 * system.units.count, [6], 7, system.units.count)
+    sol = solve_uc(system, day, net, {"criterion": criterion, "time_limit_s": 20,
+                                      "threads": 1}, HighsBackend())
+    assert sol.status in ("optimal", "feasible"), sol.message
+    assert sol.exactness_err is not None and sol.exactness_err <= 1e-6
+    pn = sol.predicted_nadir
+    worst = np.nanmin(pn, axis=1) if pn.ndim == 2 else pn
+    assert np.all(worst >= net.bound)  # secure per the float64 forward pass, no tolerance
+    assert sol.neurons_total == 6 * day.hours * (1 if criterion == "largest-unit" else 4)
+
+
+def _tie_model(formulation: str, p1: float, p2: float | None, backend):
+    """Hour 2 (load 640 MW) with only G1 and G2 online; other hours unconstrained."""
+    system, day = small_system(), small_day(4)
+    G, T, h = system.units.count, day.hours, 2
+    # A score that only looks at which slot is used: G2 tripping is fine, G1 is not.
+    w = np.zeros((1, 2 * G))
+    w[0, G + 1], w[0, G + 2] = -1.0, 1.0
+    net = TrainedModel("tie", [Layer(w, np.array([0.0]))], "score", -1e-3)
+    cfg = check_uc_settings({"formulation": formulation, "min_up_down": False, "ramps": False,
+                             "root_lp": False, "bound_tightening": False})
+    uc, emb, _ = build(system, day, net, cfg, backend)
+    for g in range(G):
+        uc.u[h][g].lb = uc.u[h][g].ub = float(g in (1, 2))
+    uc.p[h][1].lb = uc.p[h][1].ub = p1
+    if p2 is not None:
+        uc.p[h][2].lb = uc.p[h][2].ub = p2
+    for t in range(T):
+        if t != h:
+            uc.model.remove(uc.model.constr_by_name(f"freq_{t}"))
+    return uc, emb, net, h
+
+
+def test_tie_is_encoded_by_the_rule():
+    """Two units tied at the largest output: the MILP must pick the lower index, as
+    features() does, and must not be able to pick the other one."""
+    be = HighsBackend()
+    uc, emb, net, h = _tie_model("tight", 200.0, 200.0, be)
+    res = be.optimize(uc.model, time_limit_s=10, mip_gap=0, threads=1)
+    assert res["status"] == "infeasible"  # cannot claim G2 is the largest
+    assert largest_unit(np.array([[0, 1, 1, 0]]), np.array([[0, 200.0, 200.0, 0]]))[0] == 1
+    # G2 allowed up to its Pmax (200) and G1 just below the band: G2 is strictly largest.
+    uc, emb, net, h = _tie_model("tight", 200.0 - 2 * TIE_TOL_MW, None, be)
+    res = be.optimize(uc.model, time_limit_s=10, mip_gap=0, threads=1)
+    assert res["status"] == "optimal"
+    p = np.array([[0, uc.p[h][1].x, uc.p[h][2].x, 0]])
+    x = features(np.array([[0, 1, 1, 0]]), p)
+    assert largest_unit(np.array([[0, 1, 1, 0]]), p)[0] == 2
+    copy = next(c for c in emb.copies if c.key == (h,))
+    assert abs(copy.output.x - net.forward(x)[0]) < 1e-6
+
+
+def test_paper_formulation_can_exploit_ties():
+    """The published encoding (eq. 7c) lets the optimiser pick a favourable tied unit; the
+    forward pass of the accepted schedule is then below the bound."""
+    be = CbcBackend()
+    uc, emb, net, h = _tie_model("paper", 200.0, 200.0, be)
+    res = be.optimize(uc.model, time_limit_s=10, mip_gap=0, threads=1)
+    assert res["status"] == "optimal"  # accepted, though features() says G1 trips
+    x = features(np.array([[0, 1, 1, 0]]), np.array([[0, 200.0, 200.0, 0]]))
+    assert net.forward(x)[0] < net.bound
+    copy = next(c for c in emb.copies if c.key == (h,))
+    assert abs(copy.output.x - net.forward(x)[0]) > 100  # the MILP used the slot of G2
