@@ -96,7 +96,7 @@ def fscuc_register_executors(register: Register) -> None:
 
     :param register: call ``register(executor)`` for each executor; an executor satisfies
         :class:`fscuc.protocols.Executor`: ``name``, ``version``, ``check_params(params)`` and
-        ``map(fn, tasks, *, jobs, progress)`` yielding ``(index, result)`` pairs as tasks
+        ``map(fn, tasks, *, jobs, params, progress)`` yielding ``(index, result)`` pairs as tasks
         finish (an exception object as the result of a failed task).  Executors never touch
         the store: the runner alone writes results.
     :return: nothing; results are passed through ``register``.

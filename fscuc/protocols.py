@@ -110,10 +110,12 @@ class Executor(Component, Protocol):
         tasks: Iterable[Any],
         *,
         jobs: int,
+        params: Mapping[str, Any] | None = None,
         progress: Progress = no_progress,
     ) -> Iterator[tuple[int, Any]]:
         """Yield ``(task_index, result)`` as tasks finish; a failed task yields its exception
-        as the result instead of raising.  ``fn`` and tasks must be picklable."""
+        as the result instead of raising.  ``fn`` and tasks must be picklable; ``params`` are
+        the executor's own options (already passed through ``check_params``)."""
 
 
 KINDS: dict[str, type] = {

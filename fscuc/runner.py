@@ -92,6 +92,38 @@ def simulate_task(task: tuple) -> Labels:
     return sim.simulate(system, points, params)
 
 
+def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
+    """Fit one predictor, apply its margin, and compute its metrics on every split."""
+    from fscuc.margins import apply_margin
+    from fscuc.metrics import model_metrics
+
+    reg = _registry()
+    x, y, splits = task["x"], task["y"], task["splits"]
+    loss = task["loss"]
+    loss_fn = reg.get("loss", loss.name).make(loss.params) if loss else None
+    progress = task.get("progress") or (lambda *a, **k: None)
+    tr, va, cal = splits["train"], splits["val"], splits["calibration"]
+    t0 = time.perf_counter()
+    model = reg.get("predictor", task["predictor"].name).fit(
+        x[tr], y[tr], x[va], y[va], params=task["predictor"].params, loss=loss_fn,
+        limit_hz=task["limit_hz"], system=task["system"], seed=task["seed"], progress=progress)
+    model.info.setdefault("train_s", time.perf_counter() - t0)
+    model.feature_set = task["feature_set"]
+    apply_margin(model, task["margin"], task["limit_hz"], x[cal], y[cal])
+    metrics = {name: {"n": len(idx), **model_metrics(model, x[idx], y[idx], task["limit_hz"])}
+               for name, idx in splits.items() if len(idx)}
+    return model, metrics
+
+
+def solve_task(task: dict):
+    from fscuc.milp.solve import solve_uc
+
+    backend = _registry().get("backend", task["backend"])
+    progress = task.get("progress") or (lambda *a, **k: None)
+    return solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
+                    progress=progress)
+
+
 def _take(points: OperatingPoints, idx: np.ndarray) -> OperatingPoints:
     return OperatingPoints(points.commitment[idx], points.dispatch_mw[idx], points.wind_mw[idx],
                            points.load_mw[idx], points.tripped[idx],
@@ -192,6 +224,37 @@ class Runner:
                 return True
         return False
 
+    def _in_process(self) -> bool:
+        return self.options.jobs <= 1 and self.options.executor == "local"
+
+    def _dispatch(self, fn, tasks: list[dict], labels: list[str]):
+        """Run tasks through the executor, yielding ``(index, result_or_exception)``.
+
+        In-process runs get a live progress bar per task (epochs, incumbent and gap); tasks
+        sent to workers report completion only.
+        """
+        global _WORKER_REGISTRY
+        if self._in_process():
+            _WORKER_REGISTRY = self.registry
+            for i, (task, label) in enumerate(zip(tasks, labels)):
+                with self.ui.task(label, total=None) as advance:
+                    task["progress"] = self.ui.progress_fn(advance)
+                    try:
+                        res = fn(task)
+                    except (KeyboardInterrupt, SystemExit):
+                        raise
+                    except Exception as exc:
+                        res = exc
+                    task.pop("progress", None)
+                yield i, res
+            return
+        with self.ui.task(f"{labels[0].split()[0]} {len(tasks)} item(s) on "
+                          f"{self.options.executor}", total=len(tasks)) as advance:
+            for i, res in self.executor.map(fn, tasks, jobs=self.options.jobs,
+                                            params=self.options.executor_params):
+                advance(1)
+                yield i, res
+
     # -- stages --------------------------------------------------------------------------
     def run(self, argv: str = "") -> RunSummary:
         t0 = time.perf_counter()
@@ -244,7 +307,8 @@ class Runner:
             _WORKER_REGISTRY = self.registry
         parts: list[Labels | None] = [None] * len(tasks)
         with self.ui.task(label, total=n) as advance:
-            for i, res in self.executor.map(simulate_task, tasks, jobs=jobs):
+            for i, res in self.executor.map(simulate_task, tasks, jobs=jobs,
+                                            params=self.options.executor_params):
                 if isinstance(res, BaseException):
                     raise res
                 parts[i] = res
@@ -283,45 +347,33 @@ class Runner:
                 todo.append((spec, key))
         if not todo:
             return out
-        from fscuc.margins import apply_margin
-        from fscuc.metrics import model_metrics
-
         points, labels = self._dataset(ds_key)
         ok = labels.converged & np.isfinite(labels.nadir_hz)
         splits = self.split_indices(ds_key, points, ok)
+        tasks = []
         for spec, key in todo:
             x = features(points.commitment, points.dispatch_mw, points.tripped,
                          feature_set=spec.feature_set, load_mw=points.load_mw,
                          wind_mw=points.wind_mw)
-            y = labels.nadir_hz
-            comp = reg.get("predictor", spec.predictor.name)
-            try:
-                loss_fn = reg.get("loss", spec.loss.name).make(spec.loss.params) \
-                    if spec.loss else None
-                tr, va = splits["train"], splits["val"]
-                with self.ui.task(f"training {spec.name}", total=None) as advance:
-                    t0 = time.perf_counter()
-                    model = comp.fit(x[tr], y[tr], x[va], y[va], params=spec.predictor.params,
-                                     loss=loss_fn, limit_hz=s.limit_hz, system=s.system,
-                                     seed=derive_seed(key), progress=self.ui.progress_fn(advance))
-                    model.info.setdefault("train_s", time.perf_counter() - t0)
-                model.feature_set = spec.feature_set
-                kind = spec.margin.get("kind", "none")
-                cal = splits["calibration"]
-                apply_margin(model, spec.margin, s.limit_hz, x[cal], y[cal])
-                metrics = {name: {"n": len(idx), **model_metrics(model, x[idx], y[idx],
-                                                                 s.limit_hz)}
-                           for name, idx in splits.items() if len(idx)}
-            except Exception as exc:
-                self._fail("train", spec.name, key, spec.predictor.name, exc)
+            tasks.append({"predictor": spec.predictor, "loss": spec.loss, "x": x,
+                          "y": labels.nadir_hz, "splits": splits, "limit_hz": s.limit_hz,
+                          "system": s.system, "seed": derive_seed(key),
+                          "feature_set": spec.feature_set, "margin": spec.margin})
+        for i, res in self._dispatch(train_task, tasks,
+                                     [f"training {spec.name}" for spec, _ in todo]):
+            spec, key = todo[i]
+            if isinstance(res, BaseException):
+                self._fail("train", spec.name, key, spec.predictor.name, res)
                 out.pop(spec.name)
                 continue
+            model, metrics = res
             meta = {"dataset_key": ds_key, "run_id": self.summary.run_id,
                     "predictor_version": reg.entry("predictor", spec.predictor.name).version,
                     "loss": spec.loss.name if spec.loss else None,
                     "loss_version": reg.entry("loss", spec.loss.name).version if spec.loss
                     else None, "loss_params": spec.loss.params if spec.loss else {},
-                    "limit_hz": s.limit_hz, "margin_kind": kind, "seed": derive_seed(key)}
+                    "limit_hz": s.limit_hz, "margin_kind": spec.margin.get("kind", "none"),
+                    "seed": derive_seed(key)}
             records.write_model(self.store, key=key, meta=meta, model=model, metrics=metrics,
                                 study_hash=s.hash, item=spec.name)
             self._models[key] = model
@@ -340,6 +392,7 @@ class Runner:
 
         day = make_day(s.system, s.day)
         out: dict[str, tuple[str, Any]] = {}
+        todo = []
         for case in s.cases:
             if case.predictor is not None and case.predictor not in models:
                 self.summary.failed.append(f"solve:{case.name}")
@@ -349,19 +402,15 @@ class Runner:
             m_key = models.get(case.predictor) if case.predictor else None
             key = solve_key(s, reg, case, m_key)
             out[case.name] = (key, case)
-            if self._have("solves", key, "solve", case.name):
-                continue
-            from fscuc.milp.solve import solve_uc
-
-            backend = reg.get("backend", case.backend.name)
-            model = self._model(m_key) if m_key else None
-            try:
-                with self.ui.task(f"solving {case.name} ({case.backend.name})",
-                                  total=None) as advance:
-                    sol = solve_uc(s.system, day, model, case.uc, backend,
-                                   progress=self.ui.progress_fn(advance))
-            except Exception as exc:
-                self._fail("solve", case.name, key, case.backend.name, exc)
+            if not self._have("solves", key, "solve", case.name):
+                todo.append((case, key, m_key))
+        tasks = [{"system": s.system, "day": day, "uc": case.uc, "backend": case.backend.name,
+                  "model": self._model(m_key) if m_key else None} for case, _, m_key in todo]
+        labels = [f"solving {case.name} ({case.backend.name})" for case, _, _ in todo]
+        for i, sol in self._dispatch(solve_task, tasks, labels):
+            case, key, m_key = todo[i]
+            if isinstance(sol, BaseException):
+                self._fail("solve", case.name, key, case.backend.name, sol)
                 out.pop(case.name)
                 continue
             ke = (sol.commitment @ s.system.units.kinetic_energy_mws

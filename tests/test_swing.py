@@ -157,7 +157,9 @@ def test_batch_equals_single_runs(system):
         for f in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s"):
             assert abs(getattr(single, f)[0] - getattr(batch, f)[i]) < 1e-9, f
         assert single.nadir_bus[0] == batch.nadir_bus[i]
-    small = SIM.simulate(system, pts, {"batch_size": 7})
+    small = SIM.simulate(system, pts, {"batch_size": 7, "threads": 3})
+    serial = SIM.simulate(system, pts, {"threads": 1})
+    assert np.array_equal(serial.nadir_hz, batch.nadir_hz)
     assert np.allclose(small.nadir_hz, batch.nadir_hz, atol=1e-9, rtol=0)
 
 
@@ -202,3 +204,45 @@ def test_dataset_is_informative(system):
     below = np.mean(lab.nadir_hz < 49.2)
     assert 0.2 <= below <= 0.8
     assert np.all(lab.wall_s > 0)
+
+
+def test_day_needs_the_frequency_constraint_and_can_meet_it(system):
+    """On the default day a merit-order commitment with N-1 capacity and merit dispatch (what a
+    UC without frequency constraint picks) violates 49.2 Hz in some hours, while committing
+    every unit with outputs spread in proportion to their ranges is secure in every hour."""
+    from fscuc.system.day import make_day
+    from fscuc.system.features import largest_unit
+    from fscuc.system.sampler import merit_order
+
+    day = make_day(system, {})
+    un = system.units
+    order = merit_order(system)
+    net = day.load_mw - day.wind_mw.sum(1)
+    hours = day.hours
+
+    def labels(u, p):
+        wind = day.wind_mw * ((day.load_mw - p.sum(1)) / day.wind_mw.sum(1))[:, None]
+        pts = OperatingPoints(commitment=u, dispatch_mw=p, wind_mw=wind,
+                              load_mw=p.sum(1) + wind.sum(1), tripped=largest_unit(u, p))
+        return SIM.simulate(system, pts, {}).nadir_hz
+
+    u = np.zeros((hours, un.count), np.int8)
+    p = np.zeros((hours, un.count))
+    for t in range(hours):
+        k = next(k for k in range(1, un.count + 1)
+                 if un.pmax_mw[order[:k]].sum() - un.pmax_mw[order[:k]].max() >= net[t])
+        on = order[:k]
+        u[t, on] = 1
+        p[t, on] = un.pmin_mw[on]
+        rest = max(net[t] - p[t].sum(), 0.0)
+        for g in on:  # merit-order dispatch
+            add = min(rest, un.pmax_mw[g] - p[t, g])
+            p[t, g] += add
+            rest -= add
+    merit = labels(u, p)
+    assert np.sum(merit < 49.2) >= 3
+
+    a = (np.maximum(net, un.pmin_mw.sum()) - un.pmin_mw.sum()) / (un.pmax_mw - un.pmin_mw).sum()
+    spread = un.pmin_mw[None] + a[:, None] * (un.pmax_mw - un.pmin_mw)[None]
+    secure = labels(np.ones((hours, un.count), np.int8), spread)
+    assert np.all(secure >= 49.2)

@@ -25,7 +25,7 @@ class LocalExecutor:
         return {}
 
     def map(self, fn: Callable[[Any], Any], tasks: Iterable[Any], *, jobs: int = 1,
-            progress: Progress = no_progress) -> Iterator[tuple[int, Any]]:
+            params=None, progress: Progress = no_progress) -> Iterator[tuple[int, Any]]:
         tasks = list(tasks)
         if jobs <= 1 or len(tasks) <= 1:
             for i, task in enumerate(tasks):

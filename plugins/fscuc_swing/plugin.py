@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -14,7 +15,7 @@ from fscuc.types import Labels, OperatingPoints, System
 from fscuc_swing import model
 
 PARAMS = ("t_end_s", "dt_s", "t_trip_s", "stop_after_nadir", "hold_s", "settle_hz", "qss",
-          "wind_response", "batch_size", "buses")
+          "wind_response", "batch_size", "buses", "threads")
 
 
 class SwingSimulator:
@@ -33,7 +34,9 @@ class SwingSimulator:
         the end of the run); ``wind_response`` ("system": the case's synthetic inertia and
         droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory);
         ``buses`` ("terminals": watch only online machines' terminal buses, which is exact
-        for the minimum, see :func:`fscuc_swing.model.prepare`; or "all").
+        for the minimum, see :func:`fscuc_swing.model.prepare`; or "all"); ``threads`` (2)
+        batches simulated at once (numpy releases the GIL, so threads use several cores;
+        results do not depend on it).
         """
         p = dict(params or {})
         check_keys(p, PARAMS)
@@ -51,6 +54,7 @@ class SwingSimulator:
         out["wind_response"] = choice(p, "wind_response", ("system", "none"), "system")
         out["batch_size"] = number(p, "batch_size", 2048, lo=1, integer=True)
         out["buses"] = choice(p, "buses", ("terminals", "all"), "terminals")
+        out["threads"] = number(p, "threads", 2, lo=1, hi=64, integer=True)
         return out
 
     def simulate(self, system: System, points: OperatingPoints, params: Mapping[str, Any],
@@ -58,16 +62,19 @@ class SwingSimulator:
         p = self.check_params(params)
         check_points(system, points)
         n = len(points)
-        parts: list[dict[str, np.ndarray]] = []
-        for lo in range(0, n, p["batch_size"]):
-            sl = slice(lo, min(n, lo + p["batch_size"]))
+        # Contiguous chunks: at least one per thread, none above batch_size.
+        n_chunks = max(p["threads"], -(-n // p["batch_size"])) if n else 0
+        bounds = np.linspace(0, n, n_chunks + 1).round().astype(int) if n else np.zeros(1, int)
+        slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+        def run(sl: slice) -> dict[str, np.ndarray]:
             chunk = OperatingPoints(
                 commitment=points.commitment[sl], dispatch_mw=points.dispatch_mw[sl],
                 wind_mw=points.wind_mw[sl], load_mw=points.load_mw[sl],
                 tripped=points.tripped[sl])
             try:
                 with np.errstate(all="ignore"):
-                    res = model.simulate_arrays(
+                    return model.simulate_arrays(
                         system, chunk, t_end_s=p["t_end_s"], dt_s=p["dt_s"],
                         t_trip_s=p["t_trip_s"], stop_after_nadir=p["stop_after_nadir"],
                         hold_s=p["hold_s"], settle_hz=p["settle_hz"], qss=p["qss"],
@@ -79,8 +86,13 @@ class SwingSimulator:
                                                        "qss_hz", "t_nadir_s", "wall_s")}
                 res["nadir_bus"] = np.zeros(m, dtype=np.int64)
                 res["converged"] = np.zeros(m, dtype=bool)
-            parts.append(res)
-            progress(sl.stop - sl.start, total=n)
+                return res
+
+        parts: list[dict[str, np.ndarray]] = []
+        with ThreadPoolExecutor(max_workers=p["threads"]) as pool:
+            for sl, res in zip(slices, pool.map(run, slices)):
+                parts.append(res)
+                progress(sl.stop - sl.start, total=n)
         cat = {k: np.concatenate([r[k] for r in parts]) if parts else np.zeros(0)
                for k in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s",
                          "nadir_bus", "converged", "wall_s")}
