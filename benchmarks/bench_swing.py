@@ -50,7 +50,8 @@ def main() -> None:
             best = min(best, time.perf_counter() - t0)
             cpu = min(cpu, time.process_time() - c0)
         nadir = labels.nadir_hz
-        table.add_row(name, f"{len(pts):,}", f"{best:.2f}", f"{cpu:.2f}", f"{len(pts) / best:,.0f}",
+        table.add_row(name, f"{len(pts):,}", f"{best:.2f}", f"{cpu:.2f}",
+                      f"{len(pts) / best:,.0f}",
                       f"<= {target:g} s {'ok' if best <= target else 'MISSED'}",
                       f"{np.mean(nadir < LIMIT_HZ):.1%}",
                       f"{np.nanmin(nadir):.2f} / {np.nanmedian(nadir):.2f} / {np.nanmax(nadir):.2f}",

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 import fscuc
+from fscuc.checks import check_labels, check_model, check_solution
 from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
@@ -89,7 +90,7 @@ def _registry() -> Registry:
 def simulate_task(task: tuple) -> Labels:
     name, params, system, points = task
     sim = _registry().get("simulator", name)
-    return sim.simulate(system, points, params)
+    return check_labels(sim.simulate(system, points, params), len(points), name)
 
 
 def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
@@ -107,6 +108,7 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
     model = reg.get("predictor", task["predictor"].name).fit(
         x[tr], y[tr], x[va], y[va], params=task["predictor"].params, loss=loss_fn,
         limit_hz=task["limit_hz"], system=task["system"], seed=task["seed"], progress=progress)
+    check_model(model, x.shape[1], task["predictor"].name)
     model.info.setdefault("train_s", time.perf_counter() - t0)
     model.feature_set = task["feature_set"]
     apply_margin(model, task["margin"], task["limit_hz"], x[cal], y[cal])
@@ -120,8 +122,9 @@ def solve_task(task: dict):
 
     backend = _registry().get("backend", task["backend"])
     progress = task.get("progress") or (lambda *a, **k: None)
-    return solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
-                    progress=progress)
+    sol = solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
+                   progress=progress)
+    return check_solution(sol, task["day"].hours, task["system"].units.count, task["backend"])
 
 
 def _take(points: OperatingPoints, idx: np.ndarray) -> OperatingPoints:

@@ -93,7 +93,7 @@ def test_expand_every_online_unit(points):
                           points.commitment.sum(1))
     assert np.array_equal(ex.load_mw, points.load_mw[ex.group])
     same = expand_contingencies(points, "largest")
-    assert same is points and np.array_equal(same.group, np.arange(len(points)))
+    assert same is points
     with pytest.raises(ParamError):
         expand_contingencies(points, "all")
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fscuc
 from fscuc.errors import FscucError, ParamError
+from fscuc.plugins import load_registry
 from fscuc.protocols import Simulator
 from fscuc.system.case import load_system
 from fscuc.system.sampler import expand_contingencies, sample_operating_points
@@ -52,8 +52,8 @@ def test_component_contract():
     got = []
     swing_plugin.fscuc_register_simulators(got.append)
     assert len(got) == 1 and got[0].name == "swing"
-    assert hasattr(swing_plugin.fscuc_register_simulators, "fscuc_impl")
-    assert isinstance(fscuc.hookimpl, object)
+    registry = load_registry(entry_points=False, extra={"swing": swing_plugin})
+    assert registry.get("simulator", "swing").name == "swing"
     p = SIM.check_params({})
     assert p["t_end_s"] == 20.0 and p["stop_after_nadir"] is True
 

@@ -16,12 +16,17 @@ from fscuc.cli.common import db_option, registry
               help="Parallel workers for simulation batches.")
 @click.option("--executor", default="local", show_default=True,
               help="Executor plugin that runs units of work.")
+@click.option("--address", default=None,
+              help="Scheduler address for a cluster executor (e.g. tcp://host:8786).")
+@click.option("--workers", "n_workers", type=click.IntRange(1, 4096), default=None,
+              help="Workers for a local cluster executor.")
 @click.option("--time-limit", "time_limit_s", type=click.FloatRange(min=0, min_open=True),
               default=None, help="Override every case's UC time limit (seconds).")
 @click.option("--no-report", is_flag=True, help="Do not print the report at the end.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @click.option("--debug", is_flag=True, help="Print tracebacks of failing components.")
-def command(study_path, db_path, jobs, executor, time_limit_s, no_report, quiet, debug):
+def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, no_report,
+            quiet, debug):
     """Run STUDY.toml: dataset → train → solve → validate, reusing stored results."""
     from fscuc.runner import Runner, RunOptions
     from fscuc.store import Store
@@ -30,12 +35,19 @@ def command(study_path, db_path, jobs, executor, time_limit_s, no_report, quiet,
 
     reg = registry()
     study = load_study(study_path, reg, time_limit_s=time_limit_s)
-    reg.entry("executor", executor)  # unknown executor: one-line error before anything runs
+    from fscuc.errors import ParamError
+
+    raw = {k: v for k, v in (("address", address), ("n_workers", n_workers)) if v is not None}
+    try:  # unknown executor or bad options: one line before anything runs
+        executor_params = reg.get("executor", executor).check_params(raw)
+    except ParamError as exc:
+        raise click.BadParameter(str(exc), param_hint="--executor") from None
     ui = UI(quiet=quiet, debug=debug)
     store = Store(db_path)
     store.open_for_run()
     try:
-        runner = Runner(study, reg, store, ui, RunOptions(jobs=jobs, executor=executor))
+        runner = Runner(study, reg, store, ui, RunOptions(jobs=jobs, executor=executor,
+                                                          executor_params=executor_params))
         try:
             summary = runner.run(argv=shlex.join(sys.argv))
         except KeyboardInterrupt:

@@ -3,7 +3,8 @@
 A case file has four parts (see ``cases/ieee39-wind.toml``, which documents every number)::
 
     [case]      name, f_nominal_hz, base_mva, load_damping_pu
-    [network]   bus, load_bus, load_pd_mw, [network.branches] columns/rows (from, to, x_pu, rating_mw)
+    [network]   bus, load_bus, load_pd_mw;
+                [network.branches] columns/rows (from, to, x_pu, rating_mw)
     [units.<name>]   one table per synchronous unit with every :class:`~fscuc.types.Units` field
     [wind.<name>]    one table per wind farm: bus, capacity_mw, synthetic_h_s, droop_r_pu
 

@@ -196,10 +196,7 @@ def expand_contingencies(points: OperatingPoints, mode: str) -> OperatingPoints:
     if mode not in CONTINGENCY_MODES:
         raise ParamError("contingencies", f"{mode!r} is not allowed; allowed: "
                                           f"{', '.join(CONTINGENCY_MODES)}")
-    n = len(points)
     if mode == "largest":
-        if points.group is None:
-            points.group = np.arange(n, dtype=np.int64)
         return points
     src, unit = np.nonzero(np.asarray(points.commitment) > 0)  # row-major: grouped by point
     return OperatingPoints(

@@ -33,6 +33,7 @@ import logging
 import math
 import sys
 import time
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -43,6 +44,20 @@ from fscuc.types import System
 CASE = "ieee39/ieee39_full.xlsx"
 #: Reactive capability of a wind farm's static PV, share of its rating (0.95 power factor).
 WIND_Q_SHARE = 0.33
+#: Load reactive power Qd / Pd by bus, from MATPOWER data/case39.m -- the source of the case
+#: file's active-load shares, so each bus keeps its own power factor as the load scales.
+#: (ieee39_full's own loads differ: e.g. 400 MW + 250 Mvar at bus 39 against MATPOWER's
+#: 1104 MW + 250 Mvar; its Q/P ratio on the MATPOWER share gave 750 Mvar there and voltage
+#: collapse whenever G10 tripped at high load.)  Buses not listed use the mean ratio.
+LOAD_QD_OVER_PD = {
+    1: 44.2 / 97.6, 3: 2.4 / 322.0, 4: 184.0 / 500.0, 7: 84.0 / 233.8, 8: 176.6 / 522.0,
+    9: -66.6 / 6.5, 12: 88.0 / 8.53, 15: 153.0 / 320.0, 16: 32.3 / 329.0, 18: 30.0 / 158.0,
+    20: 103.0 / 680.0, 21: 115.0 / 274.0, 23: 84.6 / 247.5, 24: -92.2 / 308.6,
+    25: 47.2 / 224.0, 26: 17.0 / 139.0, 27: 75.5 / 281.0, 28: 27.6 / 206.0, 29: 26.9 / 283.5,
+    31: 4.6 / 9.2, 39: 250.0 / 1104.0,
+}
+#: MATPOWER totals (MW, Mvar) for the mean ratio.
+LOAD_Q_RATIO_MEAN = 1409.4 / 6254.23
 
 LABEL_KEYS = ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s")
 
@@ -89,7 +104,9 @@ def _fresh_system():
         except Exception:  # noqa: BLE001 - private ANDES API: fall back to the public one
             _CACHE.clear()
             _CACHE["failed"] = True
-    ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
+    with warnings.catch_warnings():  # pandas deprecations inside ANDES' workbook reader
+        warnings.simplefilter("ignore")
+        ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
     pycode = sys.modules.get("pycode")
     if "failed" not in _CACHE and pycode is not None:
         _CACHE["pycode"] = pycode
@@ -191,26 +208,23 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
                           v0=1.0, pmax=cap / base, pmin=0.0, qmax=WIND_Q_SHARE * cap / base,
                           qmin=-WIND_Q_SHARE * cap / base))
 
-    # -- load over the buses by share, at each bus's shipped power factor --------------------
-    pq_of_bus = _uid(ss.PQ, "bus")
-    p_ship = np.array(ss.PQ.p0.v, dtype=np.float64)
-    q_ship = np.array(ss.PQ.q0.v, dtype=np.float64)
-    q_ratio_mean = q_ship.sum() / p_ship.sum()
+    # -- load over the buses by share, at each bus's MATPOWER power factor ------------------
+    pq_of_bus = _uid(ss.PQ, "bus")  # one PQ per bus in ieee39_full
+    n_pq = ss.PQ.n
     load_bus_mw = float(point["load_mw"]) * np.asarray(net.load_share, dtype=np.float64)
-    covered = set()
+    used = set()
     for b, p_mw in zip(net.bus, load_bus_mw):
         b = int(b)
+        q_mvar = LOAD_QD_OVER_PD.get(b, LOAD_Q_RATIO_MEAN) * p_mw
         i = pq_of_bus.get(b)
         if i is not None:
-            covered.add(i)
-            ratio = q_ship[i] / p_ship[i] if p_ship[i] else q_ratio_mean
+            used.add(i)
             _set(ss.PQ, "p0", i, p_mw / base)
-            _set(ss.PQ, "q0", i, ratio * p_mw / base)
+            _set(ss.PQ, "q0", i, q_mvar / base)
         elif p_mw > 0:
             ss.add("PQ", dict(idx=f"PQ_bus{b}", name=f"PQ_bus{b}", bus=b,
-                              Vn=ss.Bus.Vn.v[bus_uid[b]], p0=p_mw / base,
-                              q0=q_ratio_mean * p_mw / base))
-    for i in set(range(len(p_ship))) - covered:
+                              Vn=ss.Bus.Vn.v[bus_uid[b]], p0=p_mw / base, q0=q_mvar / base))
+    for i in set(range(n_pq)) - used:
         _set(ss.PQ, "u", i, 0)
     ss.PQ.config.p2p, ss.PQ.config.p2i, ss.PQ.config.p2z = 1.0, 0.0, 0.0
 
@@ -270,8 +284,7 @@ def _simulate(system, point, params, start, deadline) -> dict:
     ss = build_case(system, point, params)
     if time.perf_counter() > deadline:
         raise WallClockExceeded
-    ss.PFlow.run()
-    if not ss.PFlow.converged:
+    if not _power_flow(ss, system):
         return _unconverged("power flow", time.perf_counter() - start)
 
     f0 = float(system.f_nominal_hz)
@@ -355,6 +368,48 @@ def equilibrium_w(ss, system, point, genrou, stay, params) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if relief(mid) < p_lost else (lo, mid)
     return -0.5 * (lo + hi)
+
+
+def _power_flow(ss, system: System, iterations: int = 2) -> bool:
+    """Solve the power flow with each wind farm's voltage set-point at its bus's own voltage.
+
+    A wind PV held at a fixed 1.0 pu fights the neighbouring generators' set-points (up to
+    600 Mvar absorbed at bus 10).  Newton steps on the set-points, with dQ/dV from one
+    perturbed power flow per farm (farms 2 and 25 are strongly coupled, so the full matrix),
+    bring every farm's reactive output to about zero: unity power factor before the trip,
+    voltage support after it.  About 8 power flows of ~10 ms each.
+    """
+    ss.PFlow.run()
+    idx = [f"WIND_{name}" for name in system.wind.name]
+    if not ss.PFlow.converged or not idx:
+        return bool(ss.PFlow.converged)
+
+    def q_at(v):
+        ss.PV.set("v0", idx, v)
+        ss.PFlow.run()
+        return np.asarray(ss.PV.get("q", idx), dtype=np.float64) if ss.PFlow.converged else None
+
+    v = np.asarray(ss.PV.get("v0", idx), dtype=np.float64)
+    q = np.asarray(ss.PV.get("q", idx), dtype=np.float64)
+    step = 0.005
+    jac = np.empty((len(idx), len(idx)))
+    for k in range(len(idx)):
+        qk = q_at(v + step * np.eye(len(idx))[k])
+        if qk is None:
+            return q_at(v) is not None  # keep the plain solution
+        jac[:, k] = (qk - q) / step
+    for _ in range(iterations):
+        try:
+            v_new = np.clip(v - np.linalg.solve(jac, q), 0.9, 1.1)
+        except np.linalg.LinAlgError:
+            break
+        q_new = q_at(v_new)
+        if q_new is None:
+            break
+        v, q = v_new, q_new
+    else:
+        return True  # the last power flow solved is the one at v
+    return q_at(v) is not None
 
 
 def _on_grid(t: float, tstep: float) -> float:

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import logging
 import multiprocessing as mp
+from collections import Counter
 from collections.abc import Mapping
 from importlib import metadata
 from typing import Any
@@ -12,7 +14,10 @@ import numpy as np
 import fscuc
 from fscuc.errors import FscucError, ParamError, check_keys, choice, number
 from fscuc.protocols import Progress, no_progress
+from fscuc.system.sampler import check_points
 from fscuc.types import Labels, OperatingPoints, System
+
+log = logging.getLogger(__name__)
 
 PLUGIN_VERSION = "0.1.0"
 MISSING = "the 'andes' simulator needs ANDES: pip install 'fscuc[andes]'"
@@ -102,7 +107,8 @@ class AndesSimulator:
         out["stop_after_nadir"] = stop
         out["extend_s"] = number(p, "extend_s", DEFAULTS["extend_s"], lo=0.1, hi=60.0)
         out["hold_s"] = number(p, "hold_s", DEFAULTS["hold_s"], lo=0.0, hi=60.0)
-        out["timeout_s"] = number(p, "timeout_s", DEFAULTS["timeout_s"], lo=1.0, hi=3600.0)
+        out["timeout_s"] = number(p, "timeout_s", DEFAULTS["timeout_s"], lo=0.0, lo_open=True,
+                                  hi=3600.0)
         out["processes"] = number(p, "processes", DEFAULTS["processes"], lo=1, hi=256,
                                   integer=True)
         load_damping = p.get("load_damping", DEFAULTS["load_damping"])
@@ -113,7 +119,7 @@ class AndesSimulator:
         out["rocof_window_s"] = number(p, "rocof_window_s", DEFAULTS["rocof_window_s"],
                                        lo=0.05, hi=out["min_after_trip_s"])
         out["qss"] = choice(p, "qss", ("equilibrium", "end"), DEFAULTS["qss"])
-        out["diverged_hz"] = number(p, "diverged_hz", DEFAULTS["diverged_hz"], lo=0.5,
+        out["diverged_hz"] = number(p, "diverged_hz", DEFAULTS["diverged_hz"], lo=0.05,
                                     hi=50.0)
         out["out_of_step_deg"] = number(p, "out_of_step_deg", DEFAULTS["out_of_step_deg"],
                                         lo=30.0, hi=3600.0)
@@ -132,6 +138,7 @@ class AndesSimulator:
         ``timeout_s`` comes back ``converged=False`` with NaN metrics.
         """
         params = self.check_params(params)
+        check_points(system, points)  # an invalid point is the caller's error, not a sample's
         n = len(points)
         labels = Labels(
             nadir_hz=np.full(n, np.nan), coi_nadir_hz=np.full(n, np.nan),
@@ -140,14 +147,21 @@ class AndesSimulator:
             converged=np.zeros(n, dtype=bool), wall_s=np.zeros(n),
             simulator=self.name, simulator_version=self.version)
         progress(0, total=n)
+        failures: Counter[str] = Counter()
         for i, res in self._run(system, points, params):
-            if res["converged"]:
+            if not res["converged"]:
+                failures[res.get("reason") or "worker lost"] += 1
+                log.debug("andes sample %d unconverged: %s", i, res.get("reason"))
+            else:
                 for key in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s"):
                     getattr(labels, key)[i] = res[key]
                 labels.nadir_bus[i] = res["nadir_bus"]
                 labels.converged[i] = True
             labels.wall_s[i] = res["wall_s"]
             progress(1, converged=int(labels.converged.sum()))
+        if failures:
+            log.info("andes: %d of %d samples unconverged (%s)", sum(failures.values()), n,
+                     "; ".join(f"{k}: {v}" for k, v in failures.most_common()))
         return labels
 
     def _run(self, system, points, params):

@@ -18,8 +18,9 @@ Model (all powers in MW, speed deviations ``w`` in pu of nominal, angles in rad)
   turbine lead-lag ``Pm = (1 + s T2) / (1 + s T3) v``.
 * Loads: constant power at the case's bus shares, with frequency sensitivity
   ``P_load_b (1 + D_load w_bus_b)``.  Wind farms inject constant power; if the case gives
-  ``synthetic_h_s`` / ``droop_r_pu`` they add ``-2 H C dw_bus/dt - (C / R) w_bus`` (droop
-  limited to the farm's unused capacity and its output), C the farm capacity.
+  ``synthetic_h_s`` / ``droop_r_pu`` they add ``-2 H C dw_bus/dt - (C / R) w_bus``, C the farm
+  capacity: inertia only from farms that inject (a still rotor stores nothing), droop limited
+  to the farm's unused capacity (curtailed wind) and to its output.
 * Event: at ``t_trip_s`` the tripped unit's internal node is removed (its power and inertia
   are lost).  The pre-trip state is the DC power-flow equilibrium, so nothing moves before the
   trip and integration starts at the trip (fixed-step RK4).
@@ -105,7 +106,7 @@ def _pre_trip_angles(system: System, u0: np.ndarray, p: np.ndarray, p_bus_pu: np
     """
     base = system.network.base_mva
     key = np.concatenate([u0, p, p_bus_pu], axis=1)
-    uniq, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     u0, p, p_bus_pu = u0[first], p[first], p_bus_pu[first]
     g = u0.shape[1]
     x0, uy0, gb = _reduced(system, u0)
@@ -356,7 +357,7 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
     qss_hz = f0 * (1.0 + w_eq) if qss == "equilibrium" else f0 * (1.0 + w_end)
     nadir_bus = system.network.bus[pr.bus_row[nadir_bus_idx]]
     no_trip = pr.p_trip <= 0
-    # With nothing lost the trajectory is flat: the nadir is nominal at the trip bus-free grid.
+    # With nothing lost the trajectory stays flat: report the nadir time as 0 (at the event).
     t_nadir = np.where(no_trip & (nadir >= f0), 0.0, t_nadir)
     wall = time.perf_counter() - start
     out = dict(nadir_hz=nadir, coi_nadir_hz=coi_nadir, rocof_hz_s=rocof, qss_hz=qss_hz,

@@ -28,8 +28,10 @@ class SwingSimulator:
         """Parameters (all optional):
 
         ``t_end_s`` (20) end of the run, s from the start (the trip is at ``t_trip_s``, 1);
-        ``dt_s`` (0.02) RK4 step (0.25 mHz from a 2.5 ms reference on ieee39-wind); ``stop_after_nadir`` (true) stop a sample once its nadir lies
-        ``hold_s`` (1.0) behind and frequency has recovered by ``settle_hz`` (0.002);
+        ``dt_s`` (0.025) RK4 step (nadirs within 0.35 mHz of a 5 ms step on ieee39-wind);
+        ``stop_after_nadir`` (true) stop a sample once its nadir lies ``hold_s`` (1.0) behind,
+        frequency has recovered by ``settle_hz`` (0.002, or 5 % of a smaller dip) and the COI is
+        rising (with hold_s = 1 the labels equal full 20 s runs on 2,267 samples tested);
         ``qss`` ("equilibrium": the model's exact settled frequency, or "end": COI frequency at
         the end of the run); ``wind_response`` ("system": the case's synthetic inertia and
         droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory);
@@ -43,7 +45,7 @@ class SwingSimulator:
         out: dict[str, Any] = {}
         out["t_trip_s"] = number(p, "t_trip_s", 1.0, lo=0.0)
         out["t_end_s"] = number(p, "t_end_s", 20.0, lo=out["t_trip_s"], lo_open=True, hi=600.0)
-        out["dt_s"] = number(p, "dt_s", 0.02, lo=0.0, lo_open=True, hi=0.05)
+        out["dt_s"] = number(p, "dt_s", 0.025, lo=0.0, lo_open=True, hi=0.05)
         stop = p.get("stop_after_nadir", True)
         if not isinstance(stop, bool):
             raise ParamError("stop_after_nadir", f"expected true or false, got {stop!r}")

@@ -1,0 +1,72 @@
+"""Checks on what plugins hand back, before anything is stored.
+
+A plugin's output is input to the host: a wrong shape, a NaN weight or a schedule of the
+wrong size is reported against the plugin by name and never reaches the store.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fscuc.errors import FscucError
+from fscuc.types import Labels, Solution, TrainedModel
+
+LABEL_FIELDS = ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s", "nadir_bus",
+                "converged", "wall_s")
+
+
+class PluginOutputError(FscucError):
+    pass
+
+
+def check_labels(labels: object, n: int, plugin: str) -> Labels:
+    """Shapes right; non-finite nadirs are marked unconverged rather than trusted."""
+    if not isinstance(labels, Labels):
+        raise PluginOutputError(f"simulator {plugin!r} returned {type(labels).__name__}, "
+                                f"expected fscuc.types.Labels")
+    for name in LABEL_FIELDS:
+        arr = np.asarray(getattr(labels, name))
+        if arr.shape != (n,):
+            raise PluginOutputError(f"simulator {plugin!r}: Labels.{name} has shape "
+                                    f"{arr.shape}, expected ({n},)")
+    labels.converged = np.asarray(labels.converged, dtype=bool) & np.isfinite(labels.nadir_hz)
+    return labels
+
+
+def check_model(model: object, n_features: int, plugin: str) -> TrainedModel:
+    if not isinstance(model, TrainedModel):
+        raise PluginOutputError(f"predictor {plugin!r} returned {type(model).__name__}, "
+                                f"expected fscuc.types.TrainedModel")
+    if not model.layers:
+        raise PluginOutputError(f"predictor {plugin!r} returned a model with no layers")
+    width = n_features
+    for i, layer in enumerate(model.layers):
+        w, b = np.asarray(layer.weight), np.asarray(layer.bias)
+        if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+            raise PluginOutputError(f"predictor {plugin!r}: layer {i} has weight {w.shape} and "
+                                    f"bias {b.shape}, expected [*, {width}] and [*]")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+            raise PluginOutputError(f"predictor {plugin!r}: layer {i} has non-finite weights "
+                                    f"(training diverged?)")
+        width = w.shape[0]
+    if width != 1:
+        raise PluginOutputError(f"predictor {plugin!r}: the last layer has {width} outputs, "
+                                f"expected 1")
+    if model.output not in ("nadir_hz", "score") or not np.isfinite(model.bound):
+        raise PluginOutputError(f"predictor {plugin!r}: output {model.output!r} with bound "
+                                f"{model.bound!r}; expected 'nadir_hz' or 'score' and a finite "
+                                f"bound")
+    return model
+
+
+def check_solution(sol: object, hours: int, units: int, plugin: str) -> Solution:
+    if not isinstance(sol, Solution):
+        raise PluginOutputError(f"backend {plugin!r}: solve returned {type(sol).__name__}, "
+                                f"expected fscuc.types.Solution")
+    if sol.commitment is not None:
+        for name in ("commitment", "dispatch_mw"):
+            arr = np.asarray(getattr(sol, name))
+            if arr.shape != (hours, units) or not np.all(np.isfinite(arr)):
+                raise PluginOutputError(f"backend {plugin!r}: schedule {name} has shape "
+                                        f"{arr.shape} or non-finite values, expected "
+                                        f"({hours}, {units})")
+    return sol

@@ -1,0 +1,220 @@
+"""Reliability: faulty plugins, interruption and resume, concurrent readers and runs."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pytest
+
+import fscuc
+from fscuc.plugins import load_registry
+from fscuc.runner import Runner, RunOptions
+from fscuc.store import Store
+from fscuc.study import load_study
+from fscuc.types import Layer, TrainedModel
+from fscuc.ui import UI
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+
+
+class FaultyPlugin:
+    """Components that misbehave in the ways plugins do in practice."""
+
+    @fscuc.hookimpl
+    def fscuc_register_simulators(self, register):
+        class NaNSim:
+            name, version = "nan-swing", "0"
+
+            def check_params(self, params):
+                return dict(params)
+
+            def simulate(self, system, points, params, progress=None):
+                swing = load_registry().get("simulator", "swing")
+                labels = swing.simulate(system, points, swing.check_params({}))
+                labels.nadir_hz[::3] = np.nan  # every third sample blows up
+                return labels
+
+        class Raising:
+            name, version = "raising", "0"
+
+            def check_params(self, params):
+                return dict(params)
+
+            def simulate(self, system, points, params, progress=None):
+                raise RuntimeError("solver library crashed")
+
+        register(NaNSim())
+        register(Raising())
+
+    @fscuc.hookimpl
+    def fscuc_register_predictors(self, register):
+        class Diverging:
+            name, version, uses_loss = "diverging", "0", False
+
+            def check_params(self, params):
+                return dict(params)
+
+            def fit(self, x_train, y_train, x_val, y_val, **kw):
+                w = np.full((1, x_train.shape[1]), np.nan)
+                return TrainedModel("diverging", [Layer(w, np.zeros(1))], "nadir_hz", 49.2)
+
+        register(Diverging())
+
+    @fscuc.hookimpl
+    def fscuc_register_backends(self, register):
+        class Crashing:
+            name, version = "crashing", "0"
+
+            def check_params(self, params):
+                return dict(params)
+
+            def new_model(self, name):
+                return load_registry().get("backend", "cbc").new_model(name)
+
+            def optimize(self, model, **kw):
+                raise MemoryError("backend ran out of memory")
+
+        register(Crashing())
+
+
+def _run_with(tmp_path, text: str):
+    path = tmp_path / "study.toml"
+    path.write_text(text)
+    reg = load_registry(extra={"faulty": FaultyPlugin()})
+    study = load_study(path, reg)
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    try:
+        runner = Runner(study, reg, store, UI(quiet=True), RunOptions())
+        summary = runner.run()
+        runner.finish("failed" if summary.failed else "done")
+    finally:
+        store.close()
+    con = duckdb.connect(str(tmp_path / "s.duckdb"), read_only=True)
+    return summary, con
+
+
+def test_nan_labels_become_unconverged_and_training_goes_on(tmp_path):
+    summary, con = _run_with(tmp_path, TINY.read_text().replace('"swing"', '"nan-swing"', 1))
+    n, conv = con.execute("SELECT count(*), sum(converged::INT) FROM samples").fetchone()
+    assert n == 160 and conv == 160 - 54
+    assert con.execute("SELECT count(*) FROM models").fetchone()[0] == 2
+    assert not summary.failed
+
+
+def test_raising_simulator_is_recorded_and_the_study_goes_on(tmp_path):
+    text = TINY.read_text().replace('"swing"', '"raising"', 1)
+    text += '\n[validation]\nsimulators = ["swing"]\n'
+    summary, con = _run_with(tmp_path, text)
+    fails = con.execute("SELECT stage, item, plugin, error FROM failures").fetchall()
+    assert ("dataset", "dataset", "raising") == fails[0][:3]
+    assert "solver library crashed" in fails[0][3]
+    # The case without a predictor is still solved and validated.
+    assert con.execute("SELECT status FROM solves WHERE case_name = 'a'").fetchone()[0] \
+        == "optimal"
+    assert con.execute("SELECT count(*) FROM validations").fetchone()[0] == 1
+    assert {"dataset:dataset", "solve:b", "solve:floor"} <= set(summary.failed)
+
+
+def test_diverging_predictor_is_recorded(tmp_path):
+    text = TINY.read_text().replace('predictor = "inertia-floor"', 'predictor = "diverging"')
+    summary, con = _run_with(tmp_path, text)
+    err = con.execute("SELECT plugin, error FROM failures WHERE stage = 'train'").fetchone()
+    assert err[0] == "diverging" and "non-finite" in err[1]
+    assert con.execute("SELECT count(*) FROM models").fetchone()[0] == 1
+    assert con.execute("SELECT count(*) FROM model_layers WHERE model_key NOT IN "
+                       "(SELECT model_key FROM models)").fetchone()[0] == 0
+
+
+def test_crashing_backend_is_recorded(tmp_path):
+    text = TINY.read_text().replace('backend = "cbc"', 'backend = "crashing"')
+    summary, con = _run_with(tmp_path, text)
+    rows = con.execute("SELECT status, message FROM solves").fetchall()
+    fails = con.execute("SELECT plugin, error FROM failures WHERE stage = 'solve'").fetchall()
+    # Either the MILP layer turned the crash into a stored status, or the runner recorded it.
+    recorded = [r for r in rows if r[0] == "error"] + [f for f in fails if f[0] == "crashing"]
+    assert len(recorded) == 3, (rows, fails)
+    assert con.execute("SELECT count(*) FROM models").fetchone()[0] == 2
+
+
+# -- interruption ----------------------------------------------------------------------------
+
+def _fscuc(args, cwd, **kw):
+    return subprocess.Popen([sys.executable, "-m", "fscuc", *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _content(db: Path):
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        return {t: con.execute(q).fetchall() for t, q in {
+            "samples": "SELECT * EXCLUDE (wall_s) FROM samples ORDER BY ALL",
+            "layers": "SELECT * FROM model_layers ORDER BY ALL",
+            "schedules": "SELECT * FROM schedules ORDER BY ALL",
+            "items": "SELECT stage, item, key FROM study_items ORDER BY ALL",
+            "checks": "SELECT * FROM validation_checks ORDER BY ALL",
+        }.items()}
+    finally:
+        con.close()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ref")
+    p = _fscuc(["run", str(TINY), "--db", "ref.duckdb", "-q", "--no-report"], d)
+    out, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    return _content(d / "ref.duckdb")
+
+
+@pytest.mark.parametrize("sig,delay_s", [(signal.SIGINT, 3.5), (signal.SIGTERM, 6.0),
+                                         (signal.SIGINT, 9.0)])
+def test_interrupt_then_resume_matches_uninterrupted(reference, tmp_path, sig, delay_s):
+    p = _fscuc(["run", str(TINY), "--db", "x.duckdb", "-q", "--no-report"], tmp_path)
+    time.sleep(delay_s)
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=600)
+    if p.returncode != 0:  # interrupted (else it finished before the signal)
+        assert p.returncode == 130, err
+        assert "Traceback" not in err and "interrupted" in err
+        assert len(err.strip().splitlines()) == 1
+    p = _fscuc(["run", str(TINY), "--db", "x.duckdb", "-q", "--no-report"], tmp_path)
+    out, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    assert _content(tmp_path / "x.duckdb") == reference
+
+
+# -- concurrency -----------------------------------------------------------------------------
+
+def test_readers_and_a_second_run_while_a_study_writes(tmp_path):
+    writer = _fscuc(["run", str(TINY), "--db", "c.duckdb", "-q", "--no-report"], tmp_path)
+    try:
+        deadline = time.time() + 60
+        while not (tmp_path / "c.duckdb").exists() and time.time() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        second = subprocess.run([sys.executable, "-m", "fscuc", "run", str(TINY), "--db",
+                                 "c.duckdb", "-q"], cwd=tmp_path, capture_output=True,
+                                text=True, timeout=120)
+        assert second.returncode == 2 and "another `fscuc run`" in second.stderr
+        ok = busy = 0
+        for _ in range(4):
+            r = subprocess.run([sys.executable, "-m", "fscuc", "sql", "SELECT count(*) FROM runs",
+                                "--db", "c.duckdb", "--csv"], cwd=tmp_path,
+                               capture_output=True, text=True, timeout=120)
+            if r.returncode == 0:
+                ok += 1
+            else:
+                assert r.returncode == 2 and "busy" in r.stderr, r.stderr
+                assert len(r.stderr.strip().splitlines()) == 1
+                busy += 1
+        assert ok + busy == 4
+    finally:
+        out, err = writer.communicate(timeout=600)
+    assert writer.returncode == 0, err
