@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 import duckdb
@@ -35,14 +36,14 @@ def registry():
     return load_registry(extra={"dask": dask_plugin})
 
 
-def run_tiny(db: Path, executor: str, params: dict) -> None:
+def run_tiny(db: Path, executor: str, params: dict, jobs: int) -> None:
     reg = registry()
     study = load_study(TINY, reg)
     store = Store(db)
     store.open_for_run()
     try:
         runner = Runner(study, reg, store, UI(quiet=True),
-                        RunOptions(jobs=2, executor=executor, executor_params=params))
+                        RunOptions(jobs=jobs, executor=executor, executor_params=params))
         assert runner.executor.name == executor
         summary = runner.run()
         runner.finish("done")
@@ -82,8 +83,9 @@ def content(db: Path) -> dict[str, list]:
 
 
 def test_dask_stores_what_local_stores(tmp_path):
-    run_tiny(tmp_path / "local.duckdb", "local", {})
-    run_tiny(tmp_path / "dask.duckdb", "dask", {"n_workers": 2})
+    # local in this process (one simulation batch) vs 2 dask workers (8 batches)
+    run_tiny(tmp_path / "local.duckdb", "local", {}, jobs=1)
+    run_tiny(tmp_path / "dask.duckdb", "dask", {"n_workers": 2}, jobs=2)
     local, dask = content(tmp_path / "local.duckdb"), content(tmp_path / "dask.duckdb")
     assert local["samples"] and local["layers"] and local["schedules"] and local["checks"]
     assert local["failures"] == []
@@ -96,7 +98,7 @@ def test_dask_stores_what_local_stores(tmp_path):
 
 def flaky(task):
     """``die-once``: kill the worker process on the first attempt; ``always-die``: on every
-    attempt; ``fail``: always raise.
+    attempt; ``fail``: always raise; ``slow``: take 0.2 s.
     Every attempt is logged to a file, so the test can count them."""
     index, mode, folder = task
     log = Path(folder) / f"{index}.attempts"
@@ -105,6 +107,8 @@ def flaky(task):
     attempts = len(log.read_text().splitlines())
     if (mode == "die-once" and attempts == 1) or mode == "always-die":
         os._exit(1)  # like an OOM kill: no exception, the process is just gone
+    if mode == "slow":
+        time.sleep(0.2)
     if mode == "fail":
         raise RuntimeError(f"task {index} fails every time")
     return index * 10
@@ -155,6 +159,18 @@ def test_address_of_a_running_cluster(tmp_path):
             (i, i * 10) for i in range(4)]
         # The executor closed its client but left the user's cluster running and empty.
         assert len(cluster.scheduler.workers) == 1 and not cluster.scheduler.tasks
+        # Stopping early (Ctrl-C in the runner) cancels what is still queued on the cluster.
+        gen = ex.map(flaky, [(i, "slow", str(tmp_path)) for i in range(4, 20)], jobs=1,
+                     params=params)
+        next(gen)
+        gen.close()
+        deadline = time.monotonic() + 5
+        while (cluster.scheduler.tasks or len(cluster.scheduler.clients) > 1) \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not cluster.scheduler.tasks
+        assert len(cluster.scheduler.clients) <= 1  # only the cluster's own, if any
+        assert len(list(tmp_path.glob("*.attempts"))) < 4 + 16  # not all slow tasks ran
 
 
 def test_params_and_missing_dask(monkeypatch):

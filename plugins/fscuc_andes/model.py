@@ -18,12 +18,13 @@ IEEEST) with the fscuc :class:`~fscuc.types.System` written over it, so that ``s
   not-tripped unit with the most headroom (so AC losses are not added to the lost unit and the
   slack stays under its governor limit).  Offline units: ``u = 0`` on GENROU and its generator.
 * Wind farms are static PV injections (no inertia, no droop; ``synthetic_h_s``/``droop_r_pu``
-  are not modelled) at ``v0 = 1.0`` with +-0.33 pu of rating reactive capability.  The
-  calibration runs showed REGCA1/REECA1 diverging on most points, static PV on none.
-* Load: ``load_mw`` spread over buses by ``network.load_share`` at each bus's shipped power
-  factor (the mean one where the case has no load), constant power in voltage
-  (``PQ.p2p = 1``).  With ``load_damping`` the loads become ANDES ``FLoad`` with frequency
-  exponent ``system.load_damping_pu`` (the same 1 %/1 % sensitivity the swing model uses).
+  are not modelled), their voltage set-point moved to where they carry no reactive power
+  before the trip (:func:`_power_flow`).  The calibration runs showed REGCA1/REECA1 diverging
+  on most points, static PV on none.
+* Load: ``load_mw`` spread over buses by ``network.load_share`` at each bus's MATPOWER power
+  factor (:data:`LOAD_QD_OVER_PD`), constant power in voltage (``PQ.p2p = 1``).  With
+  ``load_damping`` the loads become ANDES ``FLoad`` with frequency exponent
+  ``system.load_damping_pu`` (the same 1 %/1 % sensitivity the swing model uses).
 * A BusFreq on every bus; the trip is the case's ``Toggle`` on the unit's GENROU (never on its
   PV/Slack) at ``t_trip_s``.
 """
@@ -125,7 +126,8 @@ def _uid(model, name: str) -> dict:
 
 
 def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, Any]):
-    """Return an ANDES System (set up, power flow not yet run) for one operating point.
+    """Return ``(ss, genrou)``: an ANDES System (set up, power flow not yet run) for one
+    operating point, and the GENROU uid of each unit.
 
     :param point: ``commitment`` [G], ``dispatch_mw`` [G], ``wind_mw`` [W], ``load_mw``,
         ``tripped`` (unit index, or -1 for no trip).
@@ -251,8 +253,7 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
         _set(ss.Toggle, "u", 0, 0)
 
     ss.setup()
-    ss._fscuc_genrou = genrou  # GENROU uid of each unit, for the labels
-    return ss
+    return ss, np.asarray(genrou)
 
 
 def _unconverged(reason: str, wall_s: float, t_end: float = math.nan) -> dict:
@@ -281,7 +282,7 @@ def _simulate(system, point, params, start, deadline) -> dict:
     commitment = np.asarray(point["commitment"]) > 0
     if 0 <= tripped < len(commitment) and not commitment[tripped]:
         return _unconverged("tripped unit is offline", time.perf_counter() - start)
-    ss = build_case(system, point, params)
+    ss, genrou = build_case(system, point, params)
     if time.perf_counter() > deadline:
         raise WallClockExceeded
     if not _power_flow(ss, system):
@@ -291,7 +292,6 @@ def _simulate(system, point, params, start, deadline) -> dict:
     t_trip = float(params["t_trip_s"])
     tstep = float(params["tstep_s"])
     t_end = float(params["t_end_s"])
-    genrou = np.asarray(ss._fscuc_genrou)
 
     def guard(_t, _system):
         if time.perf_counter() > deadline:
@@ -303,7 +303,7 @@ def _simulate(system, point, params, start, deadline) -> dict:
     tds.config.no_tqdm = 1
     tds.callpert = guard
 
-    # Machines that stay: online and not tripped; COI weights M·Sn (kinetic energy, eq. M=2H).
+    # Machines that stay: online and not tripped; COI weights M·Sn (kinetic energy, M = 2H).
     stay = np.zeros(ss.GENROU.n, dtype=bool)
     stay[genrou[commitment]] = True
     if 0 <= tripped < len(commitment):
@@ -324,7 +324,7 @@ def _simulate(system, point, params, start, deadline) -> dict:
         if tds.busted:
             return _unconverged(f"tds: {tds.err_msg}", time.perf_counter() - start,
                                 float(ss.dae.t))
-        res = _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params)
+        res = _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params, tripped >= 0)
         if res["reason"]:
             return _unconverged(res["reason"], time.perf_counter() - start, float(ss.dae.t))
         if tf >= t_end - 1e-9 or (params["stop_after_nadir"] and res["nadir_passed"]):
@@ -417,7 +417,7 @@ def _on_grid(t: float, tstep: float) -> float:
     return round(t / tstep) * tstep
 
 
-def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
+def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params, has_trip) -> dict:
     ts = ss.dae.ts
     ts.unpack()
     t = np.asarray(ts.t)
@@ -434,13 +434,13 @@ def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
         return out
     stay = weight > 0
     if stay.sum() > 1:
-        d = delta[:, stay]
-        spread = np.degrees((d.max(axis=1) - d.min(axis=1)))
+        d = delta[:, stay] - delta[:1, stay]  # angle swings from the pre-trip state
+        spread = np.degrees(d.max(axis=1) - d.min(axis=1))
         if spread.max() > float(params["out_of_step_deg"]):
             out["reason"] = "loss of synchronism"
             return out
 
-    # eq. label: minimum over buses after the trip; the tripped unit's bus is left out, and
+    # The label: minimum over buses after the trip; the tripped unit's bus is left out, and
     # the first spike_s after the trip too (every bus angle jumps when the machine drops out,
     # and the BusFreq derivative shows that jump as a one-step spike on neighbouring buses).
     after = t >= t_trip
@@ -449,7 +449,7 @@ def _labels(ss, f0, t_trip, weight, bus_f, bus_keep, params) -> dict:
     k, j = np.unravel_index(np.argmin(fb), fb.shape)
     out["nadir_hz"] = float(fb[k, j])
     out["nadir_bus"] = int(bus_f[j])
-    out["t_nadir_s"] = float(t[k] - t_trip)
+    out["t_nadir_s"] = float(t[k] - t_trip) if has_trip else 0.0
     coi_after = f_coi[after]
     out["coi_nadir_hz"] = float(coi_after.min())
     # RoCoF: COI slope over the first rocof_window_s (the ANDES steps are too coarse and the

@@ -91,6 +91,11 @@ class AndesSimulator:
     version = f"{PLUGIN_VERSION}+andes{_andes_version() or '-missing'}"
 
     def check_params(self, params: Mapping[str, Any]) -> dict[str, Any]:
+        """Parameters (all optional; defaults and meaning in :data:`DEFAULTS`).
+
+        Raises :class:`~fscuc.errors.FscucError` if ANDES is not installed, and
+        :class:`~fscuc.errors.ParamError` naming the key for an unknown key or a bad value.
+        """
         _require_andes()
         p = dict(params)
         check_keys(p, DEFAULTS)

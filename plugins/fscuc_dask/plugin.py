@@ -12,6 +12,7 @@ using it without dask installed raises a one-line :class:`fscuc.errors.FscucErro
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
 
@@ -94,7 +95,10 @@ class DaskExecutor:
                 # A worker that dies mid-task (crash, OOM kill) makes the task "suspicious";
                 # past allowed-failures deaths the scheduler gives up with KilledWorker.  Tie
                 # that bound to `retries` so both kinds of failure get the same attempts.
-                with dask.config.set({"distributed.scheduler.allowed-failures": p["retries"]}):
+                with dask.config.set({"distributed.scheduler.allowed-failures": p["retries"]}), \
+                        warnings.catch_warnings():
+                    # Its health-check HTTP server moves off a busy :8787 by itself.
+                    warnings.filterwarnings("ignore", "Port .* is already in use")
                     cluster = distributed.LocalCluster(
                         n_workers=p["n_workers"], threads_per_worker=1, processes=True,
                         dashboard_address=None, scheduler_port=0,

@@ -1,0 +1,135 @@
+"""Simulation stage on 1 vs 2 Dask workers (LocalCluster), through the runner's own tasks.
+
+    python benchmarks/bench_dask.py [N] [--simulator swing|andes] [--chunks 8] [--seed 0]
+
+Samples N operating points of ieee39-wind (default 200), splits them into ``--chunks``
+batches as the runner does, and runs them through ``fscuc.runner.simulate_task`` with the
+``dask`` executor on a LocalCluster of 1 and of 2 single-threaded worker processes.  Two walls:
+
+* ``cold``: what one ``fscuc run`` stage pays: the executor starts its own LocalCluster,
+  workers import fscuc and its plugins, the batches run, the cluster closes;
+* ``warm``: the same batches sent to an already running, already used cluster (``address``),
+  i.e. the compute plus Dask's per-task overhead, as on a long-lived cluster.
+
+Labels are checked identical to a serial in-process run.  ``--simulator andes`` needs ANDES
+and the ``fscuc_andes`` plugin (each worker runs ANDES in-process: ``processes = 1``).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PLUGINS = Path(__file__).resolve().parents[1] / "plugins"
+
+
+def _import_plugins() -> None:
+    """fscuc_dask / fscuc_andes may not be in the editable install's package map yet."""
+    if str(PLUGINS) not in sys.path:
+        sys.path.append(str(PLUGINS))
+
+
+def simulate_chunk(task: tuple):
+    """``simulate_task`` on a worker whose installed registry may lack ``andes`` (no entry
+    point yet): register the in-tree plugin first, once per worker process."""
+    import fscuc.runner as runner
+
+    if runner._WORKER_REGISTRY is None:
+        _import_plugins()
+        from fscuc.plugins import load_registry
+
+        reg = load_registry()
+        if task[0] not in reg.names("simulator"):
+            import fscuc_andes.plugin
+
+            reg = load_registry(extra={task[0]: fscuc_andes.plugin})
+        runner._WORKER_REGISTRY = reg
+    return runner.simulate_task(task)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("samples", type=int, nargs="?", default=200)
+    ap.add_argument("--simulator", default="swing", choices=("swing", "andes"))
+    ap.add_argument("--chunks", type=int, default=8, help="batches (runner: 4 per job)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    _import_plugins()
+    import distributed
+
+    from fscuc.runner import _concat_labels, _take
+    from fscuc.system.case import load_system
+    from fscuc.system.sampler import sample_operating_points
+    from fscuc_dask.plugin import DaskExecutor
+
+    system = load_system({"case": "ieee39-wind"}, Path("."))
+    points = sample_operating_points(system, args.samples, args.seed, {})
+    if args.simulator == "andes":
+        try:
+            from fscuc_andes.plugin import AndesSimulator
+        except ImportError as exc:
+            raise SystemExit(f"--simulator andes: {exc}")
+        sim = AndesSimulator()
+        params = sim.check_params({"processes": 1})
+    else:
+        from fscuc_swing.plugin import SwingSimulator
+
+        sim = SwingSimulator()
+        params = sim.check_params({})
+    order = np.array_split(np.arange(len(points)), min(args.chunks, len(points)))
+    tasks = [(args.simulator, params, system, _take(points, idx)) for idx in order]
+
+    t0 = time.perf_counter()
+    serial = sim.simulate(system, points, params)
+    serial_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _, _, _, chunk in tasks:  # what a simulator costs per call shows up here
+        sim.simulate(system, chunk, params)
+    batches_s = time.perf_counter() - t0
+
+    ex = DaskExecutor()
+
+    def run(exec_params) -> tuple[float, object]:
+        parts = [None] * len(tasks)
+        t0 = time.perf_counter()
+        for i, res in ex.map(simulate_chunk, tasks, jobs=len(tasks), params=exec_params):
+            if isinstance(res, BaseException):
+                raise res
+            parts[i] = res
+        wall = time.perf_counter() - t0
+        labels = _concat_labels(parts, order, len(points))
+        same = np.array_equal(labels.nadir_hz, serial.nadir_hz, equal_nan=True) and \
+            np.array_equal(labels.converged, serial.converged)
+        return wall, same
+
+    rows = []
+    for n_workers in (1, 2):
+        cold_s, cold_same = run({"n_workers": n_workers})
+        with distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1,
+                                      processes=True, dashboard_address=None,
+                                      silence_logs=50) as cluster:
+            address = {"address": cluster.scheduler_address}
+            run(address)  # warm-up: every worker imports fscuc and loads its registry
+            warm_s, warm_same = run(address)
+        rows.append((n_workers, cold_s, warm_s, cold_same and warm_same))
+
+    print(f"\n{args.simulator} simulation stage, ieee39-wind, {len(points)} samples in "
+          f"{len(tasks)} batches; in-process serial: {serial_s:.2f} s in one batch, "
+          f"{batches_s:.2f} s in these batches\n")
+    head = ("workers", "cold wall s", "cold speed-up", "warm wall s", "warm speed-up",
+            "warm samples/s", "labels = serial")
+    print("  ".join(f"{h:>15}" for h in head))
+    cold1, warm1 = rows[0][1], rows[0][2]
+    for n, cold, warm, same in rows:
+        cells = (n, f"{cold:.2f}", f"{cold1 / cold:.2f}x", f"{warm:.2f}", f"{warm1 / warm:.2f}x",
+                 f"{len(points) / warm:,.0f}", "yes" if same else "NO")
+        print("  ".join(f"{c:>15}" for c in cells))
+
+
+if __name__ == "__main__":
+    main()
