@@ -12,7 +12,9 @@ batches as the runner does, and runs them through ``fscuc.runner.simulate_task``
   i.e. the compute plus Dask's per-task overhead, as on a long-lived cluster.
 
 Labels are checked identical to a serial in-process run.  ``--simulator andes`` needs ANDES
-and the ``fscuc_andes`` plugin (each worker runs ANDES in-process: ``processes = 1``).
+and the ``fscuc_andes`` plugin (each worker runs ANDES in-process: ``processes = 1``);
+swing runs with ``threads = 1`` unless ``--swing-threads`` says otherwise, so one worker is one
+core.
 """
 from __future__ import annotations
 
@@ -57,6 +59,9 @@ def main() -> None:
     ap.add_argument("--simulator", default="swing", choices=("swing", "andes"))
     ap.add_argument("--chunks", type=int, default=8, help="batches (runner: 4 per job)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--swing-threads", type=int, default=1,
+                    help="swing's own threads per call (its default, 2, already uses 2 cores "
+                         "in one process; 1 measures what the workers add)")
     args = ap.parse_args()
 
     _import_plugins()
@@ -80,7 +85,7 @@ def main() -> None:
         from fscuc_swing.plugin import SwingSimulator
 
         sim = SwingSimulator()
-        params = sim.check_params({})
+        params = sim.check_params({"threads": args.swing_threads})
     order = np.array_split(np.arange(len(points)), min(args.chunks, len(points)))
     tasks = [(args.simulator, params, system, _take(points, idx)) for idx in order]
 
@@ -118,7 +123,8 @@ def main() -> None:
             warm_s, warm_same = run(address)
         rows.append((n_workers, cold_s, warm_s, cold_same and warm_same))
 
-    print(f"\n{args.simulator} simulation stage, ieee39-wind, {len(points)} samples in "
+    extra = f" (threads = {args.swing_threads})" if args.simulator == "swing" else ""
+    print(f"\n{args.simulator}{extra} simulation stage, ieee39-wind, {len(points)} samples in "
           f"{len(tasks)} batches; in-process serial: {serial_s:.2f} s in one batch, "
           f"{batches_s:.2f} s in these batches\n")
     head = ("workers", "cold wall s", "cold speed-up", "warm wall s", "warm speed-up",

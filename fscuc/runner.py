@@ -68,6 +68,11 @@ def solve_key(study: Study, registry: Registry, case, m_key: str | None) -> str:
                          "limit_hz": study.limit_hz})
 
 
+def fidelity_key(registry: Registry, ds_key: str, sim, n_points: int, seed: int) -> str:
+    return content_hash({"stage": "fidelity", "dataset": ds_key, "n_points": n_points,
+                         "simulator": _ref(registry, "simulator", sim), "seed": seed})
+
+
 def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz: float) -> str:
     return content_hash({"stage": "validation", "solve": s_key, "criterion": criterion,
                          "simulator": _ref(registry, "simulator", sim), "limit_hz": limit_hz})
@@ -196,8 +201,12 @@ class Runner:
             # Every item the study expects, so a report can say what is still missing.
             expected = [("dataset", "dataset")] + [("model", p.name) for p in s.predictors] + \
                 [("solve", c.name) for c in s.cases] + \
-                [("validation", f"{c.name}@{v.name}") for c in s.cases
-                 for v in (s.validation_simulators if s.validation_enabled else [])]
+                [("validation", f"{c.name}@{label}") for c in s.cases
+                 for label in (s.validation_labels if s.validation_enabled else [])] + \
+                [("fidelity", f"dataset@{label}") for v, label in
+                 zip(s.validation_simulators, s.validation_labels)
+                 if s.validation_enabled and s.fidelity_points > 0 and
+                 (v.name, v.params) != (s.simulator.name, s.simulator.params)]
             for stage, item in expected:
                 con.execute("INSERT OR IGNORE INTO study_items VALUES (?, ?, ?, NULL)",
                             [s.hash, stage, item])
@@ -266,6 +275,8 @@ class Runner:
         models = self.stage_train(ds) if ds else {}
         solves = self.stage_solve(models)
         self.stage_validate(solves)
+        if ds:
+            self.stage_fidelity(ds)
         self.summary.wall_s = time.perf_counter() - t0
         return self.summary
 
@@ -441,8 +452,8 @@ class Runner:
         day = make_day(s.system, s.day)
         for case_name, (s_key, case) in solves.items():
             criterion = case.uc.get("criterion", "largest-unit")
-            for sim in s.validation_simulators:
-                item = f"{case_name}@{sim.name}"
+            for sim, label in zip(s.validation_simulators, s.validation_labels):
+                item = f"{case_name}@{label}"
                 key = validation_key(reg, s_key, sim, criterion, s.limit_hz)
                 if self._have("validations", key, "validation", item):
                     continue
@@ -467,6 +478,50 @@ class Runner:
                                          points=points, labels=labels, limit_hz=s.limit_hz,
                                          study_hash=s.hash, item=item)
                 self.summary.computed.append(f"validation:{item}")
+
+    def stage_fidelity(self, ds_key: str) -> None:
+        """Re-simulate dataset points with the other validation simulators (issue: how far
+        apart are the fast and the full-order simulator on the same points?)."""
+        s, reg = self.study, self.registry
+        if not s.validation_enabled or s.fidelity_points <= 0:
+            return
+        others = [(v, label) for v, label in zip(s.validation_simulators, s.validation_labels)
+                  if (v.name, v.params) != (s.simulator.name, s.simulator.params)]
+        todo = []
+        for sim, label in others:
+            key = fidelity_key(reg, ds_key, sim, s.fidelity_points, s.seed)
+            item = f"dataset@{label}"
+            if not self._have("fidelity", key, "fidelity", item):
+                todo.append((sim, key, item))
+        if not todo:
+            return
+        points, labels = self._dataset(ds_key)
+        ok = np.flatnonzero(labels.converged)
+        rng = np.random.default_rng(derive_seed(ds_key, "fidelity", s.seed))
+        idx = np.sort(rng.choice(ok, size=min(s.fidelity_points, len(ok)), replace=False))
+        sub = _take(points, idx)
+        ref = _take_labels(labels, idx)
+        for sim, key, item in todo:
+            t0 = time.perf_counter()
+            try:
+                lab = self._simulate(sim, sub, "fidelity", f"fidelity: {len(idx)} dataset points "
+                                                           f"({sim.name})")
+            except Exception as exc:
+                self._fail("fidelity", item, key, sim.name, exc)
+                continue
+            meta = {"run_id": self.summary.run_id, "dataset_key": ds_key, "simulator": sim.name,
+                    "simulator_version": reg.entry("simulator", sim.name).version,
+                    "wall_s": time.perf_counter() - t0, "seed": s.seed}
+            records.write_fidelity(self.store, key=key, meta=meta, sample_idx=idx, labels=lab,
+                                   reference=ref, study_hash=s.hash, item=item)
+            self.summary.computed.append(f"fidelity:{item}")
+
+
+def _take_labels(labels: Labels, idx: np.ndarray) -> Labels:
+    return Labels(**{f: np.asarray(getattr(labels, f))[idx] for f in
+                     ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s",
+                      "nadir_bus", "converged", "wall_s")},
+                  simulator=labels.simulator, simulator_version=labels.simulator_version)
 
 
 __all__ = ["Runner", "RunOptions", "RunSummary", "derive_seed", "largest_unit", "Progress"]

@@ -29,7 +29,7 @@ PREDICTOR_HOST_KEYS = ("name", "predictor", "loss", "feature_set", "margin")
 SWEEP_KEYS = ("over",)
 UC_HOST_KEYS = ("backend", "day")
 CASE_KEYS = ("name", "predictor", "uc", "backend", "description")
-VALIDATION_KEYS = ("enabled", "simulators")
+VALIDATION_KEYS = ("enabled", "simulators", "dataset_points")
 REPORT_KEYS = ("title", "baseline_case", "pareto_x")
 CONTINGENCIES = ("largest", "every-online-unit")
 DEFAULT_SPLIT = {"train": 0.6, "val": 0.15, "calibration": 0.1, "test": 0.15}
@@ -82,6 +82,8 @@ class Study:
     validation_enabled: bool
     validation_simulators: list[ComponentRef]
     report: dict[str, Any] = field(default_factory=dict)
+    #: dataset points re-simulated by every other validation simulator (fidelity), 0 = none
+    fidelity_points: int = 0
 
     def normalised(self) -> dict[str, Any]:
         """Everything that decides results, in canonical form (the study hash covers it)."""
@@ -94,12 +96,24 @@ class Study:
             "cases": [asdict(c) for c in self.cases],
             "validation": [asdict(s) for s in self.validation_simulators]
             if self.validation_enabled else [],
+            "fidelity_points": self.fidelity_points,
         }
         return d
 
     @property
     def hash(self) -> str:
         return content_hash(self.normalised())
+
+    @property
+    def validation_labels(self) -> list[str]:
+        """Item labels of the validation simulators, unique even when a name repeats."""
+        out = []
+        for ref in self.validation_simulators:
+            label, i = ref.name, 2
+            while label in out:
+                label, i = f"{ref.name}#{i}", i + 1
+            out.append(label)
+        return out
 
     def predictor(self, name: str) -> PredictorSpec:
         return next(p for p in self.predictors if p.name == name)
@@ -425,6 +439,9 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
             s = {"name": s["name"], **s["params"]}
         vsims.append(_ref(ctx, s, f"validation.simulators[{i}]", registry, "simulator"))
 
+    fidelity_points = _number(ctx, va, "dataset_points", "validation", 0, lo=0, hi=samples,
+                              integer=True)
+
     rep = ctx.table(raw.get("report", {}), "report")
     ctx.keys(rep, REPORT_KEYS, "report")
     if "baseline_case" in rep and rep["baseline_case"] not in [c.name for c in cases]:
@@ -436,4 +453,5 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
                  description=description, system_params=system_table, system=system,
                  samples=samples, contingencies=contingencies, simulator=simulator,
                  sampler=sampler, split=split, predictors=predictors, day=day, cases=cases,
-                 validation_enabled=enabled, validation_simulators=vsims, report=rep)
+                 validation_enabled=enabled, validation_simulators=vsims, report=rep,
+                 fidelity_points=fidelity_points)

@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 
 from fscuc.report.data import collect, plugin_versions, resolve_study
-from fscuc.report.tables import (CASE_COLUMNS, PREDICTOR_COLUMNS, SECURITY_COLUMNS, case_rows,
-                                 contradictions, header_lines, predictor_rows, security_rows,
+from fscuc.report.tables import (CASE_COLUMNS, FIDELITY_COLUMNS, PREDICTOR_COLUMNS, SECURITY_COLUMNS, case_rows,
+                                 contradictions, fidelity_rows, header_lines, predictor_rows,
+                                 security_rows,
                                  tradeoff_rows)
 
 __all__ = ["render_terminal", "render_markdown", "render_pngs", "resolve_study"]
@@ -74,6 +75,11 @@ def render_terminal(db_path: str, study_hash: str) -> None:
         for row in rows:
             t.add_row(*row)
         con.print(t)
+    if d.fidelity:
+        t = Table(*FIDELITY_COLUMNS, title="Simulator fidelity (same operating points)")
+        for row in fidelity_rows(d):
+            t.add_row(*row)
+        con.print(t)
     pmax = _pmax(d)
     if d.schedules and pmax is not None:
         grids = [(name, _grid_text(s["u"], s["p"], pmax)) for name, s in d.schedules.items()]
@@ -111,6 +117,9 @@ def render_markdown(db_path: str, study_hash: str) -> str:
                   _md_table(SECURITY_COLUMNS, security_rows(d)), ""]
         cols, rows = tradeoff_rows(d)
         parts += ["## Conservativeness vs cost", "", _md_table(cols, rows), ""]
+    if d.fidelity:
+        parts += ["## Simulator fidelity (same operating points)", "",
+                  _md_table(FIDELITY_COLUMNS, fidelity_rows(d)), ""]
     pmax = _pmax(d)
     if d.schedules and pmax is not None:
         parts += ["## Commitment (○ off; ◔◑◕● on, shade = P/Pmax)", ""]

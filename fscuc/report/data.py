@@ -113,6 +113,12 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                     "u": np.asarray(sch["commitment"]).reshape(t_n, g_n),
                     "p": np.asarray(sch["dispatch_mw"], dtype=float).reshape(t_n, g_n)}
         fidelity = []
+        for (stage, item), key in sorted(keys.items()):
+            if stage == "fidelity" and key:
+                fidelity += _rows(con, "SELECT 'dataset points' AS points, * FROM fidelity "
+                                       "WHERE fidelity_key = ?", [key])
+        # Schedules checked with two simulators: the same hours and trips, compared.
+        fidelity += _schedule_fidelity(con, [c for c in cases if len(c["validations"]) > 1])
         failures = _rows(con, "SELECT stage, item, plugin, error, failed_at FROM failures WHERE "
                               "study_hash = ? AND run_id = ?",
                          [study_hash, run["run_id"] if run else ""])
@@ -126,6 +132,30 @@ def collect(db_path: str, study_hash: str) -> ReportData:
     return ReportData(study=study, run=run, dataset=dataset, models=models, cases=cases,
                       schedules=schedules, fidelity=fidelity, failures=failures,
                       missing=missing, baseline_case=baseline)
+
+
+def _schedule_fidelity(con, cases: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    from fscuc.store.records import fidelity_stats
+
+    pairs: dict[tuple[str, str], list] = {}
+    for c in cases:
+        ref, *others = c["validations"]
+        for v in others:
+            r = con.execute(
+                "SELECT a.nadir_hz, b.nadir_hz, a.converged AND b.converged FROM "
+                "validation_checks a JOIN validation_checks b USING (hour, tripped) WHERE "
+                "a.validation_key = ? AND b.validation_key = ?",
+                [v["validation_key"], ref["validation_key"]]).fetchall()
+            pairs.setdefault((v["simulator"], ref["simulator"]), []).extend(r)
+    out = []
+    for (sim, refname), rows in pairs.items():
+        a = np.array([r[0] if r[0] is not None else np.nan for r in rows], dtype=float)
+        b = np.array([r[1] if r[1] is not None else np.nan for r in rows], dtype=float)
+        ok = np.array([bool(r[2]) for r in rows]) & np.isfinite(a) & np.isfinite(b)
+        out.append({"points": "schedule hours", "simulator": sim, "reference": refname,
+                    "n_points": len(rows), "n_both_converged": int(ok.sum()),
+                    **fidelity_stats(a, b, ok)})
+    return out
 
 
 def pareto(points: list[tuple[float, float]]) -> list[bool]:

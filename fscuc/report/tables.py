@@ -127,3 +127,13 @@ def contradictions(d: ReportData) -> list[str]:
         if c["mean_ke_gws"] < base["mean_ke_gws"]:
             out.append(f"case {c['item']!r} commits less kinetic energy than the baseline")
     return out
+
+
+FIDELITY_COLUMNS = ["points", "simulator", "vs reference", "n", "both converged", "MAE Hz",
+                    "bias Hz", "max |err| Hz", "corr"]
+
+
+def fidelity_rows(d: ReportData) -> list[list[str]]:
+    return [[f["points"], f["simulator"], f["reference"], str(f["n_points"]),
+             str(f["n_both_converged"]), fmt(f["mae_hz"], ".4f"), fmt(f["bias_hz"], "+.4f"),
+             fmt(f["max_abs_err_hz"], ".4f"), fmt(f["corr"], ".3f")] for f in d.fidelity]

@@ -11,7 +11,7 @@ from fscuc.store import Store, insert_columns
 from fscuc.types import Labels, Layer, OperatingPoints, Solution, TrainedModel
 
 KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve_key",
-              "validations": "validation_key"}
+              "validations": "validation_key", "fidelity": "fidelity_key"}
 
 
 def _json(obj: Any) -> str:
@@ -237,3 +237,42 @@ def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, ite
         con.execute("INSERT INTO failures (run_id, study_hash, stage, item, key, plugin, error) "
                     "VALUES (?,?,?,?,?,?,?)", [run_id, study_hash, stage, item, key, plugin,
                                                 error])
+
+
+# -- simulator fidelity --------------------------------------------------------------------
+
+def fidelity_stats(nadir_hz: np.ndarray, reference_hz: np.ndarray, ok: np.ndarray
+                   ) -> dict[str, float | None]:
+    """MAE, bias (simulator - reference), max |error| and correlation over points both
+    simulators converged on."""
+    if not ok.any():
+        return {"mae_hz": None, "bias_hz": None, "max_abs_err_hz": None, "corr": None}
+    err = nadir_hz[ok] - reference_hz[ok]
+    corr = float(np.corrcoef(nadir_hz[ok], reference_hz[ok])[0, 1]) if ok.sum() > 2 else None
+    return {"mae_hz": float(np.mean(np.abs(err))), "bias_hz": float(np.mean(err)),
+            "max_abs_err_hz": float(np.max(np.abs(err))), "corr": corr}
+
+
+def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: np.ndarray,
+                   labels: Labels, reference: Labels, study_hash: str, item: str) -> None:
+    ok = labels.converged & reference.converged
+    stats = fidelity_stats(labels.nadir_hz, reference.nadir_hz, ok)
+    with store.transaction() as con:
+        if exists(con, "fidelity", key):
+            link(con, study_hash, "fidelity", item, key)
+            return
+        con.execute(
+            "INSERT INTO fidelity (fidelity_key, dataset_key, study_hash, run_id, reference, "
+            "reference_version, simulator, simulator_version, n_points, n_both_converged, "
+            "mae_hz, bias_hz, max_abs_err_hz, corr, wall_s, seed) VALUES "
+            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, meta["dataset_key"], study_hash, meta["run_id"], reference.simulator,
+             reference.simulator_version, labels.simulator or meta["simulator"],
+             labels.simulator_version or meta["simulator_version"], int(len(sample_idx)),
+             int(ok.sum()), stats["mae_hz"], stats["bias_hz"], stats["max_abs_err_hz"],
+             stats["corr"], meta["wall_s"], meta["seed"]])
+        insert_columns(con, "fidelity_points", {
+            "fidelity_key": key, "sample_idx": sample_idx.astype(np.int64),
+            "nadir_hz": labels.nadir_hz, "reference_nadir_hz": reference.nadir_hz,
+            "converged": labels.converged.astype(bool)})
+        link(con, study_hash, "fidelity", item, key)

@@ -78,6 +78,18 @@ MIGRATIONS: list[tuple[str, str]] = [
         run_id VARCHAR, study_hash VARCHAR, stage VARCHAR, item VARCHAR, key VARCHAR,
         plugin VARCHAR, error VARCHAR, failed_at TIMESTAMP DEFAULT current_timestamp);
     """),
+    ("0002_fidelity", """
+    -- Dataset points re-simulated with another simulator: how far apart two simulators are.
+    CREATE TABLE fidelity (
+        fidelity_key VARCHAR PRIMARY KEY, dataset_key VARCHAR, study_hash VARCHAR,
+        run_id VARCHAR, reference VARCHAR, reference_version VARCHAR, simulator VARCHAR,
+        simulator_version VARCHAR, n_points INTEGER, n_both_converged INTEGER,
+        mae_hz DOUBLE, bias_hz DOUBLE, max_abs_err_hz DOUBLE, corr DOUBLE, wall_s DOUBLE,
+        seed BIGINT, created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE fidelity_points (
+        fidelity_key VARCHAR, sample_idx INTEGER, nadir_hz DOUBLE, reference_nadir_hz DOUBLE,
+        converged BOOLEAN, PRIMARY KEY (fidelity_key, sample_idx));
+    """),
 ]
 
 LATEST = len(MIGRATIONS)

@@ -1,0 +1,93 @@
+"""The store: ordered named migrations, array inserts, read-only access, fidelity stage."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import duckdb
+import numpy as np
+
+from fscuc.cli import main
+from fscuc.store import Store, insert_columns, migrate
+from fscuc.store.records import fidelity_stats
+from fscuc.store.schema import LATEST, MIGRATIONS
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_migrations_are_ordered_named_and_recorded(tmp_path):
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    store.close()
+    con = duckdb.connect(str(tmp_path / "s.duckdb"))
+    steps = con.execute("SELECT step, name FROM schema_migrations ORDER BY step").fetchall()
+    assert steps == [(i + 1, name) for i, (name, _) in enumerate(MIGRATIONS)]
+    assert len(steps) == LATEST
+    assert migrate(con, tmp_path / "s.duckdb") == []  # idempotent
+    con.close()
+
+
+def test_old_store_is_upgraded_in_place_keeping_data(tmp_path):
+    path = tmp_path / "old.duckdb"
+    con = duckdb.connect(str(path))
+    con.execute("CREATE TABLE schema_migrations (step INTEGER PRIMARY KEY, name VARCHAR, "
+                "applied_at TIMESTAMP DEFAULT current_timestamp)")
+    con.execute(MIGRATIONS[0][1])
+    con.execute("INSERT INTO schema_migrations (step, name) VALUES (1, ?)", [MIGRATIONS[0][0]])
+    con.execute("INSERT INTO studies (study_hash, name) VALUES ('h', 'old study')")
+    con.close()
+    store = Store(path)
+    store.open_for_run()
+    store.close()
+    con = duckdb.connect(str(path), read_only=True)
+    assert con.execute("SELECT name FROM studies").fetchall() == [("old study",)]
+    assert con.execute("SELECT max(step) FROM schema_migrations").fetchone()[0] == LATEST
+    assert con.execute("SELECT count(*) FROM fidelity").fetchone()[0] == 0
+    con.close()
+
+
+def test_insert_columns_round_trips_lists(tmp_path):
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    x = np.random.default_rng(0).normal(size=(5, 3))
+    with store.transaction() as con:
+        insert_columns(con, "model_layers", {"model_key": "k", "layer_idx": np.arange(5),
+                                             "n_out": np.ones(5, int), "n_in": np.ones(5, int),
+                                             "weight": x, "bias": x[:, :1]})
+    with store.reader() as con:
+        rows = con.execute("SELECT weight FROM model_layers ORDER BY layer_idx").fetchall()
+    store.close()
+    assert np.array_equal(np.array([r[0] for r in rows]), x)  # float64 exactly
+
+
+def test_transaction_rolls_back_on_error(tmp_path):
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    try:
+        with store.transaction() as con:
+            con.execute("INSERT INTO studies (study_hash, name) VALUES ('a', 'x')")
+            raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        pass
+    with store.reader() as con:
+        assert con.execute("SELECT count(*) FROM studies").fetchone()[0] == 0
+    store.close()
+
+
+def test_fidelity_stats():
+    a = np.array([49.0, 49.5, 48.8, np.nan])
+    b = np.array([49.1, 49.4, 48.8, 49.0])
+    s = fidelity_stats(a, b, np.isfinite(a))
+    assert np.isclose(s["mae_hz"], 0.2 / 3) and np.isclose(s["bias_hz"], 0.0)
+    assert np.isclose(s["max_abs_err_hz"], 0.1)
+
+
+def test_fidelity_stage_stores_and_reports(tmp_path, capsys):
+    db = tmp_path / "f.duckdb"
+    main(["run", str(DATA / "fidelity.toml"), "--db", str(db), "-q"])
+    out = capsys.readouterr().out
+    assert "Simulator fidelity" in out and "dataset points" in out and "schedule hours" in out
+    con = duckdb.connect(str(db), read_only=True)
+    n, mae = con.execute("SELECT n_points, mae_hz FROM fidelity").fetchone()
+    assert n == 40 and 0 <= mae < 0.01  # two step sizes of one model agree closely
+    assert con.execute("SELECT count(*) FROM fidelity_points").fetchone()[0] == 40
+    con.close()
