@@ -11,6 +11,8 @@ Needs ANDES (``pip install 'fscuc[andes]'``).
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import time
 from pathlib import Path
 
@@ -36,6 +38,13 @@ def simulator(name: str):
     raise SystemExit(f"simulator {name!r} is not registered")
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the ANDES workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def row(cells, widths):
     return "  ".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(cells, widths)))
 
@@ -54,22 +63,31 @@ def main() -> None:
     t0 = time.perf_counter()
     ls = swing.simulate(system, points, {})
     swing_s = time.perf_counter() - t0
+    cpu0 = _cpu_s()
     t0 = time.perf_counter()
     la = andes.simulate(system, points, {"processes": args.processes})
     andes_s = time.perf_counter() - t0
+    cpu = _cpu_s() - cpu0  # this process plus the (joined) workers
 
     n = len(points)
     per = andes_s / n
-    print(f"\nANDES cost: {n} samples, {args.processes} processes, ANDES {andes.version}")
-    w = (44, 12)
+    cpu_per = cpu / n
+    load = os.getloadavg()[0]
+    print(f"\nANDES cost: {n} samples, {args.processes} processes, ANDES {andes.version}, "
+          f"load average {load:.1f} on {os.cpu_count()} CPUs")
+    w = (50, 12)
     print(row(("quantity", "value"), w))
-    print(row(("-" * 44, "-" * 12), w))
+    print(row(("-" * 50, "-" * 12), w))
     for name, val in (
         ("wall s / sample (batch wall / N)", f"{per:.3f}"),
         ("samples / h", f"{3600 / per:.0f}"),
-        ("CPU-side s / sample in a worker (mean)", f"{la.wall_s.mean():.3f}"),
+        ("CPU s / sample (all processes)", f"{cpu_per:.3f}"),
+        ("worker wall s / sample, mean", f"{la.wall_s.mean():.3f}"),
         ("  ... median / max", f"{np.median(la.wall_s):.2f} / {la.wall_s.max():.2f}"),
-        (f"{PAPER_SAMPLES} samples, extrapolated (min)", f"{PAPER_SAMPLES * per / 60:.1f}"),
+        (f"{PAPER_SAMPLES} samples at the measured wall rate (min)",
+         f"{PAPER_SAMPLES * per / 60:.1f}"),
+        (f"{PAPER_SAMPLES} samples on {args.processes} free cores, from CPU s (min)",
+         f"{PAPER_SAMPLES * cpu_per / args.processes / 60:.1f}"),
         ("andes converged share", f"{la.converged.mean():.3f}"),
         ("swing converged share", f"{ls.converged.mean():.3f}"),
         ("swing wall s (whole batch)", f"{swing_s:.2f}"),
@@ -95,6 +113,25 @@ def main() -> None:
           f"{int((ss & ~sa).sum())}")
     same_bus = np.mean(la.nadir_bus[both] == ls.nadir_bus[both])
     print(f"nadir at the same bus: {same_bus:.3f}")
+
+    # The worst disagreements, with what characterises the point.
+    idx = np.flatnonzero(both)
+    worst = idx[np.argsort(-np.abs(ls.nadir_hz[idx] - la.nadir_hz[idx]))[:5]]
+    rows = np.arange(n)
+    p_trip = points.dispatch_mw[rows, points.tripped]
+    stay = points.commitment.astype(bool).copy()
+    stay[rows, points.tripped] = False
+    head = (stay * (system.units.gov_pmax_pu * system.units.pmax_mw - points.dispatch_mw)
+            ).sum(axis=1)
+    print("\nworst nadir disagreements")
+    w = (5, 8, 8, 8, 8, 8, 8, 7, 7)
+    print(row(("point", "swing", "andes", "load MW", "wind MW", "trip MW", "head MW", "units",
+               "bus s/a"), w))
+    for i in worst:
+        print(row((str(i), f"{ls.nadir_hz[i]:.3f}", f"{la.nadir_hz[i]:.3f}",
+                   f"{points.load_mw[i]:.0f}", f"{points.wind_mw[i].sum():.0f}",
+                   f"{p_trip[i]:.0f}", f"{head[i]:.0f}", str(int(points.commitment[i].sum())),
+                   f"{ls.nadir_bus[i]}/{la.nadir_bus[i]}"), w))
 
 
 if __name__ == "__main__":
