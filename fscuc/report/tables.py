@@ -55,7 +55,7 @@ def predictor_rows(d: ReportData) -> list[list[str]]:
     return rows
 
 
-CASE_COLUMNS = ["case", "predictor", "status", "UC cost $", "vs base", "gap %", "solve s",
+CASE_COLUMNS = ["case", "predictor", "criterion", "formulation", "status", "UC cost $", "vs base", "gap %", "solve s",
                 "1st inc s", "binaries", "folded", "exact err"]
 SECURITY_COLUMNS = ["case", "mean KE GW·s", "shed MWh", "min pred", "false-secure %",
                     "viol. hours (sim)", "violations (sim)", "min nadir Hz (sim)"]
@@ -72,8 +72,10 @@ def case_rows(d: ReportData) -> list[list[str]]:
         rel = "-"
         if base and base["objective"] and c["objective"] is not None:
             rel = f"{100 * (c['objective'] / base['objective'] - 1):+.2f} %"
-        rows.append([c["item"], c["predictor_name"], c["status"], fmt(c["objective"], ",.0f"),
-                     rel, fmt(None if c["gap"] is None else 100 * c["gap"], ".3f"),
+        crit = c["criterion"] if c["model_key"] else "-"
+        form = f"{c['formulation']}/{c['backend']}" if c["model_key"] else c["backend"]
+        rows.append([c["item"], c["predictor_name"], crit, form, c["status"],
+                     fmt(c["objective"], ",.0f"), rel, fmt(None if c["gap"] is None else 100 * c["gap"], ".3f"),
                      fmt(c["wall_s"], ".1f"), fmt(c["first_incumbent_s"], ".1f"),
                      str(c["n_binaries"]), str(c["neurons_folded"]),
                      fmt(c["exactness_err"], ".1e")])
