@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -32,7 +33,11 @@ def simulator(name: str):
     if name in reg.names("simulator"):
         return reg.get("simulator", name)
     if name == "andes":
-        from fscuc_andes.plugin import AndesSimulator  # noqa: PLC0415
+        try:
+            from fscuc_andes.plugin import AndesSimulator  # noqa: PLC0415
+        except ImportError:  # the editable install predates the package
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "plugins"))
+            from fscuc_andes.plugin import AndesSimulator  # noqa: PLC0415
 
         return AndesSimulator()
     raise SystemExit(f"simulator {name!r} is not registered")

@@ -7,8 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from fscuc.errors import FscucError
-from fscuc.types import Labels, Solution, TrainedModel
+from fscuc.errors import FscucError, ParamError
+from fscuc.system.features import FEATURE_SETS, n_features
+from fscuc.types import Labels, Solution, System, TrainedModel
+
+#: Fewest training samples a built-in predictor accepts.
+MIN_TRAIN_SAMPLES = 10
 
 LABEL_FIELDS = ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s", "nadir_bus",
                 "converged", "wall_s")
@@ -70,3 +74,29 @@ def check_solution(sol: object, hours: int, units: int, plugin: str) -> Solution
                                         f"{arr.shape} or non-finite values, expected "
                                         f"({hours}, {units})")
     return sol
+
+
+# -- for predictor plugins: what ``fit`` receives -------------------------------------------
+
+def feature_set_of(n_cols: int, system: System) -> str:
+    """Which eq. (2) feature set a matrix with ``n_cols`` columns belongs to."""
+    for fs in FEATURE_SETS:
+        if n_features(system.units.count, fs) == n_cols:
+            return fs
+    raise ParamError("features", f"{n_cols} columns match no feature set for "
+                                 f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
+
+
+def check_training_data(x, y, system: System, *, what: str = "training",
+                        min_samples: int = MIN_TRAIN_SAMPLES) -> tuple[np.ndarray, np.ndarray, str]:
+    """Float64 ``(x, y, feature_set)`` of a predictor's training data, or ParamError."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if x.ndim != 2 or x.shape[0] != y.shape[0]:
+        raise ParamError("samples", f"{what} features and labels disagree in length")
+    if x.shape[0] < min_samples:
+        raise ParamError("samples", f"{x.shape[0]} {what} samples; at least {min_samples} "
+                                    f"are needed")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ParamError("samples", f"{what} data contain NaN or inf (drop unconverged samples)")
+    return x, y, feature_set_of(x.shape[1], system)

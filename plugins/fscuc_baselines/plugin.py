@@ -23,11 +23,10 @@ import numpy as np
 
 import fscuc
 from fscuc.errors import ParamError, check_keys, number
+from fscuc.checks import check_training_data
 from fscuc.protocols import Progress, no_progress
-from fscuc.system.features import FEATURE_SETS, n_features
 from fscuc.types import Layer, System, TrainedModel
 
-MIN_SAMPLES = 10
 
 
 def _strictly_above(value: float) -> float:
@@ -63,10 +62,8 @@ class InertiaFloor:
         progress: Progress = no_progress,
     ) -> TrainedModel:
         p = self.check_params(params)
-        x = np.asarray(x_train, dtype=np.float64)
-        y = np.asarray(y_train, dtype=np.float64).reshape(-1)
+        x, y, feature_set = check_training_data(x_train, y_train, system)
         g = system.units.count
-        feature_set = _check(x, y, system)
         t0 = time.perf_counter()
         ke_unit = np.asarray(system.units.kinetic_energy_mws, dtype=np.float64)  # H · MVA
         secure = y >= limit_hz
@@ -110,21 +107,6 @@ def _best_slope(ke: np.ndarray, p_lost: np.ndarray, secure: np.ndarray, grid: in
     floor = score[~secure].max(axis=0)
     kept = (score[secure] > floor).sum(axis=0)
     return float(b[int(np.argmax(kept))])
-
-
-def _check(x: np.ndarray, y: np.ndarray, system: System) -> str:
-    if x.ndim != 2 or x.shape[0] != y.shape[0]:
-        raise ParamError("samples", "features and labels disagree in length")
-    if x.shape[0] < MIN_SAMPLES:
-        raise ParamError("samples", f"{x.shape[0]} training samples; at least {MIN_SAMPLES} "
-                                    f"are needed")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise ParamError("samples", "training data contain NaN or inf (drop unconverged samples)")
-    for fs in FEATURE_SETS:
-        if n_features(system.units.count, fs) == x.shape[1]:
-            return fs
-    raise ParamError("features", f"{x.shape[1]} columns match no feature set for "
-                                 f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
 
 
 @fscuc.hookimpl

@@ -20,11 +20,10 @@ import numpy as np
 
 import fscuc
 from fscuc.errors import ParamError, check_keys, choice, number
+from fscuc.checks import check_training_data
 from fscuc.protocols import Progress, no_progress
-from fscuc.system.features import FEATURE_SETS, n_features
 from fscuc.types import Layer, System, TrainedModel
 
-MIN_SAMPLES = 10
 
 
 class Logistic:
@@ -59,9 +58,7 @@ class Logistic:
         from sklearn.linear_model import LogisticRegression
 
         p = self.check_params(params)
-        x = np.asarray(x_train, dtype=np.float64)
-        y = np.asarray(y_train, dtype=np.float64).reshape(-1)
-        _check(x, y, system)
+        x, y, feature_set = check_training_data(x_train, y_train, system)
         secure = y >= limit_hz
         if secure.all() or not secure.any():
             raise ParamError("samples", f"every training sample is "
@@ -96,29 +93,10 @@ class Logistic:
             layers=[layer],
             output="score",
             bound=math.log(p["p"] / (1.0 - p["p"])),  # logit(p): P(secure) >= p <=> logit >= it
-            feature_set=_feature_set(x.shape[1], system),
+            feature_set=feature_set,
             params=p,
             info=info,
         )
-
-
-def _feature_set(n_cols: int, system: System) -> str:
-    for fs in FEATURE_SETS:
-        if n_features(system.units.count, fs) == n_cols:
-            return fs
-    raise ParamError("features", f"{n_cols} columns match no feature set for "
-                                 f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
-
-
-def _check(x: np.ndarray, y: np.ndarray, system: System) -> None:
-    if x.ndim != 2 or x.shape[0] != y.shape[0]:
-        raise ParamError("samples", "features and labels disagree in length")
-    if x.shape[0] < MIN_SAMPLES:
-        raise ParamError("samples", f"{x.shape[0]} training samples; at least {MIN_SAMPLES} "
-                                    f"are needed")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise ParamError("samples", "training data contain NaN or inf (drop unconverged samples)")
-    _feature_set(x.shape[1], system)
 
 
 @fscuc.hookimpl

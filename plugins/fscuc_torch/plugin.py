@@ -24,11 +24,10 @@ import numpy as np
 
 import fscuc
 from fscuc.errors import ParamError, check_keys, choice, number
+from fscuc.checks import check_training_data, feature_set_of
 from fscuc.protocols import Progress, no_progress
-from fscuc.system.features import FEATURE_SETS, n_features
 from fscuc.types import Layer, System, TrainedModel
 
-MIN_SAMPLES = 10
 SCALINGS = ("system", "standard", "none")
 
 DEFAULTS: dict[str, Any] = {
@@ -67,15 +66,6 @@ def check_hidden(value: Any) -> list[int]:
     return out
 
 
-def feature_set_of(n_cols: int, system: System) -> str:
-    """Which eq. (2) feature set a matrix with ``n_cols`` columns belongs to."""
-    for fs in FEATURE_SETS:
-        if n_features(system.units.count, fs) == n_cols:
-            return fs
-    raise ParamError("features", f"{n_cols} columns match no feature set for "
-                                 f"{system.units.count} units (allowed: {', '.join(FEATURE_SETS)})")
-
-
 def feature_ranges(system: System, n_cols: int) -> np.ndarray:
     """Physical size of each eq. (2) feature: 1 per commitment, Pmax per trip slot, and total
     unit and wind capacity for the context load and wind columns."""
@@ -88,20 +78,11 @@ def feature_ranges(system: System, n_cols: int) -> np.ndarray:
     return scale
 
 
-def check_samples(x_train, y_train, x_val, y_val) -> tuple[np.ndarray, ...]:
-    x_train = np.asarray(x_train, dtype=np.float64)
-    y_train = np.asarray(y_train, dtype=np.float64).reshape(-1)
+def check_samples(x_train, y_train, x_val, y_val, system: System) -> tuple[np.ndarray, ...]:
+    x_train, y_train, _ = check_training_data(x_train, y_train, system)
     x_val = np.asarray(x_val, dtype=np.float64).reshape(-1, x_train.shape[1])
-    y_val = np.asarray(y_val, dtype=np.float64).reshape(-1)
-    if x_train.ndim != 2 or x_train.shape[0] != y_train.shape[0] or x_val.shape[0] != y_val.shape[0]:
-        raise ParamError("samples", "features and labels disagree in length")
-    if x_train.shape[0] < MIN_SAMPLES:
-        raise ParamError("samples", f"{x_train.shape[0]} training samples; at least {MIN_SAMPLES} "
-                                    f"are needed")
-    for name, a in (("training features", x_train), ("training labels", y_train),
-                    ("validation features", x_val), ("validation labels", y_val)):
-        if not np.all(np.isfinite(a)):
-            raise ParamError("samples", f"{name} contain NaN or inf (drop unconverged samples)")
+    x_val, y_val, _ = check_training_data(x_val, y_val, system, what="validation",
+                                          min_samples=0)
     return x_train, y_train, x_val, y_val
 
 
@@ -156,7 +137,7 @@ class MLP:
         p = self.check_params(params)
         if loss is None:
             raise ParamError("loss", "the mlp predictor needs a loss (e.g. mae, linlin)")
-        x_train, y_train, x_val, y_val = check_samples(x_train, y_train, x_val, y_val)
+        x_train, y_train, x_val, y_val = check_samples(x_train, y_train, x_val, y_val, system)
         feature_set = feature_set_of(x_train.shape[1], system)
 
         if p["scale_features"] == "system":
