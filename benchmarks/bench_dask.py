@@ -19,6 +19,7 @@ core.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,7 +37,8 @@ def _import_plugins() -> None:
 
 def simulate_chunk(task: tuple):
     """``simulate_task`` on a worker whose installed registry may lack ``andes`` (no entry
-    point yet): register the in-tree plugin first, once per worker process."""
+    point yet): register the in-tree plugin first, once per worker process.  Returns the
+    labels and the worker's CPU seconds for the batch."""
     import fscuc.runner as runner
 
     if runner._WORKER_REGISTRY is None:
@@ -49,7 +51,9 @@ def simulate_chunk(task: tuple):
 
             reg = load_registry(extra={task[0]: fscuc_andes.plugin})
         runner._WORKER_REGISTRY = reg
-    return runner.simulate_task(task)
+    c0 = time.process_time()
+    labels = runner.simulate_task(task)
+    return labels, time.process_time() - c0
 
 
 def main() -> None:
@@ -70,7 +74,7 @@ def main() -> None:
     from fscuc.runner import _concat_labels, _take
     from fscuc.system.case import load_system
     from fscuc.system.sampler import sample_operating_points
-    from fscuc_dask.plugin import DaskExecutor
+    from fscuc_dask.plugin import DaskExecutor, _local_cluster
 
     system = load_system({"case": "ieee39-wind"}, Path("."))
     points = sample_operating_points(system, args.samples, args.seed, {})
@@ -98,43 +102,48 @@ def main() -> None:
     batches_s = time.perf_counter() - t0
 
     ex = DaskExecutor()
+    load0 = os.getloadavg()[0]
 
-    def run(exec_params) -> tuple[float, object]:
-        parts = [None] * len(tasks)
+    def run(exec_params) -> tuple[float, float, bool]:
+        parts, cpu = [None] * len(tasks), 0.0
         t0 = time.perf_counter()
         for i, res in ex.map(simulate_chunk, tasks, jobs=len(tasks), params=exec_params):
             if isinstance(res, BaseException):
                 raise res
-            parts[i] = res
+            parts[i], cpu = res[0], cpu + res[1]
         wall = time.perf_counter() - t0
         labels = _concat_labels(parts, order, len(points))
         same = np.array_equal(labels.nadir_hz, serial.nadir_hz, equal_nan=True) and \
             np.array_equal(labels.converged, serial.converged)
-        return wall, same
+        return wall, cpu, same
 
     rows = []
     for n_workers in (1, 2):
-        cold_s, cold_same = run({"n_workers": n_workers})
-        with distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1,
-                                      processes=True, dashboard_address=None,
-                                      silence_logs=50) as cluster:
+        cold_s, _, cold_same = run({"n_workers": n_workers})
+        # the same workers the executor starts for itself (environment, logging, threads)
+        cluster = _local_cluster(distributed, ex.check_params({"n_workers": n_workers}))
+        with cluster:
             address = {"address": cluster.scheduler_address}
             run(address)  # warm-up: every worker imports fscuc and loads its registry
-            warm_s, warm_same = run(address)
-        rows.append((n_workers, cold_s, warm_s, cold_same and warm_same))
+            warm_s, cpu_s, warm_same = run(address)
+        rows.append((n_workers, cold_s, warm_s, cpu_s, cold_same and warm_same))
 
     extra = f" (threads = {args.swing_threads})" if args.simulator == "swing" else ""
     print(f"\n{args.simulator}{extra} simulation stage, ieee39-wind, {len(points)} samples in "
           f"{len(tasks)} batches; in-process serial: {serial_s:.2f} s in one batch, "
           f"{batches_s:.2f} s in these batches\n")
     head = ("workers", "cold wall s", "cold speed-up", "warm wall s", "warm speed-up",
-            "warm samples/s", "labels = serial")
+            "warm samples/s", "task cpu s", "labels = serial")
     print("  ".join(f"{h:>15}" for h in head))
     cold1, warm1 = rows[0][1], rows[0][2]
-    for n, cold, warm, same in rows:
+    for n, cold, warm, cpu, same in rows:
         cells = (n, f"{cold:.2f}", f"{cold1 / cold:.2f}x", f"{warm:.2f}", f"{warm1 / warm:.2f}x",
-                 f"{len(points) / warm:,.0f}", "yes" if same else "NO")
+                 f"{len(points) / warm:,.0f}", f"{cpu:.2f}", "yes" if same else "NO")
         print("  ".join(f"{c:>15}" for c in cells))
+    # The machine may be shared: with more runnable processes than cores a second worker
+    # finds no free core, and no speed-up is possible.
+    print(f"\nload average before / after: {load0:.1f} / {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores; task cpu s = worker CPU spent inside the batches")
 
 
 if __name__ == "__main__":

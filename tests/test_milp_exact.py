@@ -98,12 +98,20 @@ def test_network_with_fixed_inputs_equals_forward(seed):
             uc.p[t][g].lb = uc.p[t][g].ub = float(p[t, g])
     res = be.optimize(uc.model, time_limit_s=20, mip_gap=0.0, threads=1)
     assert res["status"] == "optimal", res
+    active = 0
     for copy in emb.copies:
-        trip = None if len(copy.key) == 1 else np.array([copy.key[1]])
-        t = copy.key[0]
-        x = features(u[t:t + 1], p[t:t + 1], trip)
+        t, g = copy.key
+        x = features(u[t:t + 1], p[t:t + 1], np.array([g]))
+        if copy.gate.x > 0.5:  # active: the copy evaluates the schedule's own features
+            active += 1
+            if criterion == "largest-unit":
+                assert g == largest_unit(u[t:t + 1], p[t:t + 1])[0]
+        else:  # inactive: a stand-in input (unit g on, its slot where the solver put it)
+            x[0, g], x[0, G + g] = 1.0, copy.slot.x
         assert abs(copy.output.x - net.forward(x)[0]) <= 1e-6
-    assert len(emb.copies) == (T if criterion == "largest-unit" else T * G)
+    # one active copy per hour (largest unit) or per online unit, and no copy missing
+    assert active == (T if criterion == "largest-unit" else int(u.sum()))
+    assert len(emb.copies) == T * G - int((uc.forced < 0).sum())
 
 
 def test_lagrangian_bound_matches_lp():
@@ -145,7 +153,7 @@ def test_full_solve_is_exact_and_secure(criterion):
     pn = sol.predicted_nadir
     worst = np.nanmin(pn, axis=1) if pn.ndim == 2 else pn
     assert np.all(worst >= net.bound)  # secure per the float64 forward pass, no tolerance
-    assert sol.neurons_total == 6 * day.hours * (1 if criterion == "largest-unit" else 4)
+    assert sol.neurons_total == 6 * day.hours * 4  # one copy per hour and unit (tight)
 
 
 def _tie_model(formulation: str, p1: float, p2: float | None, backend):
@@ -164,9 +172,12 @@ def _tie_model(formulation: str, p1: float, p2: float | None, backend):
     uc.p[h][1].lb = uc.p[h][1].ub = p1
     if p2 is not None:
         uc.p[h][2].lb = uc.p[h][2].ub = p2
-    for t in range(T):
+    for t in range(T):  # paper: one freq_t row per hour; tight: freq_t_g per unit copy
         if t != h:
-            uc.model.remove(uc.model.constr_by_name(f"freq_{t}"))
+            for name in [f"freq_{t}"] + [f"freq_{t}_{g}" for g in range(G)]:
+                row = uc.model.constr_by_name(name)
+                if row is not None:
+                    uc.model.remove(row)
     return uc, emb, net, h
 
 
@@ -185,7 +196,8 @@ def test_tie_is_encoded_by_the_rule():
     p = np.array([[0, uc.p[h][1].x, uc.p[h][2].x, 0]])
     x = features(np.array([[0, 1, 1, 0]]), p)
     assert largest_unit(np.array([[0, 1, 1, 0]]), p)[0] == 2
-    copy = next(c for c in emb.copies if c.key == (h,))
+    copy = next(c for c in emb.copies if c.key == (h, 2))
+    assert copy.gate.x > 0.5
     assert abs(copy.output.x - net.forward(x)[0]) < 1e-6
 
 

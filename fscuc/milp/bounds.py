@@ -47,6 +47,17 @@ class HourPolytope:
         return HourPolytope(self.load_mw, self.wind_lo_mw, self.wind_hi_mw, self.shed_max_mw,
                             self.pmin_mw, self.pmax_mw, allowed)
 
+    def with_pmax(self, pmax_mw: np.ndarray) -> "HourPolytope":
+        """The same hour with lower output ceilings (a unit whose Pmin exceeds its new
+        ceiling must stay off)."""
+        pmax_mw = np.minimum(self.pmax_mw, pmax_mw)
+        allowed = self.allowed.copy()
+        cannot = pmax_mw < self.pmin_mw
+        allowed[cannot, 1:] = False
+        pmax_mw = np.maximum(pmax_mw, self.pmin_mw)
+        return HourPolytope(self.load_mw, self.wind_lo_mw, self.wind_hi_mw, self.shed_max_mw,
+                            self.pmin_mw, pmax_mw, allowed)
+
     def all_off(self) -> "HourPolytope":
         allowed = np.zeros_like(self.allowed)
         allowed[:, 0] = True
@@ -64,12 +75,17 @@ class HourPolytope:
 
 
 def lp_max(poly: HourPolytope, c_u: np.ndarray, d_p: np.ndarray, e_w: np.ndarray,
-           k: np.ndarray) -> np.ndarray:
+           k: np.ndarray, box: tuple | None = None) -> np.ndarray:
     """Exact max over ``poly`` of ``c_u·u + d_p·p + e_w·wind + k`` per row (N rows).
 
     Lagrangian dual of the balance ``sum p + wind + shed = D``; strong duality holds (LP), and
     the dual function is convex piecewise linear with kinks at the returned breakpoints.
+    ``box = (coef [N, m], lo [m], hi [m])`` adds free variables in a box, outside the balance
+    (the decoupled trip slot of a gated copy, see :func:`region_bounds`).
     """
+    if box is not None:
+        b, b_lo, b_hi = box
+        k = k + np.maximum(b * b_lo[None, :], b * b_hi[None, :]).sum(axis=1)
     n, g = c_u.shape
     pmin, pmax = poly.pmin_mw[None, :], poly.pmax_mw[None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -91,20 +107,30 @@ def lp_max(poly: HourPolytope, c_u: np.ndarray, d_p: np.ndarray, e_w: np.ndarray
     return dual.min(axis=1)
 
 
-def _split(a: np.ndarray, n_units: int, trip: int | None, load_mw: float, context: bool):
-    """Map coefficients over the feature vector (eq. 2) to (c_u, d_p, e_w, k) for a disjunct."""
+def _split(a: np.ndarray, n_units: int, trip: int | None, load_mw: float, context: bool,
+           one: int | None = None, slot_box: tuple | None = None):
+    """Map coefficients over the feature vector (eq. 2) to (c_u, d_p, e_w, k, box) for a
+    region: slot ``trip`` coupled to P_trip, or ``slot_box = (g, lo, hi)`` a free slot g;
+    ``one``: the commitment entry of that unit is the constant 1 (a copy gated on it)."""
     g = n_units
-    c_u = a[:, :g]
+    c_u = a[:, :g].copy()
     d_p = np.zeros_like(c_u)
+    box = None
     if trip is not None:
         d_p[:, trip] = a[:, g + trip]
+    if slot_box is not None:
+        s, lo, hi = slot_box
+        box = (a[:, g + s:g + s + 1], np.array([lo]), np.array([hi]))
     if context:
         k = a[:, 2 * g] * load_mw
         e_w = a[:, 2 * g + 1].copy()
     else:
         k = np.zeros(a.shape[0])
         e_w = np.zeros(a.shape[0])
-    return c_u, d_p, e_w, k
+    if one is not None:
+        k = k + c_u[:, one]
+        c_u[:, one] = 0.0
+    return c_u, d_p, e_w, k, box
 
 
 def _relax(lo: np.ndarray, hi: np.ndarray):
@@ -151,6 +177,18 @@ def interval_forward(layers: list[Layer], x_lo: np.ndarray, x_hi: np.ndarray):
 def disjunct_bounds(layers: list[Layer], poly: HourPolytope, trip: int | None, context: bool,
                     interval: list[tuple[np.ndarray, np.ndarray]]):
     """Bounds of every layer (incl. output) over one disjunct; None if the disjunct is empty."""
+    return region_bounds(layers, poly, context, interval, trip=trip)
+
+
+def region_bounds(layers: list[Layer], poly: HourPolytope, context: bool,
+                  interval: list[tuple[np.ndarray, np.ndarray]], *, trip: int | None = None,
+                  one: int | None = None, slot_box: tuple | None = None):
+    """Bounds of every layer (incl. output) over one input region; None if it is empty.
+
+    The region is the hour polytope ``poly`` mapped to features: slot ``trip`` holds P_trip
+    (or ``slot_box = (g, lo, hi)``: slot g is a free variable in [lo, hi]) and, with ``one``,
+    that unit's commitment entry is the constant 1.  Layer 1 is the exact LP optimum; deeper
+    layers use CROWN relaxations built from this region's own earlier bounds."""
     if not poly.feasible():
         return None
     g = len(poly.pmin_mw)
@@ -159,11 +197,12 @@ def disjunct_bounds(layers: list[Layer], poly: HourPolytope, trip: int | None, c
         bounds = []
         for upper in (True, False):
             a, c = _back_substitute(layers, l, pre, upper)
-            cu, dp, ew, k = _split(a, g, trip, poly.load_mw, context)
+            cu, dp, ew, k, box = _split(a, g, trip, poly.load_mw, context, one, slot_box)
             if upper:
-                bounds.append(lp_max(poly, cu, dp, ew, k + c))
+                bounds.append(lp_max(poly, cu, dp, ew, k + c, box))
             else:
-                bounds.append(-lp_max(poly, -cu, -dp, -ew, -(k + c)))
+                nbox = None if box is None else (-box[0], box[1], box[2])
+                bounds.append(-lp_max(poly, -cu, -dp, -ew, -(k + c), nbox))
         hi, lo = bounds
         i_lo, i_hi = interval[l]
         lo, hi = np.maximum(lo, i_lo), np.minimum(hi, i_hi)

@@ -51,9 +51,12 @@ FEAS_EPS_HZ = 1e-6
 class NetCopy:
     """One embedded copy of the network: its output variable and, per layer, the neurons."""
 
-    key: tuple  # (t,) for largest-unit, (t, g) for every-online-unit
+    key: tuple  # (t,) one copy per hour (paper largest-unit), (t, g) a copy for unit g
     output: mip.Var
     layers: list[list[tuple[str, Any, Any]]]  # per hidden layer, per neuron (kind, z, a)
+    gate: Any = None  # the binary that activates the copy (u_g or mu_g); None: always on
+    slot: Any = None  # the copy's own trip-slot variable (gated copies)
+    trip: int | None = None  # the unit whose slot the copy reads (None: mu-selected slots)
 
 
 @dataclass
@@ -120,11 +123,9 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
                 neurons.append(("off", None, None))
                 folded += 1
                 continue
-            if fold and lo[n] >= 0:  # stably active: z = Z
-                z = m.add_var(f"{name}_z{l}_{n}", lb=0.0)
-                m.add_constr(z == z_pre)
-                nxt.append(z)
-                neurons.append(("on", z, None))
+            if fold and lo[n] >= 0:  # stably active: z = Z, substituted into the next layer
+                nxt.append(z_pre)
+                neurons.append(("on", None, None))
                 folded += 1
                 continue
             h_lo, h_hi = (-const_m, const_m) if const_m is not None else (lo[n], hi[n])
@@ -159,6 +160,8 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     fold = not paper
     presolve = presolve and tighten and not paper
     n_hidden = sum(net.hidden)
+    if not paper:
+        return _embed_gated(uc, net, criterion, tighten, presolve, polys, emb)
 
     # Per-copy bounds.
     def interval_for(poly, trip_units):
@@ -247,6 +250,145 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     return emb
 
 
+def copy_input(x: np.ndarray, g: int, n_units: int, pmin_g: float) -> np.ndarray:
+    """The input a gated copy for unit g sees, given the schedule's eq. (2) features with g
+    in the trip slot: commitment entry g is the constant 1 and the slot is the copy's own
+    variable, max(P_g, Pmin_g) (equal to the features whenever the copy is active)."""
+    x = np.array(x, dtype=np.float64)
+    x[..., g] = 1.0
+    x[..., n_units + g] = np.maximum(x[..., n_units + g], pmin_g)
+    return x
+
+
+def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
+                 presolve: bool, polys: list, emb: Embedding) -> Embedding:
+    """The ``tight`` formulation: one network copy per hour t and unit g, active when its
+    gate is 1 — ``u_g`` (every-online-unit) or ``mu_g``, "g is the largest unit" (largest-unit,
+    the disjunctive form of eqs. 6-7).
+
+    The copy reads the real commitment of the other units, the constant 1 for unit g and its
+    own slot variable ``s`` in [Pmin_g, Pmax_g] with ``s = P_g`` when the gate is 1 (free
+    otherwise).  So every copy's input stays in a narrow region — g online, its slot between
+    its limits, the hour's load served — whose per-copy bounds (:func:`bounds.region_bounds`)
+    are the big-M constants; stable neurons are folded.  The constraint
+    ``y >= bound - M (1 - gate)`` uses the smallest valid M, from the bound of y over the
+    inactive region."""
+    m, un = uc.model, uc.system.units
+    T, G = uc.hours, un.count
+    context = net.feature_set == "paper+context"
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    n_hidden = sum(net.hidden)
+    emb.info["units"] = G
+    emb.info["hours_no_secure"] = {}
+    need = net.bound + FEAS_EPS_HZ
+    lu = criterion == "largest-unit"
+    for t in range(T):
+        poly = polys[t]
+        mu = None
+        if lu:
+            mu = _mu_tie_rule(uc, emb, t, poly)
+        best_hi = -np.inf
+        n_possible = 0
+        for g in range(G):
+            gate = mu[g] if lu else uc.u[t][g]
+            emb.neurons_total += n_hidden
+            if gate.ub < 0.5:  # the unit is off by the initial state
+                emb.neurons_folded += n_hidden
+                emb.copies_dropped += 1
+                continue
+            # Input region while active (g online; for largest-unit, nobody above P_g)...
+            p_on = poly.with_status(g, True)
+            if lu:
+                cap = np.full(G, pmax[g] + TIE_BELOW)
+                cap[g] = pmax[g]
+                p_on = p_on.with_pmax(cap)
+            # ...and while inactive (commitment of the others as the hour allows, slot free).
+            p_off = poly if lu else poly.with_status(g, False)
+            lo_x, hi_x = bd.feature_box(poly, context)
+            lo_x[G:2 * G], hi_x[G:2 * G] = 0.0, 0.0
+            lo_x[g] = hi_x[g] = 1.0
+            lo_x[G + g], hi_x[G + g] = pmin[g], pmax[g]
+            box = bd.interval_forward(net.layers, lo_x, hi_x)
+            if tighten:
+                on = bd.region_bounds(net.layers, p_on, context, box, trip=g, one=g)
+                off = bd.region_bounds(net.layers, p_off, context, box, one=g,
+                                       slot_box=(g, float(pmin[g]), float(pmax[g])))
+            else:
+                on = box if p_on.feasible() else None
+                off = box if p_off.feasible() else None
+            if on is not None:
+                best_hi = max(best_hi, float(on[-1][1][0]))
+            if presolve and (on is None or on[-1][1][0] < need):
+                gate.ub = 0.0  # never secure while active: g must not be online / largest
+                emb.units_fixed_off += 1
+                emb.neurons_folded += n_hidden
+                emb.copies_dropped += 1
+                continue
+            n_possible += 1
+            if presolve and on[-1][0][0] >= need:
+                emb.neurons_folded += n_hidden  # always secure while active: no copy needed
+                emb.copies_dropped += 1
+                continue
+            pre = _hull(on, off)
+            slot = m.add_var(f"s_{t}_{g}", lb=float(pmin[g]), ub=float(pmax[g]))
+            m.add_constr(slot >= uc.p[t][g], name=f"slot_lo_{t}_{g}")
+            m.add_constr(slot <= uc.p[t][g] + float(pmax[g]) * (1 - gate), name=f"slot_hi_{t}_{g}")
+            x = [uc.u[t][k] if k != g else 1.0 for k in range(G)]
+            x += [0.0] * G
+            x[G + g] = slot
+            if context:
+                x += [float(uc.day.load_mw[t]), uc.wind_expr(t)]
+            y, neurons, folded = add_network(m, net, x, pre, fold=True, const_m=None,
+                                             name=f"n{t}_{g}")
+            off_lo = off[-1][0][0] if off is not None else on[-1][0][0]
+            big = max(0.0, need - float(min(off_lo, pre[-1][0][0])))
+            m.add_constr(y >= need - big * (1 - gate), name=f"freq_{t}_{g}")
+            emb.neurons_folded += folded
+            emb.copies.append(NetCopy((t, g), y, neurons, gate=gate, slot=slot, trip=g))
+        if n_possible == 0:
+            emb.info["hours_no_secure"][t] = best_hi
+    return emb
+
+
+def _hull(a, b):
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return [(np.minimum(x[0], y[0]), np.maximum(x[1], y[1])) for x, y in zip(a, b)]
+
+
+def _mu_tie_rule(uc: UCModel, emb: Embedding, t: int, poly) -> list:
+    """mu_g = 1 iff g is the largest unit by the tie rule of ``features.largest_unit``."""
+    m, un = uc.model, uc.system.units
+    G = un.count
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    u, p = uc.u[t], uc.p[t]
+    mu = [m.add_var(f"mu_{t}_{g}", var_type=mip.BINARY, ub=u[g].ub) for g in range(G)]
+    total = mip.xsum(mu)
+    if poly.all_off().feasible():  # an hour may have no unit online (all load shed)
+        none = m.add_var(f"mu_none_{t}", lb=0.0, ub=1.0)
+        for g in range(G):
+            m.add_constr(none <= 1 - u[g])
+        total = total + none
+        emb.mu_none[t] = none
+    m.add_constr(total == 1, name=f"mu_{t}")
+    for g in range(G):
+        m.add_constr(mu[g] <= u[g])
+        for k in range(G):
+            if k > g:  # mu_g = 1 => P_g >= P_k - a
+                if pmax[k] <= pmin[g] + TIE_BELOW:
+                    continue
+                m.add_constr(p[g] - p[k] >= -TIE_BELOW - float(pmax[k]) * (1 - mu[g]))
+            elif k < g:  # mu_g = 1 => P_g >= P_k + b u_k
+                if pmax[k] + TIE_ABOVE <= pmin[g]:
+                    continue
+                m.add_constr(p[g] - p[k] - TIE_ABOVE * u[k]
+                             >= -float(pmax[k] + TIE_ABOVE) * (1 - mu[g]))
+    emb.mu[t] = mu
+    return mu
+
+
 def _largest_unit_slots(uc, emb, t, nb, net, paper, gamma, tighten):
     """Eqs. (6)-(7): mu selects the tripped unit, slot_g = P_g * mu_g."""
     m, un = uc.model, uc.system.units
@@ -316,6 +458,8 @@ def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dic
         out += [(slots[g], float(x[G + g])) for g in range(G)]
     for copy in emb.copies:
         h = np.asarray(x_by_key[copy.key], dtype=np.float64)
+        if copy.slot is not None:
+            out.append((copy.slot, float(h[emb.info["units"] + copy.trip])))
         for l, layer in enumerate(net.layers[:-1]):
             z_pre = layer.weight @ h + layer.bias
             h = np.maximum(z_pre, 0.0)
@@ -325,7 +469,6 @@ def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dic
                     continue
                 if kind == "on":
                     h[n] = z_pre[n]
-                    out.append((z, float(max(z_pre[n], 0.0))))
                     continue
                 out += [(z, float(h[n])), (a, 1.0 if z_pre[n] > 0 else 0.0)]
         y = float(net.layers[-1].weight[0] @ h + net.layers[-1].bias[0])

@@ -143,11 +143,40 @@ def _features_by_key(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: d
     for t in range(T):
         out[(t,)] = x[t]
     if emb.copies and len(emb.copies[0].key) == 2:
+        pmin = np.asarray(uc.system.units.pmin_mw, float)
+        gated = any(c.trip is not None for c in emb.copies)
         for g in range(G):
             xg = features(u, p, np.full(T, g), feature_set=net.feature_set, **ctx)
+            if gated:
+                xg = em.copy_input(xg, g, G, float(pmin[g]))
             for t in range(T):
                 out[(t, g)] = xg[t]
     return out
+
+
+def _exactness(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict,
+               y_mip: dict) -> float:
+    """max |MILP output - forward(features(schedule))| over the copies that constrain the
+    schedule (a gated copy that is inactive evaluates a stand-in input and is skipped)."""
+    u, p = sched["commitment"], sched["dispatch_mw"]
+    T, G = u.shape
+    ctx = {}
+    if net.feature_set == "paper+context":
+        ctx = {"load_mw": np.asarray(uc.day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
+    lu = features(u, p, feature_set=net.feature_set, **ctx)  # tie rule of eq. (3)
+    errs = []
+    for c in emb.copies:
+        t = c.key[0]
+        if c.gate is not None and c.gate.x < 0.5:
+            continue
+        if len(c.key) == 1 or emb.mu:
+            x = lu[t]  # largest unit: the copy must evaluate features() itself
+        else:
+            x = features(u[t:t + 1], p[t:t + 1], np.array([c.key[1]]),
+                         feature_set=net.feature_set,
+                         **{k: v[t:t + 1] for k, v in ctx.items()})[0]
+        errs.append(abs(y_mip[c.key] - float(net.forward(x))))
+    return float(max(errs)) if errs else 0.0
 
 
 def _start(uc: UCModel, emb: em.Embedding | None, net: TrainedModel | None, sched: dict):
@@ -189,12 +218,6 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
                             "backend": getattr(backend, "name", "?")}
     limit = cfg["time_limit_s"]
-    start = None
-    if cfg["mip_start"] and net is not None:
-        hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
-        info["start_log"] = hs["log"]
-        info["start_s"] = hs["wall_s"]
-        start = hs["schedule"]
     uc, emb, binfo = build(system, day, net, cfg, backend)
     info.update(binfo)
     m = uc.model
@@ -202,6 +225,23 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     if emb is not None:
         info.update({"copies": len(emb.copies), "copies_dropped": emb.copies_dropped,
                      "units_fixed_off": emb.units_fixed_off, "big_m": emb.big_m})
+        bad = emb.info.get("hours_no_secure") or {}
+        if bad:  # proven before any solve: the bounds say no commitment there is secure
+            msg = "; ".join(f"hour {t}: no commitment is predicted secure (max predicted "
+                            f"<= {hi:.3f} < bound {net.bound:.3f})" for t, hi in sorted(bad.items()))
+            return _fail("infeasible", msg, time.perf_counter() - t0, info=info,
+                         neurons_total=emb.neurons_total, neurons_folded=emb.neurons_folded,
+                         **sizes)
+    start = None
+    if cfg["mip_start"] and net is not None:
+        budget = cfg["start_time_frac"] * max(0.0, limit - (time.perf_counter() - t0))
+        hs = heuristic_start(system, day, net, cfg, backend, budget)
+        info["start_log"] = hs["log"]
+        info["start_s"] = hs["wall_s"]
+        start = hs["schedule"]
+        if start is not None:
+            info["start_objective"] = hs.get("objective")
+            info["start_found_s"] = time.perf_counter() - t0
 
     root_lp = None
     if cfg["root_lp"]:
@@ -222,10 +262,10 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     info["solver_message"] = res.get("message", "")
     info["log"] = res.get("log", [])  # (wall s into the solve, bound, incumbent) if reported
     first = res["first_incumbent_s"]
+    if first is not None:
+        first += info["solver_offset_s"]
     if start is not None:  # the start is an incumbent from the moment the solver starts
-        first = min(first, info["start_s"]) if first is not None else info["start_s"]
-    elif first is not None:
-        first += time.perf_counter() - t0 - res["wall_s"]
+        first = min(first, info["start_found_s"]) if first is not None else info["start_found_s"]
     status = {"no_incumbent": "time_limit_no_incumbent"}.get(res["status"], res["status"])
     common = dict(root_lp=root_lp, info=info, neurons_total=emb.neurons_total if emb else 0,
                   neurons_folded=emb.neurons_folded if emb else 0, **sizes)
@@ -245,6 +285,10 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         if polished is not None:
             sched, y_mip, objective = polished
     best = res["best_bound"]
+    if root_lp is not None:  # the root LP is a valid bound too (CBC's can be weaker)
+        best = root_lp if best is None else max(best, root_lp)
+    if best is not None:
+        best = min(best, objective)
     gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
     sol = Solution(status=status, objective=objective, best_bound=best, gap=gap,
                    wall_s=time.perf_counter() - t0, first_incumbent_s=first,
@@ -256,9 +300,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     if net is not None:
         sol.predicted_nadir = predicted(net, cfg["criterion"], day, sched)
-        x = _features_by_key(uc, emb, net, sched)
-        errs = [abs(y - float(net.forward(x[k]))) for k, y in y_mip.items()]
-        sol.exactness_err = float(max(errs)) if errs else 0.0
+        sol.exactness_err = _exactness(uc, emb, net, sched, y_mip)
         pn = sol.predicted_nadir
         sol.info["insecure_hours"] = int((np.nan_to_num(pn, nan=np.inf).min(axis=-1)
                                           if pn.ndim == 2 else pn) .__lt__(net.bound).sum())

@@ -1,11 +1,18 @@
 """A heuristic MIP start, so the solver always has an incumbent to improve.
 
-1. Solve the UC without the frequency constraint (case a) with a share of the time budget.
-2. While some hour is predicted insecure (``forward(features) < bound`` for the criterion),
-   cap every output in those hours at 90 % of the offending output and require one more
-   online unit there, then re-solve.  Caps and commitments both raise the predicted nadir for
-   the physically sensible networks; nothing here relies on it — the MILP is the judge.
-3. Return the last schedule that is predicted secure in every hour, or None.
+Cheap first, never the whole budget:
+
+1. Solve the UC without the frequency constraint (case a) to a 1 % gap with at most half
+   of the start budget.
+2. Repair rounds: for every predicted-insecure hour, cap the tripped unit's output at the
+   largest value the network predicts secure *for that hour's commitment* (a 1-D scan of the
+   forward pass; the whole hour for largest-unit, since capping the largest promotes the
+   next one), and where even Pmin is insecure ask for one more online unit; re-solve.
+3. If the budget runs out or a round fails, fall back to every available unit online with
+   the same output caps — LPs only, a few tenths of a second.
+
+Returns the cheapest schedule that is predicted secure in every hour (float64 forward pass
+of :func:`fscuc.system.features.features`), or None.  The MILP is the judge of optimality.
 """
 from __future__ import annotations
 
@@ -19,6 +26,15 @@ from fscuc.milp.uc import build_uc
 from fscuc.system.features import features
 from fscuc.types import Day, System, TrainedModel
 
+#: Caps aim this far above the bound, so the repaired dispatch is not secure by a hair only.
+CAP_MARGIN_HZ = 1e-3
+
+
+def _context(net: TrainedModel, day: Day, sched: dict) -> dict:
+    if net.feature_set == "paper+context":
+        return {"load_mw": np.asarray(day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
+    return {}
+
 
 def predicted(net: TrainedModel, criterion: str, day: Day, sched: dict[str, np.ndarray]
               ) -> np.ndarray:
@@ -26,9 +42,7 @@ def predicted(net: TrainedModel, criterion: str, day: Day, sched: dict[str, np.n
     (every-online-unit; NaN where the unit is offline)."""
     u, p = sched["commitment"], sched["dispatch_mw"]
     T, G = u.shape
-    ctx = {}
-    if net.feature_set == "paper+context":
-        ctx = {"load_mw": np.asarray(day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
+    ctx = _context(net, day, sched)
     if criterion == "largest-unit":
         return net.forward(features(u, p, feature_set=net.feature_set, **ctx))
     out = np.full((T, G), np.nan)
@@ -45,55 +59,144 @@ def insecure_hours(net: TrainedModel, criterion: str, day: Day, sched: dict) -> 
     return np.nan_to_num(y, nan=np.inf).min(axis=1) < net.bound
 
 
-def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[str, Any],
-                    backend: Any, budget_s: float, max_rounds: int = 8) -> dict[str, Any]:
-    """Return ``{"schedule": dict | None, "base": dict | None, "wall_s", "rounds", "log"}``.
+def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: float,
+               hi: float, n: int = 48) -> float | None:
+    """Largest output of unit g in [lo, hi] (a grid of n points) at which tripping g is
+    predicted secure with hour t's commitment; None if no grid point is."""
+    u, p = sched["commitment"][t], sched["dispatch_mw"][t]
+    grid = np.linspace(lo, max(lo, hi), n)
+    uu = np.repeat(u[None, :], n, axis=0)
+    pp = np.repeat(p[None, :], n, axis=0)
+    pp[:, g] = grid
+    ctx = {}
+    if net.feature_set == "paper+context":
+        ctx = {"load_mw": np.full(n, float(day.load_mw[t])),
+               "wind_mw": np.repeat(sched["wind_used_mw"][t:t + 1], n, axis=0)}
+    y = net.forward(features(uu, pp, np.full(n, g), feature_set=net.feature_set, **ctx))
+    ok = np.flatnonzero(y >= net.bound + CAP_MARGIN_HZ)
+    return None if not len(ok) else float(grid[ok[-1]])
 
-    ``base`` is the case (a) schedule (no frequency constraint), useful on its own.
-    """
+
+def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[str, Any],
+                    backend: Any, budget_s: float, max_rounds: int = 10) -> dict[str, Any]:
+    """Return ``{"schedule": dict | None, "base": dict | None, "objective", "wall_s",
+    "rounds", "log"}``; ``base`` is the case (a) schedule (no frequency constraint)."""
     t0 = time.perf_counter()
     criterion = settings["criterion"]
+    un = system.units
+    T, G = day.hours, un.count
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    out: dict[str, Any] = {"schedule": None, "base": None, "objective": None, "rounds": 0,
+                           "log": []}
+    caps = np.tile(pmax, (T, 1))  # per hour and unit, only ever lowered
+    n_on = np.zeros(T, dtype=int)
+
+    def left() -> float:
+        return budget_s - (time.perf_counter() - t0)
+
+    def repair(sched: dict, bad: np.ndarray) -> bool:
+        """Lower caps / raise unit counts for the insecure hours; False if nothing changes."""
+        u, p = sched["commitment"], sched["dispatch_mw"]
+        y = predicted(net, criterion, day, sched)
+        changed = False
+        for t in np.flatnonzero(bad):
+            if criterion == "largest-unit":
+                trips = [int(np.argmax(np.where(u[t] > 0, p[t], -np.inf)))]
+            else:
+                trips = [g for g in range(G) if u[t, g] and y[t, g] < net.bound]
+            more = False
+            for g in trips:
+                cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]))
+                if cap is None or cap <= pmin[g] + 1e-6:
+                    more = True
+                    cap = pmin[g]
+                if criterion == "largest-unit":  # capping the largest promotes the next one
+                    new = np.minimum(caps[t], np.maximum(cap, pmin))
+                else:
+                    new = caps[t].copy()
+                    new[g] = min(new[g], max(cap, pmin[g]))
+                changed |= bool(np.any(new < caps[t] - 1e-6))
+                caps[t] = new
+            if more:
+                want = min(int(u[t].sum()) + 1, G)
+                if want > n_on[t]:
+                    n_on[t] = want
+                    changed = True
+        return changed
+
+    def accept(sched: dict, obj: float, tag: str) -> bool:
+        bad = insecure_hours(net, criterion, day, sched)
+        out["log"].append(f"{tag}: objective {obj:.6g}, {int(bad.sum())} insecure hours")
+        if not bad.any() and (out["objective"] is None or obj < out["objective"]):
+            out["schedule"], out["objective"] = sched, obj
+        return not bad.any()
+
+    # 1-2. Case (a), then repair rounds on the full UC MILP.
     m = backend.new_model("fscuc-start")
     uc = build_uc(m, system, day, settings)
-    out: dict[str, Any] = {"schedule": None, "base": None, "rounds": 0, "log": []}
-    T, G = day.hours, system.units.count
-    caps = np.full(T, np.inf)
-    cap_cons: dict[int, list] = {}
-    n_on = np.zeros(T, dtype=int)
-    per_round = budget_s / (max_rounds + 1)
+    cap_rows: list = []
     for rnd in range(max_rounds + 1):
-        left = budget_s - (time.perf_counter() - t0)
-        if left <= 0.2:
+        budget = 0.5 * budget_s if rnd == 0 else left() / 2
+        if left() < 0.5 or budget < 0.3:
             break
-        res = backend.optimize(m, time_limit_s=max(0.5, min(left, 2 * per_round if rnd == 0
-                                                            else per_round)),
-                               mip_gap=1e-3, threads=settings["threads"])
+        for row in cap_rows:
+            m.remove(row)
+        cap_rows = []
+        for t in range(T):
+            for g in range(G):
+                if caps[t, g] < pmax[g] - 1e-6:
+                    cap_rows.append(m.add_constr(uc.p[t][g] <= float(caps[t, g])))
+            if n_on[t]:
+                cap_rows.append(m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t])))
+        res = backend.optimize(m, time_limit_s=max(0.3, budget), mip_gap=1e-2,
+                               threads=settings["threads"])
+        out["rounds"] = rnd
         if res["objective"] is None:
             out["log"].append(f"round {rnd}: {res['status']}")
             break
         sched = uc.schedule()
+        if sched["shed_mw"].sum() > 1e-6 and rnd == 0:
+            out["log"].append(f"round 0: objective {res['objective']:.6g} sheds load")
+            break  # a poor incumbent; the fallback does better
         if rnd == 0:
             out["base"] = sched
-        bad = insecure_hours(net, criterion, day, sched)
-        out["rounds"] = rnd
-        out["log"].append(f"round {rnd}: objective {res['objective']:.6g}, "
-                          f"{int(bad.sum())} insecure hours")
-        if not bad.any():
-            out["schedule"] = sched
-            out["objective"] = res["objective"]
+        if accept(sched, res["objective"], f"round {rnd}"):
             break
-        u, p = sched["commitment"], sched["dispatch_mw"]
-        for t in np.flatnonzero(bad):
-            caps[t] = 0.9 * float(p[t].max())
-            # Caps only fall and counts only rise, so earlier rounds' constraints stay valid
-            # and are simply kept (removing rows is fragile in some python-mip backends).
-            cons = []
-            for g in range(G):  # a unit whose minimum exceeds the cap may still run at Pmin
-                cap_g = max(float(caps[t]), float(system.units.pmin_mw[g]))
-                cons.append(m.add_constr(uc.p[t][g] <= cap_g))
-            can_run = int((uc.forced[t] >= 0).sum())
-            n_on[t] = min(int(u[t].sum()) + 1, can_run)
-            cons.append(m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t])))
-            cap_cons[t] = cons
+        if not repair(sched, insecure_hours(net, criterion, day, sched)):
+            break
+    # 3. Fallback: everything that may run is online; caps only (LPs, no binaries).
+    if out["schedule"] is None:
+        _all_online(system, day, net, settings, backend, caps, out, repair, accept, left)
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+def _all_online(system, day, net, settings, backend, caps, out, repair, accept, left):
+    m = backend.new_model("fscuc-start-all-on")
+    uc = build_uc(m, system, day, settings)
+    T, G = day.hours, system.units.count
+    pmax = np.asarray(system.units.pmax_mw, float)
+    for t in range(T):
+        for g in range(G):
+            if uc.forced[t, g] >= 0:
+                uc.u[t][g].lb = 1.0
+    rows: list = []
+    for rnd in range(8):
+        for row in rows:
+            m.remove(row)
+        rows = [m.add_constr(uc.p[t][g] <= float(caps[t, g]))
+                for t in range(T) for g in range(G) if caps[t, g] < pmax[g] - 1e-6]
+        res = backend.optimize(m, time_limit_s=max(1.0, left()), mip_gap=1e-2,
+                               threads=settings["threads"])
+        if res["objective"] is None:
+            out["log"].append(f"all-online {rnd}: {res['status']}")
+            return
+        sched = uc.schedule()
+        if accept(sched, res["objective"], f"all-online {rnd}"):
+            return
+        if not repair(sched, np.ones(T, dtype=bool) & _bad(net, settings, day, sched)):
+            return
+
+
+def _bad(net, settings, day, sched):
+    return insecure_hours(net, settings["criterion"], day, sched)

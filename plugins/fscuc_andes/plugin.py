@@ -24,7 +24,7 @@ MISSING = "the 'andes' simulator needs ANDES: pip install 'fscuc[andes]'"
 
 #: Defaults of every parameter (see :meth:`AndesSimulator.check_params`).
 DEFAULTS: dict[str, Any] = {
-    "tstep_s": 1 / 16,  # implicit-trapezoid step; 1/32 moves nadirs by < 0.01 Hz
+    "tstep_s": 1 / 16,  # trapezoid step: 1/32 moved nadirs by < 0.001 Hz, 0.1 lost samples
     "t_trip_s": 1.0,  # the unit trips here
     "t_end_s": 20.0,  # longest run
     "stop_after_nadir": True,  # stop once the nadir has passed (else run to t_end_s)
@@ -144,6 +144,9 @@ class AndesSimulator:
         """
         params = self.check_params(params)
         check_points(system, points)  # an invalid point is the caller's error, not a sample's
+        if np.any(system.wind.synthetic_h_s > 0) or np.any(system.wind.droop_r_pu > 0):
+            log.warning("andes: wind farms are static PV injections; the case's synthetic "
+                        "inertia / droop is not modelled")
         n = len(points)
         labels = Labels(
             nadir_hz=np.full(n, np.nan), coi_nadir_hz=np.full(n, np.nan),

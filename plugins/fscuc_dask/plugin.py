@@ -54,6 +54,29 @@ def _check_address(address: Any) -> str | None:
     return address
 
 
+def _local_cluster(distributed, p: dict[str, Any]):
+    import dask
+
+    # A worker that dies mid-task (crash, OOM kill) makes its tasks "suspicious"; past
+    # allowed-failures deaths the scheduler gives up on a task with KilledWorker.  Tie that
+    # bound to `retries` so both kinds of failure get the same number of attempts.
+    #
+    # dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which makes glibc return every
+    # large numpy temporary to the OS: a swing batch then costs ~1.6x the CPU it costs in
+    # process.  Keep only the one-thread-per-worker BLAS settings.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    config = {"distributed.scheduler.allowed-failures": p["retries"],
+              "distributed.nanny.pre-spawn-environ": environ}
+    with dask.config.set(config), warnings.catch_warnings():
+        # Its health-check HTTP server moves off a busy :8787 by itself; no need to warn.
+        warnings.filterwarnings("ignore", "Port .* is already in use")
+        return distributed.LocalCluster(
+            n_workers=p["n_workers"], threads_per_worker=1, processes=True,
+            dashboard_address=None, scheduler_port=0,
+            silence_logs=logging.CRITICAL)  # task failures come back as results
+
+
 class DaskExecutor:
     name = "dask"
     version = fscuc.__version__
@@ -90,19 +113,7 @@ class DaskExecutor:
         futures: dict[Any, int] = {}
         try:
             if p["address"] is None:
-                import dask
-
-                # A worker that dies mid-task (crash, OOM kill) makes the task "suspicious";
-                # past allowed-failures deaths the scheduler gives up with KilledWorker.  Tie
-                # that bound to `retries` so both kinds of failure get the same attempts.
-                with dask.config.set({"distributed.scheduler.allowed-failures": p["retries"]}), \
-                        warnings.catch_warnings():
-                    # Its health-check HTTP server moves off a busy :8787 by itself.
-                    warnings.filterwarnings("ignore", "Port .* is already in use")
-                    cluster = distributed.LocalCluster(
-                        n_workers=p["n_workers"], threads_per_worker=1, processes=True,
-                        dashboard_address=None, scheduler_port=0,
-                        silence_logs=logging.CRITICAL)  # failures come back as results
+                cluster = _local_cluster(distributed, p)
                 client = distributed.Client(cluster, timeout=p["timeout_s"])
             else:
                 # On a remote cluster, worker deaths are bounded by that scheduler's own

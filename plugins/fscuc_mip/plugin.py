@@ -104,9 +104,10 @@ class MipBackend:
 
 
 class CbcBackend(MipBackend):
-    """CBC as bundled with python-mip.  The bundled library exposes no progress callback,
-    so the incumbent and gap are reported once, at the end, and ``first_incumbent_s`` is
-    None (the caller knows it when it supplied a MIP start)."""
+    """CBC as bundled with python-mip.  The bundled library has no progress callback (its
+    ``Cbc_addProgrCallback`` symbol is missing, so ``store_search_progress_log`` fails), so
+    the incumbent and gap are reported once, at the end, and ``first_incumbent_s`` is None
+    (the caller knows it when it supplied a MIP start)."""
 
     name = "cbc"
     solver_name = "CBC"
