@@ -177,11 +177,14 @@ def test_params_and_missing_dask(monkeypatch):
     ex = dask_plugin.DaskExecutor()
     assert ex.check_params({}) == {"address": None, "n_workers": 2, "retries": 2,
                                    "timeout_s": 60.0}
-    assert ex.check_params(ex.check_params({"address": "tcp://10.0.0.1:8786"}))["address"] \
-        == "tcp://10.0.0.1:8786"
+    remote = ex.check_params({"address": "tcp://scheduler.example:8786", "retries": 0})
+    assert remote == {"address": "tcp://scheduler.example:8786", "n_workers": None,
+                      "retries": 0, "timeout_s": 60.0}
+    assert ex.check_params(remote) == remote
     for bad, key in (({"adress": "x"}, "adress"), ({"address": "nohost"}, "address"),
                      ({"n_workers": 0}, "n_workers"), ({"retries": 1.5}, "retries"),
-                     ({"timeout_s": 0}, "timeout_s")):
+                     ({"timeout_s": 0}, "timeout_s"),
+                     ({"address": "tcp://h:8786", "n_workers": 2}, "n_workers")):
         with pytest.raises(ParamError) as err:
             ex.check_params(bad)
         assert err.value.key == key

@@ -14,7 +14,7 @@ from fscuc.types import Layer, TrainedModel
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 
 
-def test_fscuc_register_simulators():
+def test_fscuc_register_simulators(fscuc_system, fscuc_points):
     class Plugin:
         @fscuc.hookimpl
         def fscuc_register_simulators(self, register):
@@ -30,12 +30,8 @@ def test_fscuc_register_simulators():
             register(Slow())
 
     reg = load_registry(extra={"p": Plugin()})
-    study = load_study(TINY, reg)
-    from fscuc.system.sampler import sample_operating_points
-
-    pts = sample_operating_points(study.system, 8, 1, study.sampler)
-    labels = reg.get("simulator", "swing-slow").simulate(study.system, pts, {})
-    assert labels.nadir_hz.shape == (8,) and np.all(labels.nadir_hz < 50)
+    labels = reg.get("simulator", "swing-slow").simulate(fscuc_system, fscuc_points, {})
+    assert labels.nadir_hz.shape == (64,) and np.all(labels.nadir_hz < 50)
 
 
 def test_fscuc_register_losses():

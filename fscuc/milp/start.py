@@ -107,9 +107,9 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
             more = False
             for g in trips:
                 cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]))
-                if cap is None or cap <= pmin[g] + 1e-6:
+                if cap is None:  # no output helps with this commitment: add a unit
                     more = True
-                    cap = pmin[g]
+                    continue
                 if criterion == "largest-unit":  # capping the largest promotes the next one
                     new = np.minimum(caps[t], np.maximum(cap, pmin))
                 else:

@@ -24,9 +24,9 @@ MISSING = "the 'dask' executor needs dask.distributed: pip install 'fscuc[dask]'
 
 DEFAULTS: dict[str, Any] = {
     "address": None,  # None: start a LocalCluster for each map call
-    "n_workers": 2,  # LocalCluster worker processes (ignored with an address)
+    "n_workers": 2,  # LocalCluster worker processes (not allowed with an address)
     "retries": 2,  # extra attempts for a task that raises or whose worker dies
-    "timeout_s": 60.0,  # wait this long to reach the scheduler (or start the LocalCluster)
+    "timeout_s": 60.0,  # wait this long to reach the scheduler
 }
 
 
@@ -83,14 +83,23 @@ class DaskExecutor:
 
     def check_params(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """Keys: ``address`` (scheduler, e.g. ``tcp://host:8786``; absent: a LocalCluster),
-        ``n_workers`` (LocalCluster workers, >= 1, default 2), ``retries`` (0-100, default
-        2), ``timeout_s`` (> 0, default 60: connecting to the scheduler).  Idempotent."""
+        ``n_workers`` (LocalCluster workers, >= 1, default 2; not with ``address``: a remote
+        cluster has its own), ``retries`` (0-100, default 2), ``timeout_s`` (> 0, default 60:
+        connecting to the scheduler).  Idempotent: its output passes it again."""
         _distributed()
         p = dict(params)
         check_keys(p, DEFAULTS)
+        address = _check_address(p.get("address"))
+        if address is None:
+            n_workers = number(p, "n_workers", DEFAULTS["n_workers"], lo=1, integer=True)
+        elif p.get("n_workers") is not None:
+            raise ParamError("n_workers", "sizes a local cluster; with an address the "
+                                          "cluster's own workers run the tasks")
+        else:
+            n_workers = None
         return {
-            "address": _check_address(p.get("address")),
-            "n_workers": number(p, "n_workers", DEFAULTS["n_workers"], lo=1, integer=True),
+            "address": address,
+            "n_workers": n_workers,
             "retries": number(p, "retries", DEFAULTS["retries"], lo=0, hi=100, integer=True),
             "timeout_s": number(p, "timeout_s", DEFAULTS["timeout_s"], lo=0, lo_open=True),
         }
@@ -101,7 +110,8 @@ class DaskExecutor:
         """Yield ``(index, result_or_exception)`` as tasks finish on the cluster.
 
         ``jobs`` does not size the cluster (``n_workers`` or the remote cluster does); the
-        runner uses it to decide how finely to split simulation batches.
+        runner uses it to decide how finely to split simulation batches.  ``progress`` is not
+        called: the runner counts finished tasks itself.
         """
         distributed = _distributed()
         p = self.check_params(params or {})

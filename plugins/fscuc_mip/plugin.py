@@ -112,6 +112,16 @@ class CbcBackend(MipBackend):
     name = "cbc"
     solver_name = "CBC"
 
+    def _attach(self, model, track, progress):
+        # CBC's time limit counts CPU seconds by default; on a shared machine wall time
+        # then overruns the limit.  INT_PARAM_ELAPSED_TIME = 1 makes it wall-clock.
+        try:
+            from mip.cbc import INT_PARAM_ELAPSED_TIME, cbclib
+            cbclib.Cbc_setIntParam(model.solver._model, INT_PARAM_ELAPSED_TIME, 1)
+        except Exception:
+            pass
+        return None
+
 
 class HighsBackend(MipBackend):
     name = "highs"
