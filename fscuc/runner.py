@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 import fscuc
-from fscuc.checks import check_labels, check_model, check_solution
+from fscuc.checks import PluginOutputError, check_labels, check_model, check_solution
+from fscuc.errors import FscucError
 from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
@@ -246,6 +247,8 @@ class Runner:
         sent to workers report completion only.
         """
         global _WORKER_REGISTRY
+        if not tasks:
+            return
         if self._in_process():
             _WORKER_REGISTRY = self.registry
             for i, (task, label) in enumerate(zip(tasks, labels)):
@@ -296,6 +299,8 @@ class Runner:
             labels = self._simulate(s.simulator, points, "dataset", f"simulating {len(points)} "
                                     f"samples ({s.simulator.name})")
         except Exception as exc:
+            if isinstance(exc, FscucError) and not isinstance(exc, PluginOutputError):
+                raise  # a configuration problem (missing extra, unreachable cluster): stop
             self._fail("dataset", "dataset", key, s.simulator.name, exc)
             return None
         meta = {"run_id": self.summary.run_id, "system_hash": system_hash(s.system),
@@ -439,7 +444,8 @@ class Runner:
                                 study_hash=s.hash, item=case.name)
             self.summary.computed.append(f"solve:{case.name}")
             if sol.commitment is None:
-                self.ui.warn(f"case {case.name!r}: {sol.status} ({sol.message})")
+                msg = sol.message if len(sol.message) < 200 else sol.message[:200] + " …"
+                self.ui.warn(f"case {case.name!r}: {sol.status} ({msg})")
         return out
 
     def stage_validate(self, solves: dict[str, tuple[str, Any]]) -> None:

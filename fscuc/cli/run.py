@@ -12,8 +12,9 @@ from fscuc.cli.common import db_option, registry
 @click.command("run")
 @click.argument("study_path", metavar="STUDY.toml", type=click.Path(dir_okay=False))
 @db_option
-@click.option("--jobs", "-j", default=1, show_default=True, type=click.IntRange(1, 256),
-              help="Parallel workers for simulation batches.")
+@click.option("--jobs", "-j", default=None, type=click.IntRange(1, 4096),
+              help="Parallel units of work (default 1 with the local executor, else the "
+                   "number of workers).")
 @click.option("--executor", default="local", show_default=True,
               help="Executor plugin that runs units of work.")
 @click.option("--address", default=None,
@@ -35,13 +36,15 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
 
     reg = registry()
     study = load_study(study_path, reg, time_limit_s=time_limit_s)
-    from fscuc.errors import ParamError
+    from fscuc.errors import FscucError, ParamError
 
     raw = {k: v for k, v in (("address", address), ("n_workers", n_workers)) if v is not None}
     try:  # unknown executor or bad options: one line before anything runs
         executor_params = reg.get("executor", executor).check_params(raw)
     except ParamError as exc:
         raise click.BadParameter(str(exc), param_hint="--executor") from None
+    if jobs is None:
+        jobs = 1 if executor == "local" else (executor_params.get("n_workers") or 2)
     ui = UI(quiet=quiet, debug=debug)
     store = Store(db_path)
     store.open_for_run()
@@ -52,6 +55,9 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
             summary = runner.run(argv=shlex.join(sys.argv))
         except KeyboardInterrupt:
             runner.finish("interrupted")
+            raise
+        except FscucError:
+            runner.finish("failed")
             raise
         runner.finish("failed" if summary.failed else "done")
     finally:
