@@ -12,7 +12,7 @@ batches as the runner does, and runs them through ``fscuc.runner.simulate_task``
   i.e. the compute plus Dask's per-task overhead, as on a long-lived cluster.
 
 Labels are checked identical to a serial in-process run.  ``--simulator andes`` needs ANDES
-and the ``fscuc_andes`` plugin (each worker runs ANDES in-process: ``processes = 1``);
+and the ``andes`` plugin (each worker runs ANDES in-process: ``processes = 1``);
 swing runs with ``threads = 1`` unless ``--swing-threads`` says otherwise, so one worker is one
 core.
 """
@@ -20,39 +20,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-PLUGINS = Path(__file__).resolve().parents[1] / "plugins"
-
-
-def _import_plugins() -> None:
-    """fscuc_dask / fscuc_andes may not be in the editable install's package map yet."""
-    if str(PLUGINS) not in sys.path:
-        sys.path.append(str(PLUGINS))
-
 
 def simulate_chunk(task: tuple):
-    """``simulate_task`` on a worker whose installed registry may lack ``andes`` (no entry
-    point yet): register the in-tree plugin first, once per worker process.  Returns the
-    labels and the worker's CPU seconds for the batch."""
-    import fscuc.runner as runner
+    """The runner's ``simulate_task``, plus the worker's CPU seconds for the batch."""
+    from fscuc.runner import simulate_task
 
-    if runner._WORKER_REGISTRY is None:
-        _import_plugins()
-        from fscuc.plugins import load_registry
-
-        reg = load_registry()
-        if task[0] not in reg.names("simulator"):
-            import fscuc_andes.plugin
-
-            reg = load_registry(extra={task[0]: fscuc_andes.plugin})
-        runner._WORKER_REGISTRY = reg
     c0 = time.process_time()
-    labels = runner.simulate_task(task)
+    labels = simulate_task(task)
     return labels, time.process_time() - c0
 
 
@@ -68,7 +47,6 @@ def main() -> None:
                          "in one process; 1 measures what the workers add)")
     args = ap.parse_args()
 
-    _import_plugins()
     import distributed
 
     from fscuc.runner import _concat_labels, _take
@@ -78,18 +56,19 @@ def main() -> None:
 
     system = load_system({"case": "ieee39-wind"}, Path("."))
     points = sample_operating_points(system, args.samples, args.seed, {})
-    if args.simulator == "andes":
-        try:
-            from fscuc_andes.plugin import AndesSimulator
-        except ImportError as exc:
-            raise SystemExit(f"--simulator andes: {exc}")
-        sim = AndesSimulator()
-        params = sim.check_params({"processes": 1})
-    else:
-        from fscuc_swing.plugin import SwingSimulator
+    from fscuc.errors import FscucError
+    from fscuc.plugins import load_registry
 
-        sim = SwingSimulator()
-        params = sim.check_params({"threads": args.swing_threads})
+    # Workers look the simulator up in their own registry, by name, as in a real run.
+    registry = load_registry()
+    if args.simulator not in registry.names("simulator"):
+        raise SystemExit(f"simulator {args.simulator!r} is not installed (see `fscuc plugins`)")
+    sim = registry.get("simulator", args.simulator)
+    try:
+        params = sim.check_params({"processes": 1} if args.simulator == "andes"
+                                  else {"threads": args.swing_threads})
+    except FscucError as exc:
+        raise SystemExit(f"--simulator {args.simulator}: {exc}")
     order = np.array_split(np.arange(len(points)), min(args.chunks, len(points)))
     tasks = [(args.simulator, params, system, _take(points, idx)) for idx in order]
 
@@ -138,7 +117,7 @@ def main() -> None:
     cold1, warm1 = rows[0][1], rows[0][2]
     for n, cold, warm, cpu, same in rows:
         cells = (n, f"{cold:.2f}", f"{cold1 / cold:.2f}x", f"{warm:.2f}", f"{warm1 / warm:.2f}x",
-                 f"{len(points) / warm:,.0f}", f"{cpu:.2f}", "yes" if same else "NO")
+                 f"{len(points) / warm:,.{0 if len(points) / warm >= 100 else 2}f}", f"{cpu:.2f}", "yes" if same else "NO")
         print("  ".join(f"{c:>15}" for c in cells))
     # The machine may be shared: with more runnable processes than cores a second worker
     # finds no free core, and no speed-up is possible.

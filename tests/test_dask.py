@@ -13,12 +13,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-try:
-    import fscuc_dask.plugin as dask_plugin
-except ImportError:  # not yet in the editable install's package map
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "plugins"))
-    import fscuc_dask.plugin as dask_plugin
-
+import fscuc_dask.plugin as dask_plugin  # noqa: E402 - only with dask installed
 from fscuc.errors import FscucError, ParamError
 from fscuc.plugins import load_registry
 from fscuc.runner import Runner, RunOptions
@@ -29,15 +24,8 @@ from fscuc.ui import UI
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 
 
-def registry():
-    reg = load_registry()
-    if "dask" in reg.names("executor"):  # the entry point is installed
-        return reg
-    return load_registry(extra={"dask": dask_plugin})
-
-
 def run_tiny(db: Path, executor: str, params: dict, jobs: int) -> None:
-    reg = registry()
+    reg = load_registry()
     study = load_study(TINY, reg)
     store = Store(db)
     store.open_for_run()
@@ -104,8 +92,8 @@ def flaky(task):
     log = Path(folder) / f"{index}.attempts"
     with open(log, "a") as fh:
         fh.write(f"{os.getpid()}\n")
-    attempts = len(log.read_text().splitlines())
-    if (mode == "die-once" and attempts == 1) or mode == "always-die":
+    n_tries = len(log.read_text().splitlines())
+    if (mode == "die-once" and n_tries == 1) or mode == "always-die":
         os._exit(1)  # like an OOM kill: no exception, the process is just gone
     if mode == "slow":
         time.sleep(0.2)
@@ -176,10 +164,10 @@ def test_address_of_a_running_cluster(tmp_path):
 def test_params_and_missing_dask(monkeypatch):
     ex = dask_plugin.DaskExecutor()
     assert ex.check_params({}) == {"address": None, "n_workers": 2, "retries": 2,
-                                   "timeout_s": 60.0}
+                                   "timeout_s": 30.0}
     remote = ex.check_params({"address": "tcp://scheduler.example:8786", "retries": 0})
     assert remote == {"address": "tcp://scheduler.example:8786", "n_workers": None,
-                      "retries": 0, "timeout_s": 60.0}
+                      "retries": 0, "timeout_s": 30.0}
     assert ex.check_params(remote) == remote
     for bad, key in (({"adress": "x"}, "adress"), ({"address": "nohost"}, "address"),
                      ({"n_workers": 0}, "n_workers"), ({"retries": 1.5}, "retries"),
@@ -188,7 +176,10 @@ def test_params_and_missing_dask(monkeypatch):
         with pytest.raises(ParamError) as err:
             ex.check_params(bad)
         assert err.value.key == key
-    assert "dask" in registry().names("executor")
+    with pytest.raises(FscucError, match="cannot reach the Dask scheduler"):
+        list(ex.map(flaky, [(0, "ok", "/tmp")], jobs=1,
+                    params={"address": "tcp://127.0.0.1:9", "timeout_s": 1}))
+    assert "dask" in load_registry().names("executor")
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if dask were not installed
     with pytest.raises(FscucError, match=r"pip install 'fscuc\[dask\]'"):
         ex.check_params({})

@@ -26,7 +26,7 @@ DEFAULTS: dict[str, Any] = {
     "address": None,  # None: start a LocalCluster for each map call
     "n_workers": 2,  # LocalCluster worker processes (not allowed with an address)
     "retries": 2,  # extra attempts for a task that raises or whose worker dies
-    "timeout_s": 60.0,  # wait this long to reach the scheduler
+    "timeout_s": 30.0,  # wait this long to reach the scheduler (dask's own default)
 }
 
 
@@ -84,7 +84,7 @@ class DaskExecutor:
     def check_params(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """Keys: ``address`` (scheduler, e.g. ``tcp://host:8786``; absent: a LocalCluster),
         ``n_workers`` (LocalCluster workers, >= 1, default 2; not with ``address``: a remote
-        cluster has its own), ``retries`` (0-100, default 2), ``timeout_s`` (> 0, default 60:
+        cluster has its own), ``retries`` (0-100, default 2), ``timeout_s`` (> 0, default 30:
         connecting to the scheduler).  Idempotent: its output passes it again."""
         _distributed()
         p = dict(params)
@@ -128,7 +128,11 @@ class DaskExecutor:
             else:
                 # On a remote cluster, worker deaths are bounded by that scheduler's own
                 # distributed.scheduler.allowed-failures (dask's default: 3).
-                client = distributed.Client(p["address"], timeout=p["timeout_s"])
+                try:
+                    client = distributed.Client(p["address"], timeout=p["timeout_s"])
+                except OSError as exc:  # refused, unknown host, timed out
+                    raise FscucError(f"cannot reach the Dask scheduler at {p['address']}: "
+                                     f"{exc}") from None
             for i, task in enumerate(tasks):
                 futures[client.submit(fn, task, retries=p["retries"], pure=False)] = i
             for fut in distributed.as_completed(list(futures)):
