@@ -8,14 +8,17 @@ TrainedModel maps raw eq. (2) features.  Limit 49.2 Hz (0.8 Hz below 50 Hz, as i
 
     python benchmarks/bench_milp.py --time-limit 60 --nets 2,4,8,32 --backends cbc,highs
 
-Columns: status, wall s, time to 1 % gap (HiGHS only: CBC gives no progress log), gap at the
-limit, root LP bound, objective, binaries, neurons folded / total, exactness error (Hz).
+Columns: status, wall s, time of the first incumbent (the MIP start's, or HiGHS's callback),
+time to 1 % gap (HiGHS's bound log; for CBC, which gives no progress log, the wall time when
+the final gap is within 1 %), gap at the limit, root LP bound, objective, binaries, neurons
+folded / total (folded = stable by the per-copy bounds, or in a copy presolved away), copies
+whose unit is fixed off / mu fixed to 0 ("off"), exactness error (Hz).  ``--tenth`` adds a
+tight run at a tenth of the limit and checks it against the paper's gap at the full limit.
 """
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +91,18 @@ def train_mlp(x: np.ndarray, y: np.ndarray, hidden: list[int], seed: int = 0,
     return model
 
 
+def _row(criterion, net_name, form, bname, limit, sol, model) -> str:
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    t1 = _time_to_gap(sol, 0.01)
+    return (f"{criterion:17} {net_name:7} {form:5} {bname:5} {limit:5.0f} {sol.status:24} "
+            f"{sol.wall_s:6.1f} {fmt(sol.first_incumbent_s, '6.1f'):>6} {fmt(t1, '6.1f'):>6} "
+            f"{fmt(None if sol.gap is None else 100 * sol.gap, '7.3f'):>7} "
+            f"{fmt(sol.root_lp, '10.0f'):>10} {fmt(sol.objective, '10.0f'):>10} "
+            f"{sol.n_binaries:5d} {sol.neurons_folded:5d}/{sol.neurons_total:<5d} "
+            f"{sol.info.get('units_fixed_off', 0):4d} "
+            f"{fmt(sol.exactness_err, '8.1e'):>8} {model.info['mae_hz']:6.3f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--time-limit", type=float, default=60.0)
@@ -97,17 +112,21 @@ def main(argv=None) -> int:
     ap.add_argument("--criteria", default="largest-unit,every-online-unit")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--samples", type=int, default=3000)
+    ap.add_argument("--tenth", action="store_true",
+                    help="also run tight at a tenth of the limit: does it reach the paper "
+                         "formulation's final gap in 1/10 of the time?")
     args = ap.parse_args(argv)
     from fscuc_mip.plugin import CbcBackend, HighsBackend
     backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
     system = load_system({"case": "ieee39-wind"}, Path("."))
     day = make_day(system, {})
-    header = (f"{'criterion':17} {'net':7} {'form':5} {'solver':5} {'status':24} {'wall':>6} "
-              f"{'t1%':>6} {'gap%':>7} {'rootLP':>10} {'objective':>10} {'bins':>5} "
-              f"{'folded':>11} {'exact':>8} {'MAE':>6}")
+    header = (f"{'criterion':17} {'net':7} {'form':5} {'solver':5} {'limit':>5} {'status':24} "
+              f"{'wall':>6} {'t_inc':>6} {'t1%':>6} {'gap%':>7} {'rootLP':>10} "
+              f"{'objective':>10} {'bins':>5} {'folded':>11} {'off':>4} {'exact':>8} {'MAE':>6}")
     print(header)
     print("-" * len(header))
     data = {}
+    summary = []
     for criterion in args.criteria.split(","):
         if criterion not in data:
             data[criterion] = dataset(system, criterion, args.samples)
@@ -115,21 +134,31 @@ def main(argv=None) -> int:
         for net_name in args.nets.split(","):
             hidden = [int(h) for h in net_name.split("-")]
             model = train_mlp(x, y, hidden)
-            for form in args.formulations.split(","):
-                for bname in args.backends.split(","):
+            for bname in args.backends.split(","):
+                gaps = {}
+                runs = [(f, args.time_limit) for f in args.formulations.split(",")]
+                if args.tenth and "tight" in args.formulations:
+                    runs.append(("tight", args.time_limit / 10))
+                for form, limit in runs:
                     sol = solve_uc(system, day, model,
                                    {"criterion": criterion, "formulation": form,
-                                    "time_limit_s": args.time_limit, "threads": args.threads},
+                                    "time_limit_s": limit, "threads": args.threads},
                                    backends[bname])
-                    t1 = _time_to_gap(sol, 0.01)
-                    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-                    print(f"{criterion:17} {net_name:7} {form:5} {bname:5} {sol.status:24} "
-                          f"{sol.wall_s:6.1f} {fmt(t1, '6.1f'):>6} "
-                          f"{fmt(None if sol.gap is None else 100 * sol.gap, '7.3f'):>7} "
-                          f"{fmt(sol.root_lp, '10.0f'):>10} {fmt(sol.objective, '10.0f'):>10} "
-                          f"{sol.n_binaries:5d} {sol.neurons_folded:5d}/{sol.neurons_total:<5d} "
-                          f"{fmt(sol.exactness_err, '8.1e'):>8} {model.info['mae_hz']:6.3f}",
-                          flush=True)
+                    gaps[(form, limit)] = sol.gap
+                    print(_row(criterion, net_name, form, bname, limit, sol, model), flush=True)
+                p = gaps.get(("paper", args.time_limit))
+                q = gaps.get(("tight", args.time_limit / 10))
+                if args.tenth and ("paper", args.time_limit) in gaps:
+                    ok = q is not None and (p is None or q <= p + 1e-9)
+                    summary.append(f"{criterion:17} {net_name:7} {bname:5} paper gap "
+                                   f"{'-' if p is None else f'{100 * p:.3f} %'} at "
+                                   f"{args.time_limit:.0f} s; tight gap "
+                                   f"{'-' if q is None else f'{100 * q:.3f} %'} at "
+                                   f"{args.time_limit / 10:.0f} s -> "
+                                   f"{'reached' if ok else 'NOT reached'}")
+    if summary:
+        print("\n1/10-time check (tight at limit/10 vs paper at the limit):")
+        print("\n".join(summary))
     return 0
 
 

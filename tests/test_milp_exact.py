@@ -212,3 +212,53 @@ def test_paper_formulation_can_exploit_ties():
     assert net.forward(x)[0] < net.bound
     copy = next(c for c in emb.copies if c.key == (h,))
     assert abs(copy.output.x - net.forward(x)[0]) > 100  # the MILP used the slot of G2
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_envelope_cuts_keep_every_secure_point(seed):
+    """The commitment cuts (bounds.secure_envelope / largest_envelope) are valid: no secure
+    (commitment, output) point of the hour, found by brute force, violates them."""
+    import itertools
+    rng = np.random.default_rng(seed)
+    system, day = small_system(), small_day(4)
+    un, G = system.units, system.units.count
+    net = random_net(2 * G, [5], 20 + seed, G)
+    cfg = check_uc_settings({"min_up_down": False, "ramps": False})
+    uc, _, _ = build(system, day, None, cfg, HighsBackend())
+    from fscuc.milp import embed as em
+    poly = em.hour_polytopes(uc)[2]
+    need = net.bound + em.FEAS_EPS_HZ
+    thermal = day.load_mw[2] - np.linspace(0, day.wind_mw[2, 0], 5)
+    for g in range(G):
+        env = bd.secure_envelope(net.layers, poly.with_status(g, True), g, False, need)
+        if env is None:
+            continue
+        alpha, beta, _ = env
+        for bits in itertools.product([0, 1], repeat=G):
+            u = np.array(bits)
+            if not u[g] or (uc.forced[2] > 0)[u == 0].any():
+                continue
+            for p_g in np.linspace(un.pmin_mw[g], un.pmax_mw[g], 41):
+                x = np.zeros(2 * G)
+                x[:G], x[G + g] = u, p_g
+                rest_lo = (un.pmin_mw * u).sum() - un.pmin_mw[g]
+                rest_hi = (un.pmax_mw * u).sum() - un.pmax_mw[g]
+                fits = np.any((thermal - p_g >= rest_lo - 1e-9)
+                              & (thermal - p_g <= rest_hi + poly.shed_max_mw + 1e-9))
+                if fits and net.forward(x) >= need:
+                    assert p_g <= alpha + beta @ u + 1e-6, (g, bits, p_g)
+    top = bd.largest_envelope(net.layers, poly, False, need, em.TIE_BELOW)
+    if top is not None:
+        alpha, beta, _ = top
+        for _ in range(300):  # random dispatches of random commitments
+            u = (rng.random(G) < 0.6).astype(int)
+            u[uc.forced[2] > 0] = 1
+            if not u.any():
+                continue
+            p = np.where(u > 0, rng.uniform(un.pmin_mw, un.pmax_mw), 0.0)
+            lo = poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
+            if not lo <= p.sum() <= poly.load_mw - poly.wind_lo_mw:
+                continue  # no wind/shed level balances this dispatch
+            x = features(u[None], p[None])[0]
+            if net.forward(x) >= need:
+                assert p.max() <= alpha + beta @ u + 1e-6

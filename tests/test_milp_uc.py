@@ -6,7 +6,7 @@ import pytest
 
 from fscuc.errors import ParamError
 from fscuc.milp.solve import check_uc_settings, export_model, solve_uc
-from fscuc.types import Day, Network, System
+from fscuc.types import Day, Layer, Network, System, TrainedModel
 from fscuc_mip.plugin import CbcBackend, HighsBackend
 from test_milp_exact import random_net, small_day, small_system
 
@@ -136,3 +136,89 @@ def test_export_writes_lp(tmp_path):
     assert "freq_" in text and "balance_0" in text
     with pytest.raises(ParamError):
         export_model(system, day, net, {}, CbcBackend(), tmp_path / "uc.txt")
+
+
+def test_hour_without_secure_commitment_is_reported_before_solving():
+    """A context-feature model that no commitment can satisfy at hour 2's load (640 MW):
+    the bounds prove it, and the status names the hour instead of a long failed solve."""
+    system, day = small_system(), small_day(4)
+    G = system.units.count
+    w = np.zeros((1, 2 * G + 2))
+    w[0, 2 * G] = -1e-3  # nadir falls with load: 49.8 - load/1000 >= 49.2 iff load <= 600
+    net = TrainedModel("ctx", [Layer(w, np.array([49.8]))], "nadir_hz", 49.2,
+                       feature_set="paper+context")
+    for criterion in ("largest-unit", "every-online-unit"):
+        sol = solve_uc(system, day, net, {"criterion": criterion, "time_limit_s": 8,
+                                          "threads": 1}, CbcBackend())
+        assert sol.status == "infeasible", (criterion, sol.status, sol.message)
+        assert "hour 2:" in sol.message and "hour 0:" not in sol.message
+        assert "no commitment is predicted secure" in sol.message
+        assert sol.wall_s < 5
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_context_features_solve_exactly(criterion):
+    """paper+context models: load is a constant and wind a variable in every copy."""
+    system, day = small_system(), small_day(4)
+    G = system.units.count
+    net = random_net(2 * G, [4], 3, G)
+    w0 = net.layers[0].weight
+    net.layers[0] = Layer(np.hstack([w0, np.full((4, 1), 1e-4), np.full((4, 1), -2e-3)]),
+                          net.layers[0].bias)
+    net.feature_set = "paper+context"
+    sol = solve_uc(system, day, net, {"criterion": criterion, "time_limit_s": 20,
+                                      "threads": 1}, HighsBackend())
+    assert sol.status in ("optimal", "feasible"), sol.message
+    assert sol.exactness_err <= 1e-6
+    pn = sol.predicted_nadir
+    assert np.all((np.nanmin(pn, axis=1) if pn.ndim == 2 else pn) >= net.bound)
+
+
+def test_cbc_and_highs_agree_every_online_unit():
+    system, day = small_system(), small_day(4)
+    net = random_net(2 * system.units.count, [4], 5, system.units.count)
+    gap = 1e-5
+    res = [solve_uc(system, day, net, {"criterion": "every-online-unit", "time_limit_s": 30,
+                                       "threads": 1, "mip_gap": gap}, be)
+           for be in (CbcBackend(), HighsBackend())]
+    assert all(r.status == "optimal" for r in res), [r.message for r in res]
+    a, b = res[0].objective, res[1].objective
+    assert abs(a - b) <= 2 * gap * max(abs(a), abs(b)) + 1e-6
+    assert all(r.exactness_err <= 1e-6 for r in res)
+
+
+def test_heuristic_start_is_secure_and_within_budget():
+    from fscuc.milp.start import heuristic_start, insecure_hours
+    system, day = small_system(), small_day(5)
+    net = random_net(2 * system.units.count, [6], 7, system.units.count)
+    for criterion in ("largest-unit", "every-online-unit"):
+        cfg = check_uc_settings({"criterion": criterion, "threads": 1})
+        hs = heuristic_start(system, day, net, cfg, CbcBackend(), budget_s=3.0)
+        assert hs["wall_s"] < 3.0 + 1.5
+        assert hs["schedule"] is not None, hs["log"]
+        assert not insecure_hours(net, criterion, day, hs["schedule"]).any()
+
+
+def test_start_is_returned_when_the_solver_finds_nothing():
+    """A solver that gives up (huge model, short limit) still yields the secure MIP start,
+    polished through the MILP so that exactness is checked."""
+    system, day = small_system(), small_day(5)
+    net = random_net(2 * system.units.count, [6], 7, system.units.count)
+    be = CbcBackend()
+    real = be.optimize
+
+    def gives_up(model, **kw):
+        if model.name.startswith("fscuc-uc"):
+            return {"status": "no_incumbent", "objective": None, "best_bound": None,
+                    "gap": None, "wall_s": 0.0, "first_incumbent_s": None, "nodes": None,
+                    "message": "", "log": []}
+        return real(model, **kw)
+
+    be.optimize = gives_up
+    for criterion in ("largest-unit", "every-online-unit"):
+        sol = solve_uc(system, day, net, {"criterion": criterion, "time_limit_s": 10,
+                                          "threads": 1}, be)
+        assert sol.status == "feasible" and sol.info["solution_from_start"]
+        assert sol.exactness_err <= 1e-6 and sol.info["insecure_hours"] == 0
+        assert sol.gap is not None and sol.gap >= 0
+        check_schedule(system, day, sol)

@@ -23,10 +23,19 @@ the network's lower bound with g offline).  No mu binaries, no ties.
 
 Formulations
 ------------
-``tight`` (default): per-neuron bounds from :mod:`fscuc.milp.bounds`, stable neurons folded,
-copies proven always-secure dropped, units proven always-insecure fixed off.
-``paper``: one constant big-M for every neuron and the eq. (7c) pairwise ``mu`` encoding with a
-constant Gamma, as published (ties are then the optimiser's choice; ``exactness_err`` shows it).
+``tight`` (default): a network copy per hour t and unit g, active when its gate is 1 (u_g, or
+mu_g = "g is the largest unit" — the disjunctive form of eqs. 6-7, with the tie rule above).
+Each copy reads the others' commitment, the constant 1 for g and its own slot variable, so
+its input region is narrow and per-copy bounds (:mod:`fscuc.milp.bounds`, with the proven cap
+on shed load) are the big-M constants; stable neurons are folded (active ones substituted,
+no variable), copies proven always secure dropped, gates proven never secure fixed to 0.
+*Envelope cuts* carry the network into the commitment: ``P_g <= alpha + beta . u`` (per unit,
+every-online-unit) or ``max_k P_k <= alpha + beta . u`` (per hour, largest-unit), valid for
+every secure integer commitment (enumerated with interval bounds); more are separated at
+the root LP by :func:`fscuc.milp.solve._separate`.  These, not big-M, lift the root LP.
+``paper``: one copy per hour with one constant big-M for every neuron and the eq. (7c)
+pairwise ``mu`` encoding with a constant Gamma, as published (ties are then the optimiser's
+choice; ``exactness_err`` shows it).
 """
 from __future__ import annotations
 
@@ -60,6 +69,50 @@ class NetCopy:
 
 
 @dataclass
+class Envelope:
+    """A family of valid cuts ``lhs <= alpha + beta . u (+ M (1 - gate))``: ``lhs`` is a unit's
+    output (every-online-unit, gated by u_g) or the hour's largest output (largest-unit), and
+    every (alpha, beta) lying above ``pbar`` on the enumerated secure commitments is valid.
+    :meth:`separate` fits one that is lowest at a fractional LP point."""
+
+    lhs: Any
+    gate: Any
+    u: list
+    us: np.ndarray
+    pbar: np.ndarray
+    scale: float
+    n_cuts: int = 0
+
+    def add(self, m: mip.Model, alpha: float, beta: np.ndarray) -> None:
+        rhs = mip.xsum(float(b) * v for b, v in zip(beta, self.u) if b != 0.0) + float(alpha)
+        if self.gate is not None:  # off: lhs = 0 must fit whatever u is
+            big = max(0.0, -(float(alpha) + float(np.minimum(beta, 0.0).sum())))
+            rhs = rhs + big * (1 - self.gate)
+        m.add_constr(self.lhs <= rhs)
+        self.n_cuts += 1
+
+    def violation(self, alpha: float, beta: np.ndarray, u_val: np.ndarray, lhs_val: float,
+                  gate_val: float) -> float:
+        rhs = alpha + beta @ u_val
+        if self.gate is not None:
+            rhs += max(0.0, -(alpha + float(np.minimum(beta, 0.0).sum()))) * (1 - gate_val)
+        return lhs_val - rhs
+
+    def separate(self, m: mip.Model, tol: float = 1.0) -> bool:
+        """Add the cut lowest at the current LP solution if it cuts it off by > tol MW."""
+        u_val = np.array([v.x for v in self.u], dtype=np.float64)
+        gate_val = 1.0 if self.gate is None else float(self.gate.x)
+        fit = bd._fit_envelope(self.us, self.pbar, self.scale, at=u_val)
+        if fit is None:
+            return False
+        alpha, beta = fit
+        if self.violation(alpha, beta, u_val, float(self.lhs.x), gate_val) <= tol:
+            return False
+        self.add(m, alpha, beta)
+        return True
+
+
+@dataclass
 class Embedding:
     copies: list[NetCopy] = field(default_factory=list)
     mu: dict = field(default_factory=dict)  # t -> list of mu vars (largest-unit)
@@ -70,6 +123,7 @@ class Embedding:
     copies_dropped: int = 0
     units_fixed_off: int = 0
     big_m: float | None = None
+    envelopes: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
 
 
@@ -84,7 +138,9 @@ def hour_polytopes(uc: UCModel) -> list[bd.HourPolytope]:
         allowed[uc.forced[t] < 0] = [True, False, False]
         load = float(uc.day.load_mw[t])
         out.append(bd.HourPolytope(load, 0.0 if s["curtailment"] else float(avail[t]),
-                                   float(avail[t]), load if s["shedding"] else 0.0,
+                                   float(avail[t]),
+                                   min(load, uc.info.get("shed_cap_mw", load))
+                                   if s["shedding"] else 0.0,
                                    np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float),
                                    allowed))
     return out
@@ -145,7 +201,8 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
 
 
 def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
-          tighten: bool, presolve: bool = True) -> Embedding:
+          tighten: bool, presolve: bool = True, cut_deadline: float | None = None
+          ) -> Embedding:
     """Add the frequency constraint of ``net`` for every hour of ``uc``.
 
     ``presolve`` (tight formulation with tightening): drop copies proven always secure and
@@ -161,7 +218,7 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     presolve = presolve and tighten and not paper
     n_hidden = sum(net.hidden)
     if not paper:
-        return _embed_gated(uc, net, criterion, tighten, presolve, polys, emb)
+        return _embed_gated(uc, net, criterion, tighten, presolve, polys, emb, cut_deadline)
 
     # Per-copy bounds.
     def interval_for(poly, trip_units):
@@ -211,7 +268,7 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
             emb.neurons_folded += n_hidden
             emb.copies_dropped += 1
             continue
-        out_lo, out_hi = nb.pre[-1][0][0], nb.pre[-1][1][0]
+        out_lo = nb.pre[-1][0][0]
         if criterion == "every-online-unit":
             on = nb.out_by_disjunct.get(g)
             off = nb.out_by_disjunct.get(None)
@@ -261,7 +318,8 @@ def copy_input(x: np.ndarray, g: int, n_units: int, pmin_g: float) -> np.ndarray
 
 
 def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
-                 presolve: bool, polys: list, emb: Embedding) -> Embedding:
+                 presolve: bool, polys: list, emb: Embedding,
+                 cut_deadline: float | None = None) -> Embedding:
     """The ``tight`` formulation: one network copy per hour t and unit g, active when its
     gate is 1 — ``u_g`` (every-online-unit) or ``mu_g``, "g is the largest unit" (largest-unit,
     the disjunctive form of eqs. 6-7).
@@ -282,6 +340,14 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
     emb.info["hours_no_secure"] = {}
     need = net.bound + FEAS_EPS_HZ
     lu = criterion == "largest-unit"
+    import time
+
+    def cuts_ok() -> bool:  # envelope cuts are optional: skip them past the deadline
+        ok = cut_deadline is None or time.perf_counter() < cut_deadline
+        if not ok:
+            emb.info["envelopes_skipped"] = emb.info.get("envelopes_skipped", 0) + 1
+        return ok
+
     for t in range(T):
         poly = polys[t]
         mu = None
@@ -329,6 +395,20 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                 emb.neurons_folded += n_hidden  # always secure while active: no copy needed
                 emb.copies_dropped += 1
                 continue
+            if tighten:  # a proven output cap while the copy is active: a strong LP cut
+                cap = bd.secure_output_cap(net.layers, p_on, g, context, box, need)
+                if cap is not None and cap < pmax[g] - 1e-6:
+                    emb.info["caps"] = emb.info.get("caps", 0) + 1
+                    if lu:
+                        m.add_constr(uc.p[t][g] <= cap + float(pmax[g] - cap) * (1 - gate),
+                                     name=f"cap_{t}_{g}")
+                    else:
+                        m.add_constr(uc.p[t][g] <= cap * gate, name=f"cap_{t}_{g}")
+            if tighten and not lu and cuts_ok():  # the commitment this trip needs: a strong LP cut
+                env = bd.secure_envelope(net.layers, p_on, g, context, need)
+                if env is not None:
+                    emb.envelopes.append(Envelope(uc.p[t][g], gate, list(uc.u[t]), *env[2]))
+                    emb.envelopes[-1].add(m, env[0], env[1])
             pre = _hull(on, off)
             slot = m.add_var(f"s_{t}_{g}", lb=float(pmin[g]), ub=float(pmax[g]))
             m.add_constr(slot >= uc.p[t][g], name=f"slot_lo_{t}_{g}")
@@ -347,6 +427,14 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
             emb.copies.append(NetCopy((t, g), y, neurons, gate=gate, slot=slot, trip=g))
         if n_possible == 0:
             emb.info["hours_no_secure"][t] = best_hi
+        elif lu and tighten and cuts_ok():  # the largest output this commitment can trip securely
+            env = bd.largest_envelope(net.layers, poly, context, need, TIE_BELOW)
+            if env is not None:
+                top = m.add_var(f"top_{t}", lb=0.0)  # >= every output: the largest
+                for g in range(G):
+                    m.add_constr(top >= uc.p[t][g])
+                emb.envelopes.append(Envelope(top, None, list(uc.u[t]), *env[2]))
+                emb.envelopes[-1].add(m, env[0], env[1])
     return emb
 
 

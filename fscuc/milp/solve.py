@@ -49,6 +49,7 @@ UC_SETTINGS: dict[str, tuple] = {
     "start_time_frac": (0.25, "num", (0.0, 0.9)),
     "root_lp": (True, "bool", None),
     "polish": (True, "bool", None),
+    "cut_rounds": (5, "int", (0, 100)),
 }
 
 
@@ -107,18 +108,62 @@ def _fail(status: str, message: str, wall: float, **kw) -> Solution:
                     n_constraints=kw.pop("n_constraints", 0), message=message, **kw)
 
 
-def build(system: System, day: Day, model: TrainedModel | None, settings: dict, backend
+def build(system: System, day: Day, model: TrainedModel | None, settings: dict, backend,
+          shed_cap_mw: float | None = None, cut_deadline: float | None = None
           ) -> tuple[UCModel, em.Embedding | None, dict]:
-    """Build the UC (and the embedded predictor) on a fresh model of ``backend``."""
+    """Build the UC (and the embedded predictor) on a fresh model of ``backend``.
+
+    ``shed_cap_mw``: a proven cap on the day's total shed load (see :func:`shed_cap`); it
+    becomes a row and narrows every copy's input region (shedding lets any commitment serve
+    any load, which is what keeps neurons unstable)."""
     cfg = check_uc_settings(settings)
     m = backend.new_model(f"fscuc-uc-{day.name}")
     t0 = time.perf_counter()
     uc = build_uc(m, system, day, cfg)
+    if shed_cap_mw is not None and cfg["shedding"]:
+        uc.info["shed_cap_mw"] = float(shed_cap_mw)
+        m.add_constr(mip.xsum(s for s in uc.shed if s is not None) <= float(shed_cap_mw),
+                     name="shed_cap")
     emb = None
     if model is not None:
         emb = em.embed(uc, model, cfg["criterion"], cfg["formulation"],
-                       cfg["bound_tightening"] and cfg["formulation"] == "tight")
+                       cfg["bound_tightening"] and cfg["formulation"] == "tight",
+                       cut_deadline=cut_deadline)
     return uc, emb, {"build_s": time.perf_counter() - t0}
+
+
+def shed_cap(system: System, day: Day, cfg: dict, backend, upper_bound: float,
+             tries: int = 4) -> float | None:
+    """A total shed S such that every schedule shedding >= S MWh costs more than
+    ``upper_bound`` (an incumbent's cost): the LP relaxation of the UC without the frequency
+    constraint (a relaxation of the constrained one), with ``sum shed >= S``, exceeds it.
+    So ``sum shed <= S`` removes only schedules worse than the incumbent."""
+    if not cfg["shedding"]:
+        return None
+    m = backend.new_model("fscuc-shed-cap")
+    uc = build_uc(m, system, day, cfg)
+    sheds = [s for s in uc.shed if s is not None]
+    if not sheds:
+        return None
+    total = mip.xsum(sheds)
+    base = _relax(m, 30.0)
+    if base != mip.OptimizationStatus.OPTIMAL:
+        return None
+    lp0 = float(m.objective_value)
+    # VOLL minus the dearest energy price is what one shed MWh costs at least in the LP.
+    pi = float(np.max(system.units.cost_per_mwh + system.units.cost_noload_per_h
+                      / system.units.pmax_mw + system.units.cost_startup / system.units.pmax_mw))
+    per_mw = max(cfg["voll_per_mwh"] - pi, 1.0)
+    cap = max(1.0, 1.5 * (upper_bound - lp0) / per_mw)
+    for _ in range(tries):  # cap only grows: each new row implies the last (none removed)
+        m.add_constr(total >= cap)
+        st = _relax(m, 30.0)
+        if st == mip.OptimizationStatus.INFEASIBLE:
+            return cap
+        if st == mip.OptimizationStatus.OPTIMAL and float(m.objective_value) > upper_bound:
+            return cap
+        cap *= 4.0
+    return None
 
 
 def export_model(system: System, day: Day, model: TrainedModel | None, settings: dict,
@@ -218,13 +263,31 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
                             "backend": getattr(backend, "name", "?")}
     limit = cfg["time_limit_s"]
-    uc, emb, binfo = build(system, day, net, cfg, backend)
+    start, cap = None, None
+    if cfg["mip_start"] and net is not None:
+        ts = time.perf_counter() - t0
+        hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
+        info["start_log"] = hs["log"]
+        info["start_s"] = hs["wall_s"]
+        start = hs["schedule"]
+        if start is not None:
+            info["start_objective"] = hs.get("objective")
+            info["start_found_s"] = ts + hs.get("first_s", hs["wall_s"])  # first secure one
+            if cfg["formulation"] == "tight" and cfg["bound_tightening"]:
+                tc = time.perf_counter()
+                cap = shed_cap(system, day, cfg, backend, hs["objective"])
+                info["shed_cap_mwh"] = cap
+                info["shed_cap_s"] = time.perf_counter() - tc
+    # Envelope cuts may use the build until 40 % of the limit; past it they are skipped.
+    uc, emb, binfo = build(system, day, net, cfg, backend, shed_cap_mw=cap,
+                           cut_deadline=t0 + 0.4 * limit)
     info.update(binfo)
     m = uc.model
     sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
     if emb is not None:
         info.update({"copies": len(emb.copies), "copies_dropped": emb.copies_dropped,
-                     "units_fixed_off": emb.units_fixed_off, "big_m": emb.big_m})
+                     "units_fixed_off": emb.units_fixed_off, "big_m": emb.big_m,
+                     "envelopes_skipped": emb.info.get("envelopes_skipped", 0)})
         bad = emb.info.get("hours_no_secure") or {}
         if bad:  # proven before any solve: the bounds say no commitment there is secure
             msg = "; ".join(f"hour {t}: no commitment is predicted secure (max predicted "
@@ -232,17 +295,9 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
             return _fail("infeasible", msg, time.perf_counter() - t0, info=info,
                          neurons_total=emb.neurons_total, neurons_folded=emb.neurons_folded,
                          **sizes)
-    start = None
-    if cfg["mip_start"] and net is not None:
-        budget = cfg["start_time_frac"] * max(0.0, limit - (time.perf_counter() - t0))
-        hs = heuristic_start(system, day, net, cfg, backend, budget)
-        info["start_log"] = hs["log"]
-        info["start_s"] = hs["wall_s"]
-        start = hs["schedule"]
-        if start is not None:
-            info["start_objective"] = hs.get("objective")
-            info["start_found_s"] = time.perf_counter() - t0
-
+    if emb is not None and emb.envelopes and cfg["cut_rounds"] > 0:
+        info.update(_separate(m, emb, cfg, min(0.15 * limit,
+                                               t0 + 0.5 * limit - time.perf_counter())))
     root_lp = None
     if cfg["root_lp"]:
         tr = time.perf_counter()
@@ -253,7 +308,8 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         info["root_lp_s"] = time.perf_counter() - tr
 
     if start is not None:
-        m.start = _start(uc, emb, net, start)
+        start_values = _start(uc, emb, net, start)
+        m.start = start_values
     left = max(1.0, limit - (time.perf_counter() - t0))
     info["solver_offset_s"] = time.perf_counter() - t0
     res = backend.optimize(m, time_limit_s=left, mip_gap=cfg["mip_gap"],
@@ -269,17 +325,28 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     status = {"no_incumbent": "time_limit_no_incumbent"}.get(res["status"], res["status"])
     common = dict(root_lp=root_lp, info=info, neurons_total=emb.neurons_total if emb else 0,
                   neurons_folded=emb.neurons_folded if emb else 0, **sizes)
-    if res["objective"] is None:
+    from_start = None
+    if res["objective"] is None and start is not None and res["status"] != "infeasible":
+        # The solver ran out of time before taking the start in (a huge model): the start is
+        # secure by the forward pass; fix its binaries and solve the LP, which also yields
+        # the MILP's network outputs for the exactness check.
+        from_start = _polish(uc, emb, cfg, fixed=start_values)
+        info["solution_from_start"] = from_start is not None
+    if res["objective"] is None and from_start is None:
         sol = _fail(status, res.get("message") or f"solver returned {res['status']}",
                     time.perf_counter() - t0, **common)
         sol.best_bound = res["best_bound"]
         sol.nodes = res["nodes"]
         return sol
 
-    sched = uc.schedule()
-    y_mip = {c.key: float(c.output.x) for c in emb.copies} if emb else {}
-    objective = res["objective"]
-    if cfg["polish"]:
+    if from_start is not None:
+        sched, y_mip, objective = from_start
+        status = "feasible"
+    else:
+        sched = uc.schedule()
+        y_mip = {c.key: float(c.output.x) for c in emb.copies} if emb else {}
+        objective = res["objective"]
+    if cfg["polish"] and from_start is None:
         polished = _polish(uc, emb, cfg)
         info["polished"] = polished is not None
         if polished is not None:
@@ -307,16 +374,40 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     return sol
 
 
-def _polish(uc: UCModel, emb, cfg):
-    """Fix every binary at its rounded value and re-solve the LP: continuous values then
-    satisfy the network equations to LP precision (no integrality-tolerance leak through
-    big-M), and the dispatch is optimal for the commitment found."""
+def _separate(m: mip.Model, emb: em.Embedding, cfg: dict, budget_s: float) -> dict:
+    """Root cutting loop: solve the LP, add the envelope cut (see :class:`embed.Envelope`)
+    lowest at the LP point wherever it is violated, repeat while the LP bound rises."""
+    t0 = time.perf_counter()
+    m.threads = cfg["threads"]
+    added, bounds = 0, []
+    for _ in range(int(cfg["cut_rounds"])):
+        if time.perf_counter() - t0 > budget_s:
+            break
+        if _relax(m, max(1.0, budget_s)) != mip.OptimizationStatus.OPTIMAL:
+            break
+        bounds.append(float(m.objective_value))
+        if len(bounds) > 1 and bounds[-1] - bounds[-2] < 1e-4 * abs(bounds[-1]):
+            break
+        new = sum(env.separate(m) for env in emb.envelopes)
+        added += new
+        if not new:
+            break
+    return {"envelope_cuts": sum(e.n_cuts for e in emb.envelopes), "separated_cuts": added,
+            "cut_lp_bounds": bounds, "cut_s": time.perf_counter() - t0}
+
+
+def _polish(uc: UCModel, emb, cfg, fixed=None):
+    """Fix every binary at its rounded value (of the solution, or of ``fixed``, a MIP start)
+    and re-solve the LP: continuous values then satisfy the network equations to LP precision
+    (no integrality-tolerance leak through big-M), and the dispatch is optimal for the
+    commitment found."""
     m = uc.model
     bins = _binaries(uc, emb)
     saved = [(v, v.lb, v.ub) for v in bins]
+    given = None if fixed is None else {id(v): val for v, val in fixed}
     try:
         for v in bins:
-            val = float(np.rint(v.x))
+            val = float(np.rint(v.x if given is None else given.get(id(v), 0.0)))
             v.lb = v.ub = val
         st = _relax(m, 1e5)  # HiGHS counts time since the model's first run
         if st != mip.OptimizationStatus.OPTIMAL:

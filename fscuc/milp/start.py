@@ -2,14 +2,16 @@
 
 Cheap first, never the whole budget:
 
+0. Every unit that may run is online, outputs capped where the network says so: LPs only
+   (all binaries fixed), a few tenths of a second, and almost always secure — an incumbent.
 1. Solve the UC without the frequency constraint (case a) to a 1 % gap with at most half
    of the start budget.
-2. Repair rounds: for every predicted-insecure hour, cap the tripped unit's output at the
+2. Repair rounds (units online stay online, so each round only adds units and is a small
+   MILP): for every predicted-insecure hour, cap the tripped unit's output at the
    largest value the network predicts secure *for that hour's commitment* (a 1-D scan of the
    forward pass; the whole hour for largest-unit, since capping the largest promotes the
    next one), and where even Pmin is insecure ask for one more online unit; re-solve.
-3. If the budget runs out or a round fails, fall back to every available unit online with
-   the same output caps — LPs only, a few tenths of a second.
+   Stops when the budget runs out or a round fails; the cheapest secure schedule wins.
 
 Returns the cheapest schedule that is predicted secure in every hour (float64 forward pass
 of :func:`fscuc.system.features.features`), or None.  The MILP is the judge of optimality.
@@ -128,26 +130,24 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
         bad = insecure_hours(net, criterion, day, sched)
         out["log"].append(f"{tag}: objective {obj:.6g}, {int(bad.sum())} insecure hours")
         if not bad.any() and (out["objective"] is None or obj < out["objective"]):
+            if out["schedule"] is None:
+                out["first_s"] = time.perf_counter() - t0
             out["schedule"], out["objective"] = sched, obj
         return not bad.any()
 
+    # 0. A guaranteed incumbent first: everything that may run online, caps only (LPs).
+    _all_online(system, day, net, settings, backend, caps, out, repair, accept, left)
+    caps[:] = np.tile(pmax, (T, 1))
+    n_on[:] = 0
     # 1-2. Case (a), then repair rounds on the full UC MILP.
     m = backend.new_model("fscuc-start")
     uc = build_uc(m, system, day, settings)
-    cap_rows: list = []
+    added = {"caps": np.tile(pmax, (T, 1)), "n_on": np.zeros(T, dtype=int)}
     for rnd in range(max_rounds + 1):
-        budget = 0.5 * budget_s if rnd == 0 else left() / 2
+        budget = min(0.5 * budget_s, left()) if rnd == 0 else left() / 2
         if left() < 0.5 or budget < 0.3:
             break
-        for row in cap_rows:
-            m.remove(row)
-        cap_rows = []
-        for t in range(T):
-            for g in range(G):
-                if caps[t, g] < pmax[g] - 1e-6:
-                    cap_rows.append(m.add_constr(uc.p[t][g] <= float(caps[t, g])))
-            if n_on[t]:
-                cap_rows.append(m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t])))
+        _tighten(m, uc, caps, n_on, added)
         res = backend.optimize(m, time_limit_s=max(0.3, budget), mip_gap=1e-2,
                                threads=settings["threads"])
         out["rounds"] = rnd
@@ -164,9 +164,11 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
             break
         if not repair(sched, insecure_hours(net, criterion, day, sched)):
             break
-    # 3. Fallback: everything that may run is online; caps only (LPs, no binaries).
-    if out["schedule"] is None:
-        _all_online(system, day, net, settings, backend, caps, out, repair, accept, left)
+        # Keep what is online (the next round only adds units): a much smaller MILP.
+        for t in range(T):
+            for g in range(G):
+                if sched["commitment"][t, g]:
+                    uc.u[t][g].lb = 1.0
     out["wall_s"] = time.perf_counter() - t0
     return out
 
@@ -180,12 +182,9 @@ def _all_online(system, day, net, settings, backend, caps, out, repair, accept, 
         for g in range(G):
             if uc.forced[t, g] >= 0:
                 uc.u[t][g].lb = 1.0
-    rows: list = []
+    added = {"caps": np.tile(pmax, (T, 1)), "n_on": np.zeros(T, dtype=int)}
     for rnd in range(8):
-        for row in rows:
-            m.remove(row)
-        rows = [m.add_constr(uc.p[t][g] <= float(caps[t, g]))
-                for t in range(T) for g in range(G) if caps[t, g] < pmax[g] - 1e-6]
+        _tighten(m, uc, caps, np.zeros(T, dtype=int), added)
         res = backend.optimize(m, time_limit_s=max(1.0, left()), mip_gap=1e-2,
                                threads=settings["threads"])
         if res["objective"] is None:
@@ -196,6 +195,20 @@ def _all_online(system, day, net, settings, backend, caps, out, repair, accept, 
             return
         if not repair(sched, np.ones(T, dtype=bool) & _bad(net, settings, day, sched)):
             return
+
+
+def _tighten(m, uc, caps, n_on, added) -> None:
+    """Add rows for caps that fell and counts that rose since the last round.  Rows are never
+    removed (that is fragile in python-mip's CBC interface); the old ones are implied."""
+    T, G = caps.shape
+    for t in range(T):
+        for g in range(G):
+            if caps[t, g] < added["caps"][t, g] - 1e-6:
+                m.add_constr(uc.p[t][g] <= float(caps[t, g]))
+                added["caps"][t, g] = caps[t, g]
+        if n_on[t] > added["n_on"][t]:
+            m.add_constr(mip.xsum(uc.u[t]) >= int(n_on[t]))
+            added["n_on"][t] = n_on[t]
 
 
 def _bad(net, settings, day, sched):
