@@ -20,8 +20,7 @@ sys.path.insert(0, str(ROOT))
 
 from fscuc.plugins import load_registry  # noqa: E402
 from fscuc.report.data import collect  # noqa: E402
-from fscuc.runner import Runner, RunOptions  # noqa: E402
-from fscuc.store import Store  # noqa: E402
+from fscuc.runner import run_study  # noqa: E402
 from fscuc.study import load_study  # noqa: E402
 from fscuc.ui import UI  # noqa: E402
 
@@ -34,14 +33,7 @@ def run(path: Path, db: Path, time_limit: float, backend: str | None, quiet: boo
 
         for case in study.cases:
             case.backend = ComponentRef(backend, reg.get("backend", backend).check_params({}))
-    store = Store(db)
-    store.open_for_run()
-    try:
-        runner = Runner(study, reg, store, UI(quiet=quiet), RunOptions())
-        summary = runner.run()
-        runner.finish("failed" if summary.failed else "done")
-    finally:
-        store.close()
+    run_study(study, reg, db, ui=UI(quiet=quiet))
     return study.hash
 
 

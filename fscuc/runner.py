@@ -523,6 +523,31 @@ class Runner:
             self.summary.computed.append(f"fidelity:{item}")
 
 
+def run_study(study: Study, registry: Registry, db_path, *, options: RunOptions | None = None,
+              ui=None, argv: str = "") -> RunSummary:
+    """Run a loaded study against the store at ``db_path``: the one entry point the CLI,
+    benchmarks and notebooks share.  Holds the run lock for the duration; marks the run
+    ``interrupted`` or ``failed`` when it stops early."""
+    from fscuc.ui import UI
+
+    store = Store(db_path)
+    store.open_for_run()
+    try:
+        runner = Runner(study, registry, store, ui or UI(quiet=True), options or RunOptions())
+        try:
+            summary = runner.run(argv=argv)
+        except KeyboardInterrupt:
+            runner.finish("interrupted")
+            raise
+        except FscucError:
+            runner.finish("failed")
+            raise
+        runner.finish("failed" if summary.failed else "done")
+        return summary
+    finally:
+        store.close()
+
+
 def _take_labels(labels: Labels, idx: np.ndarray) -> Labels:
     return Labels(**{f: np.asarray(getattr(labels, f))[idx] for f in
                      ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s",
@@ -530,4 +555,4 @@ def _take_labels(labels: Labels, idx: np.ndarray) -> Labels:
                   simulator=labels.simulator, simulator_version=labels.simulator_version)
 
 
-__all__ = ["Runner", "RunOptions", "RunSummary", "derive_seed", "largest_unit", "Progress"]
+__all__ = ["Runner", "RunOptions", "RunSummary", "run_study", "derive_seed", "largest_unit", "Progress"]

@@ -16,27 +16,16 @@ distributed = pytest.importorskip("distributed")
 import fscuc_dask.plugin as dask_plugin  # noqa: E402 - only with dask installed
 from fscuc.errors import FscucError, ParamError
 from fscuc.plugins import load_registry
-from fscuc.runner import Runner, RunOptions
-from fscuc.store import Store
+from fscuc.runner import RunOptions, run_study
 from fscuc.study import load_study
-from fscuc.ui import UI
 
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 
 
 def run_tiny(db: Path, executor: str, params: dict, jobs: int) -> None:
     reg = load_registry()
-    study = load_study(TINY, reg)
-    store = Store(db)
-    store.open_for_run()
-    try:
-        runner = Runner(study, reg, store, UI(quiet=True),
-                        RunOptions(jobs=jobs, executor=executor, executor_params=params))
-        assert runner.executor.name == executor
-        summary = runner.run()
-        runner.finish("done")
-    finally:
-        store.close()
+    summary = run_study(load_study(TINY, reg), reg, db,
+                        options=RunOptions(jobs=jobs, executor=executor, executor_params=params))
     assert summary.failed == [] and summary.computed
 
 

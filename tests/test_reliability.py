@@ -1,7 +1,6 @@
 """Reliability: faulty plugins, interruption and resume, concurrent readers and runs."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -14,11 +13,9 @@ import pytest
 
 import fscuc
 from fscuc.plugins import load_registry
-from fscuc.runner import Runner, RunOptions
-from fscuc.store import Store
+from fscuc.runner import run_study
 from fscuc.study import load_study
 from fscuc.types import Layer, TrainedModel
-from fscuc.ui import UI
 
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 
@@ -87,15 +84,7 @@ def _run_with(tmp_path, text: str):
     path = tmp_path / "study.toml"
     path.write_text(text)
     reg = load_registry(extra={"faulty": FaultyPlugin()})
-    study = load_study(path, reg)
-    store = Store(tmp_path / "s.duckdb")
-    store.open_for_run()
-    try:
-        runner = Runner(study, reg, store, UI(quiet=True), RunOptions())
-        summary = runner.run()
-        runner.finish("failed" if summary.failed else "done")
-    finally:
-        store.close()
+    summary = run_study(load_study(path, reg), reg, tmp_path / "s.duckdb")
     con = duckdb.connect(str(tmp_path / "s.duckdb"), read_only=True)
     return summary, con
 

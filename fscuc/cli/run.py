@@ -29,14 +29,13 @@ from fscuc.cli.common import db_option, registry
 def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, no_report,
             quiet, debug):
     """Run STUDY.toml: dataset → train → solve → validate, reusing stored results."""
-    from fscuc.runner import Runner, RunOptions
-    from fscuc.store import Store
+    from fscuc.runner import RunOptions, run_study
     from fscuc.study import load_study
     from fscuc.ui import UI
 
     reg = registry()
     study = load_study(study_path, reg, time_limit_s=time_limit_s)
-    from fscuc.errors import FscucError, ParamError
+    from fscuc.errors import ParamError
 
     raw = {k: v for k, v in (("address", address), ("n_workers", n_workers)) if v is not None}
     try:  # unknown executor or bad options: one line before anything runs
@@ -46,22 +45,9 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
     if jobs is None:
         jobs = 1 if executor == "local" else (executor_params.get("n_workers") or 2)
     ui = UI(quiet=quiet, debug=debug)
-    store = Store(db_path)
-    store.open_for_run()
-    try:
-        runner = Runner(study, reg, store, ui, RunOptions(jobs=jobs, executor=executor,
-                                                          executor_params=executor_params))
-        try:
-            summary = runner.run(argv=shlex.join(sys.argv))
-        except KeyboardInterrupt:
-            runner.finish("interrupted")
-            raise
-        except FscucError:
-            runner.finish("failed")
-            raise
-        runner.finish("failed" if summary.failed else "done")
-    finally:
-        store.close()
+    summary = run_study(study, reg, db_path, ui=ui, argv=shlex.join(sys.argv),
+                        options=RunOptions(jobs=jobs, executor=executor,
+                                           executor_params=executor_params))
     if summary.computed:
         ui.info(f"computed {len(summary.computed)} item(s), reused {len(summary.reused)} "
                 f"from {db_path} in {summary.wall_s:.1f} s")
