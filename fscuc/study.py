@@ -430,14 +430,11 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
     enabled = va.get("enabled", True)
     if not isinstance(enabled, bool):
         raise ctx.fail("validation.enabled", f"expected true or false, got {enabled!r}")
-    sims_raw = va.get("simulators", [asdict(simulator) | {"name": simulator.name}])
+    sims_raw = va.get("simulators", [{"name": simulator.name, **simulator.params}])
     if not isinstance(sims_raw, list) or not sims_raw:
         raise ctx.fail("validation.simulators", "expected a non-empty list of simulators")
-    vsims = []
-    for i, s in enumerate(sims_raw, start=1):
-        if isinstance(s, dict) and "params" in s and "name" in s and len(s) == 2:
-            s = {"name": s["name"], **s["params"]}
-        vsims.append(_ref(ctx, s, f"validation.simulators[{i}]", registry, "simulator"))
+    vsims = [_ref(ctx, s, f"validation.simulators[{i}]", registry, "simulator")
+             for i, s in enumerate(sims_raw, start=1)]
 
     fidelity_points = _number(ctx, va, "dataset_points", "validation", 0, lo=0, hi=samples,
                               integer=True)

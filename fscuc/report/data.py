@@ -174,12 +174,7 @@ def pareto(points: list[tuple[float, float]]) -> list[bool]:
 def plugin_versions(run: dict[str, Any] | None) -> str:
     if not run or not run.get("plugin_versions"):
         return "-"
-    pv = run["plugin_versions"]
-    if isinstance(pv, dict):
-        items = pv.items()
-    else:
-        items = zip(pv["key"], pv["value"]) if isinstance(pv, dict) else pv
-    return ", ".join(f"{k} {v}" for k, v in sorted(items))
+    return ", ".join(f"{k} {v}" for k, v in sorted(run["plugin_versions"].items()))
 
 
 def fmt(v: Any, spec: str = ".4g", none: str = "-") -> str:
