@@ -136,3 +136,14 @@ def test_incomplete_study_reports_what_is_missing(tmp_path, capsys):
     code, out, err = cli(["report", "--db", str(db)], capsys)
     assert code == 0, err
     assert "missing: validation" in out
+
+
+def test_export_writes_mps_and_lp(tiny_store, tmp_path, capsys):
+    for suffix, head in ((".mps", "NAME"), (".lp", "\\Problem")):
+        out = tmp_path / f"b{suffix}"
+        code, _, err = cli(["export", str(TINY), "b", str(out), "--db", str(tiny_store)], capsys)
+        assert code == 0, err
+        assert out.read_text().startswith(head)
+    code, _, err = cli(["export", str(TINY), "b", str(tmp_path / "b.txt"), "--db",
+                        str(tiny_store)], capsys)
+    assert code == 2 and ".mps or .lp" in err

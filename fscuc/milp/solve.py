@@ -16,7 +16,7 @@ from typing import Any
 import mip
 import numpy as np
 
-from fscuc.errors import ParamError, check_keys, choice, number
+from fscuc.errors import FscucError, ParamError, check_keys, choice, number
 from fscuc.milp import embed as em
 from fscuc.milp.start import heuristic_start, predicted
 from fscuc.milp.uc import UCModel, build_uc
@@ -174,6 +174,18 @@ def export_model(system: System, day: Day, model: TrainedModel | None, settings:
         raise ParamError("path", f"{path.name!r}: the suffix must be .mps or .lp")
     uc, _, _ = build(system, day, model, settings, backend)
     uc.model.write(str(path))
+    if not path.exists():  # CBC writes MPS gzipped, with its own suffix added
+        import gzip
+        import shutil
+
+        for cand in (Path(f"{path}.mps.gz"), Path(f"{path}.gz"), Path(f"{path}.lp.gz")):
+            if cand.exists():
+                with gzip.open(cand, "rb") as src, open(path, "wb") as dst:
+                    shutil.copyfileobj(src, dst)
+                cand.unlink()
+                break
+    if not path.exists():
+        raise FscucError(f"{path}: the {backend.name} backend wrote no file")
     return path
 
 
