@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from typing import Any
 
 import duckdb
@@ -30,6 +31,20 @@ def link(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str,
                 [study_hash, stage, item, key])
 
 
+@contextmanager
+def _new_item(store: Store, table: str, stage: str, key: str, study_hash: str, item: str):
+    """One transaction that writes an item once: yields a connection to insert it with
+    (and links it to the study after), or None when the key is stored already (then it is
+    only linked).  Every ``write_*`` goes through here."""
+    with store.transaction() as con:
+        if exists(con, table, key):
+            link(con, study_hash, stage, item, key)
+            yield None
+            return
+        yield con
+        link(con, study_hash, stage, item, key)
+
+
 # -- datasets ------------------------------------------------------------------------------
 
 def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: OperatingPoints,
@@ -37,9 +52,8 @@ def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: Opera
     n = len(points)
     group = points.group if points.group is not None else np.arange(n)
     lost = points.dispatch_mw[np.arange(n), points.tripped]
-    with store.transaction() as con:
-        if exists(con, "datasets", key):
-            link(con, study_hash, "dataset", item, key)
+    with _new_item(store, "datasets", "dataset", key, study_hash, item) as con:
+        if con is None:  # stored already (another study): just linked
             return
         con.execute(
             "INSERT INTO datasets (dataset_key, study_hash, run_id, system_hash, system_name, "
@@ -62,7 +76,6 @@ def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: Opera
             "rocof_hz_s": labels.rocof_hz_s, "qss_hz": labels.qss_hz,
             "t_nadir_s": labels.t_nadir_s, "nadir_bus": labels.nadir_bus.astype(np.int64),
             "converged": labels.converged.astype(bool), "wall_s": labels.wall_s})
-        link(con, study_hash, "dataset", item, key)
 
 
 def _stack(col: np.ndarray, dtype) -> np.ndarray:
@@ -94,9 +107,8 @@ def read_dataset(con: duckdb.DuckDBPyConnection, key: str) -> tuple[OperatingPoi
 
 def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedModel,
                 metrics: dict[str, dict[str, float]], study_hash: str, item: str) -> None:
-    with store.transaction() as con:
-        if exists(con, "models", key):
-            link(con, study_hash, "model", item, key)
+    with _new_item(store, "models", "model", key, study_hash, item) as con:
+        if con is None:  # stored already (another study): just linked
             return
         con.execute(
             "INSERT INTO models (model_key, dataset_key, study_hash, run_id, name, predictor, "
@@ -119,7 +131,6 @@ def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedM
                 [key, split, int(m.get("n", 0)), m.get("mae_hz"), m.get("rmse_hz"), m.get("r2"),
                  m.get("conservative_share"), m.get("max_over_prediction_hz"),
                  m.get("false_secure_rate"), m.get("false_alarm_rate")])
-        link(con, study_hash, "model", item, key)
 
 
 def read_model(con: duckdb.DuckDBPyConnection, key: str) -> TrainedModel:
@@ -145,9 +156,8 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
     def num(v):
         return None if v is None or (isinstance(v, float) and not np.isfinite(v)) else float(v)
 
-    with store.transaction() as con:
-        if exists(con, "solves", key):
-            link(con, study_hash, "solve", item, key)
+    with _new_item(store, "solves", "solve", key, study_hash, item) as con:
+        if con is None:  # stored already (another study): just linked
             return
         con.execute(
             "INSERT INTO solves (solve_key, study_hash, run_id, case_name, model_key, backend, "
@@ -182,7 +192,6 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
             if pred is not None:
                 cols["predicted"] = np.asarray(pred, dtype=float).reshape(t_n, -1)
             insert_columns(con, "solve_hours", cols)
-        link(con, study_hash, "solve", item, key)
 
 
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
@@ -208,9 +217,8 @@ def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
     lost = points.dispatch_mw[np.arange(n), points.tripped]
     margin = labels.nadir_hz - limit_hz
     violation = labels.converged & (labels.nadir_hz < limit_hz)
-    with store.transaction() as con:
-        if exists(con, "validations", key):
-            link(con, study_hash, "validation", item, key)
+    with _new_item(store, "validations", "validation", key, study_hash, item) as con:
+        if con is None:  # stored already (another study): just linked
             return
         conv = labels.converged
         con.execute(
@@ -228,7 +236,6 @@ def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
             "tripped": points.tripped.astype(np.int64), "lost_mw": lost,
             "nadir_hz": labels.nadir_hz, "margin_hz": margin, "violation": violation,
             "converged": conv.astype(bool)})
-        link(con, study_hash, "validation", item, key)
 
 
 def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, item: str,
@@ -257,9 +264,8 @@ def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: 
                    labels: Labels, reference: Labels, study_hash: str, item: str) -> None:
     ok = labels.converged & reference.converged
     stats = fidelity_stats(labels.nadir_hz, reference.nadir_hz, ok)
-    with store.transaction() as con:
-        if exists(con, "fidelity", key):
-            link(con, study_hash, "fidelity", item, key)
+    with _new_item(store, "fidelity", "fidelity", key, study_hash, item) as con:
+        if con is None:  # stored already (another study): just linked
             return
         con.execute(
             "INSERT INTO fidelity (fidelity_key, dataset_key, study_hash, run_id, reference, "
@@ -275,4 +281,3 @@ def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: 
             "fidelity_key": key, "sample_idx": sample_idx.astype(np.int64),
             "nadir_hz": labels.nadir_hz, "reference_nadir_hz": reference.nadir_hz,
             "converged": labels.converged.astype(bool)})
-        link(con, study_hash, "fidelity", item, key)
