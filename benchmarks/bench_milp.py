@@ -146,6 +146,8 @@ def main(argv=None) -> int:
                                    backends[bname])
                     gaps[(form, limit)] = sol.gap
                     print(_row(criterion, net_name, form, bname, limit, sol, model), flush=True)
+                    if sol.status == "error":
+                        print("    " + sol.message.replace("\n", "\n    "), flush=True)
                 p = gaps.get(("paper", args.time_limit))
                 q = gaps.get(("tight", args.time_limit / 10))
                 if args.tenth and ("paper", args.time_limit) in gaps:

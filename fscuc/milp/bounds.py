@@ -304,6 +304,195 @@ def _interval_batch(layers: list[Layer], z_lo: np.ndarray, z_hi: np.ndarray):
     return z_lo[:, 0], z_hi[:, 0]
 
 
+def _chunk_rows(layers: list[Layer]) -> int:
+    width = max(sum(layer.weight.shape[0] for layer in layers), 1)
+    return max(1, int(2e6 // (width * width)))  # rows per chunk: bounded memory
+
+
+def _pts_forward(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, points: np.ndarray,
+                 upto: int) -> np.ndarray:
+    """Pre-activations [U, P, H] of layer ``upto`` at the scalar inputs ``points`` [U, P]."""
+    z = z0[:, None, :] + points[..., None] * ws
+    for layer in layers[1:upto + 1]:
+        z = np.maximum(z, 0.0) @ layer.weight.T + layer.bias
+    return z
+
+
+def _kink_points(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray) -> np.ndarray:
+    """Sorted points [U, P] (NaN-padded) in [lo_r, hi_r], both ends included, holding every
+    ReLU kink of row r's network in the scalar s (first-layer pre-activation z0[r] + ws s):
+    between consecutive points every layer is linear in s.  Layer-1 kinks are -z0/ws; each
+    deeper layer is linear between the earlier kinks, so its zero crossings are exact."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kinks = -z0 / np.where(ws == 0.0, np.nan, ws)[None, :]
+    pts = np.concatenate([lo[:, None], hi[:, None], kinks], axis=1)
+    pts = np.where((pts >= lo[:, None]) & (pts <= hi[:, None]), pts, np.nan)
+
+    def tidy(points):
+        points = np.sort(points, axis=1)  # NaN last
+        width = int(np.max(np.sum(~np.isnan(points), axis=1), initial=2))
+        return points[:, :max(width, 2)]
+
+    pts = tidy(pts)
+    for l in range(1, len(layers) - 1):
+        z = _pts_forward(layers, z0, ws, pts, l)
+        za, zb = z[:, :-1], z[:, 1:]
+        cross = za * zb < 0
+        sa, sb = pts[:, :-1, None], pts[:, 1:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = za / (za - zb)
+            new = np.where(cross, sa + frac * (sb - sa), np.nan).reshape(len(pts), -1)
+        pts = tidy(np.concatenate([pts, new], axis=1))
+    return pts
+
+
+def max_secure_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray, need: float) -> np.ndarray:
+    """Exact ``max {s in [lo_r, hi_r] : y_r(s) >= need}`` per row r (-inf where none), where
+    ``y_r`` is the network with first-layer pre-activation ``z0[r] + ws * s`` (rows [U],
+    z0 [U, H1]).  ``y_r`` is linear between the kink points of :func:`_kink_points`, so the
+    answer is read off the segments exactly (rounded up by 1e-6 relative: valid)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    step = _chunk_rows(layers)
+    if len(lo) > step:
+        return np.concatenate([max_secure_1d(layers, z0[i:i + step], ws, lo[i:i + step],
+                                             hi[i:i + step], need)
+                               for i in range(0, len(lo), step)])
+    ok = lo <= hi
+    pts = _kink_points(layers, z0, ws, lo, hi)
+    y = _pts_forward(layers, z0, ws, pts, len(layers) - 1)[..., 0]
+    ya, yb = y[:, :-1], y[:, 1:]
+    sa, sb = pts[:, :-1], pts[:, 1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross_at = sa + (need - ya) / (yb - ya) * (sb - sa)
+    cand = np.where(yb >= need, sb, np.where(ya >= need, cross_at, np.nan))
+    single = np.where(y[:, 0] >= need, pts[:, 0], np.nan)  # lo == hi rows have one point
+    best = np.fmax(np.nanmax(np.where(np.isnan(cand), -np.inf, cand), axis=1, initial=-np.inf),
+                   np.where(np.isnan(single), -np.inf, single))
+    best = np.where(ok, best, -np.inf)
+    fin = np.isfinite(best)
+    up = np.where(fin, best, 0.0)
+    return np.where(fin, np.minimum(up + 1e-6 * (1.0 + np.abs(up)), hi), best)
+
+
+def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Exact bounds of every layer's pre-activation (last = output) over the union of the
+    segments ``{row r, s in [lo_r, hi_r]}`` (rows with lo > hi are empty; None if all are).
+
+    Each row is one integer commitment, so this is the tightest possible big-M over it:
+    a piecewise-linear function of s takes its extremes at the kink points."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    keep = lo <= hi
+    if not keep.any():
+        return None
+    z0, lo, hi = z0[keep], lo[keep], hi[keep]
+    out = None
+    step = _chunk_rows(layers)
+    for i in range(0, len(lo), step):
+        pts = _kink_points(layers, z0[i:i + step], ws, lo[i:i + step], hi[i:i + step])
+        part = []
+        for l in range(len(layers)):
+            z = _pts_forward(layers, z0[i:i + step], ws, pts, l)
+            part.append((np.nanmin(z, axis=(0, 1)), np.nanmax(z, axis=(0, 1))))
+        out = part if out is None else [(np.minimum(a[0], b[0]), np.maximum(a[1], b[1]))
+                                         for a, b in zip(out, part)]
+    # Pad by a hair against float error in the kinks (the bounds stay valid).
+    return [(a - 1e-7 * (1.0 + np.abs(a)), b + 1e-7 * (1.0 + np.abs(b))) for a, b in out]
+
+
+def commitments(poly: HourPolytope, max_units: int = 12) -> np.ndarray | None:
+    """Every integer commitment [U, G] the hour allows (status and balance), or None if
+    there are too many units to enumerate."""
+    from itertools import product
+    n = len(poly.pmin_mw)
+    if n > max_units:
+        return None
+    on_ok = poly.allowed[:, 1] | poly.allowed[:, 2]
+    off_ok = poly.allowed[:, 0]
+    choices = [([0.0] if not on_ok[k] else [1.0] if not off_ok[k] else [0.0, 1.0])
+               for k in range(n)]
+    u = np.array(list(product(*choices)), dtype=np.float64).reshape(-1, n)
+    ok = (u @ poly.pmin_mw <= poly.load_mw - poly.wind_lo_mw + 1e-9) & \
+        (u @ poly.pmax_mw + poly.wind_hi_mw + poly.shed_max_mw >= poly.load_mw - 1e-9)
+    return u[ok]
+
+
+@dataclass
+class CopyBounds:
+    """Exact bounds for one gated copy (unit g's trip, :func:`gated_copy_bounds`)."""
+
+    on_full: list | None  # every integer point of the active region (for presolve)
+    on: list | None  # the active points the model's caps and envelope cuts admit (big-M)
+    off: list | None  # the inactive region
+    cap: float | None  # the largest output at which g's trip can be secure
+    envelope: tuple | None  # (alpha, beta, (us, ps, scale)): P_g <= alpha + beta . u
+
+
+def gated_copy_bounds(layers: list[Layer], poly: HourPolytope, g: int, need: float, *,
+                      largest: bool, tie_mw: float, top_cut: tuple | None = None,
+                      envelope: bool = True) -> CopyBounds | None:
+    """Bounds for the copy of unit g's trip by enumerating the hour's integer commitments
+    (``tight`` formulation, eq. 2 features without context).  The copy reads the others'
+    commitment, the constant 1 for g and its slot s; per commitment s ranges over an interval
+    (every-online-unit: the balance; largest-unit: also nobody above s + tie), the network
+    is piecewise linear in s, and so every bound is exact (:func:`enum_bounds`).
+
+    Active region: u_g = 1 (every-online-unit) or mu_g = 1 (largest-unit).  ``on`` only covers
+    the points the model admits with the gate on: s <= the secure ``cap``, the envelope cut
+    returned here (every-online-unit) or ``top_cut`` = (alpha, beta), the hour's largest-output
+    cut (largest-unit) — valid big-M because every other point is cut off by those rows
+    (which the caller must add).  Inactive: u_g = 0 and s = Pmin_g (every-online-unit) or any
+    commitment with s free in [Pmin_g, Pmax_g] (largest-unit).  None if too many units."""
+    rows = commitments(poly)
+    if rows is None:
+        return None
+    n = len(poly.pmin_mw)
+    pmin, pmax = poly.pmin_mw, poly.pmax_mw
+    w1, b1 = layers[0].weight, layers[0].bias
+    ws = w1[:, n + g]
+
+    def z0_of(u):
+        x = u.copy()
+        x[:, g] = 1.0
+        return x @ w1[:, :n].T + b1
+
+    on_rows = rows[rows[:, g] > 0]
+    others = [k for k in range(n) if k != g]
+    if largest:
+        lo_p, hi_p = _largest_range(poly, on_rows, g, tie_mw)
+    else:
+        ou = on_rows[:, others]
+        lo_p = np.maximum(pmin[g], poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
+                          - ou @ pmax[others])
+        hi_p = np.minimum(pmax[g], poly.load_mw - poly.wind_lo_mw - ou @ pmin[others])
+    z0 = z0_of(on_rows)
+    on_full = enum_bounds(layers, z0, ws, lo_p, hi_p)
+    pbar = max_secure_1d(layers, z0, ws, lo_p, hi_p, need) if len(on_rows) else np.zeros(0)
+    fin = np.isfinite(pbar)
+    cap = float(pbar[fin].max()) if fin.any() else None
+    env = None
+    top = hi_p.copy()
+    if cap is not None:
+        top = np.minimum(top, cap)
+        if not largest and envelope:
+            env = _finish_envelope(on_rows[:, others], pbar, others, n, g, poly)
+            if env is not None:
+                top = np.minimum(top, env[0] + on_rows @ env[1])
+        if largest and top_cut is not None:
+            top = np.minimum(top, top_cut[0] + on_rows @ top_cut[1])
+    on = enum_bounds(layers, z0, ws, lo_p, top) if cap is not None else None
+    if largest:
+        off_rows = rows
+        lo_o, hi_o = np.full(len(rows), pmin[g]), np.full(len(rows), pmax[g])
+    else:
+        off_rows = rows[rows[:, g] == 0]
+        lo_o = hi_o = np.full(len(off_rows), pmin[g])
+    off = enum_bounds(layers, z0_of(off_rows), ws, lo_o, hi_o) if len(off_rows) else None
+    return CopyBounds(on_full, on, off, cap, env)
+
+
 def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bool,
                     need: float, n_grid: int = 24, max_units: int = 12,
                     max_work: float = 5e6):
@@ -336,15 +525,18 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
     if not len(u):
         return None
     w1, b1 = layers[0].weight, layers[0].bias
-    # Work ~ commitments x pieces x weights: fewer pieces for big networks (coarser, valid).
-    n_grid = min(n_grid, int(max_work / (len(u) * sum(l.weight.size for l in layers))))
-    if n_grid < 4:
-        return None
     full = np.zeros((len(u), n_units))
     full[:, others] = u
     full[:, g] = 1.0
     base = full @ w1[:, :n_units].T + b1  # [U, H]
     ws = w1[:, n_units + g]
+    if not context:  # the slot is the only free input: the exact largest secure output
+        return _finish_envelope(u, max_secure_1d(layers, base, ws, lo_p, hi_p, need),
+                                others, n_units, g, poly)
+    # Work ~ commitments x pieces x weights: fewer pieces for big networks (coarser, valid).
+    n_grid = min(n_grid, int(max_work / (len(u) * sum(l.weight.size for l in layers))))
+    if n_grid < 4:
+        return None
     z_ctx_lo = z_ctx_hi = 0.0
     if context:  # load is data; the injected wind anywhere in its range
         wl, ww = w1[:, 2 * n_units], w1[:, 2 * n_units + 1]
@@ -365,6 +557,14 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
         return None
     top = n_grid - 1 - np.argmax(may[:, ::-1], axis=1)
     pbar = np.where(secure, edges[np.arange(len(u)), top + 1], -np.inf)
+    return _finish_envelope(u, pbar, others, n_units, g, poly)
+
+
+def _finish_envelope(u, pbar, others, n_units, g, poly):
+    """The closest linear cut above ``pbar`` (-inf: insecure commitment) for unit g."""
+    secure = np.isfinite(pbar)
+    if not secure.any():
+        return None
     us, ps = u[secure], pbar[secure]
     res = _fit_envelope(us, ps, float(poly.pmax_mw[g]))
     if res is None:
@@ -400,6 +600,41 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
     return float(coef[0] - min(0.0, slack.min()) + 1e-6), coef[1:]
 
 
+def _largest_range(poly: HourPolytope, u: np.ndarray, g: int, tie_mw: float):
+    """Per commitment row (u_g = 1): the exact range of P_g over the hour's points at which no
+    other online unit exceeds P_g + tie (every other online unit in [Pmin_k, min(Pmax_k,
+    P_g + tie)], the balance met).  Empty rows get lo > hi."""
+    pmin, pmax = poly.pmin_mw, poly.pmax_mw
+    others = u.copy()
+    others[:, g] = 0.0
+    lo = np.maximum(pmin[g], np.max(np.where(others > 0, pmin[None, :] - tie_mw, -np.inf),
+                                    axis=1))
+    hi = np.minimum(pmax[g], poly.load_mw - poly.wind_lo_mw - others @ pmin)
+    # The most the hour can produce is f(s) = s + sum_k min(Pmax_k, s + tie) (+ wind, shed),
+    # increasing and piecewise linear in s: the balance needs f(s) >= target.
+    target = poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
+    f = lambda s: s + (others * np.minimum(pmax[None, :], s[:, None] + tie_mw)).sum(axis=1)  # noqa: E731
+    need_lo = f(lo) < target
+    if need_lo.any():
+        cand = np.concatenate([lo[:, None], hi[:, None],
+                               np.broadcast_to(pmax[None, :] - tie_mw, (len(u), len(pmax)))],
+                              axis=1)
+        cand = np.sort(np.clip(cand, lo[:, None], np.maximum(hi, lo)[:, None]), axis=1)
+        fv = np.stack([f(cand[:, j]) for j in range(cand.shape[1])], axis=1)
+        reach = fv >= target
+        j = np.argmax(reach, axis=1)
+        has = reach.any(axis=1)
+        jm = np.maximum(j - 1, 0)
+        r = np.arange(len(u))
+        a, b, fa, fb = cand[r, jm], cand[r, j], fv[r, jm], fv[r, j]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            root = np.where(fb > fa, a + (target - fa) / (fb - fa) * (b - a), b)
+        root = np.where(j == 0, cand[:, 0], root)
+        root = root - 1e-6 * (1.0 + np.abs(root))  # round down: the range only widens
+        lo = np.where(need_lo, np.where(has, np.maximum(lo, root), np.inf), lo)
+    return lo, hi
+
+
 def largest_envelope(layers: list[Layer], poly: HourPolytope, context: bool, need: float,
                      tie_mw: float, n_grid: int = 24, max_units: int = 12,
                      max_work: float = 1.2e8):
@@ -410,20 +645,15 @@ def largest_envelope(layers: list[Layer], poly: HourPolytope, context: bool, nee
     pieces bounded by interval arithmetic, as in :func:`secure_envelope`; ``pbar(u)`` is the
     highest output any of them may trip securely.  No mu is involved, so the cut stays strong
     when the relaxation spreads mu.  Returns ``(alpha, beta [G])`` or None."""
-    from itertools import product
     n_units = len(poly.pmin_mw)
-    if n_units > max_units:
+    u = commitments(poly, max_units)  # the ones the balance rules out are never reached
+    if u is None or not len(u):
         return None
-    on_ok = poly.allowed[:, 1] | poly.allowed[:, 2]
-    off_ok = poly.allowed[:, 0]
-    choices = [([0.0] if not on_ok[k] else [1.0] if not off_ok[k] else [0.0, 1.0])
-               for k in range(n_units)]
-    u = np.array(list(product(*choices)), dtype=np.float64).reshape(-1, n_units)
-    if not len(u):
-        return None
-    n_grid = min(n_grid, int(max_work / (len(u) * n_units * sum(l.weight.size for l in layers))))
-    if n_grid < 4:
-        return None
+    if context:
+        n_grid = min(n_grid, int(max_work / (len(u) * n_units
+                                             * sum(l.weight.size for l in layers))))
+        if n_grid < 4:
+            return None
     pmin, pmax = poly.pmin_mw, poly.pmax_mw
     w1, b1 = layers[0].weight, layers[0].bias
     base = u @ w1[:, :n_units].T + b1
@@ -441,6 +671,11 @@ def largest_envelope(layers: list[Layer], poly: HourPolytope, context: bool, nee
         if not len(rows):
             continue
         ug = u[rows]
+        if not context:  # exact: the output range where g is the largest, then the network
+            lo_s, hi_s = _largest_range(poly, ug, g, tie_mw)
+            top = max_secure_1d(layers, base[rows], w1[:, n_units + g], lo_s, hi_s, need)
+            pbar[rows] = np.maximum(pbar[rows], top + tie_mw)  # a tied unit may sit above
+            continue
         edges = pmin[g] + (pmax[g] - pmin[g]) * frac  # [n+1]
         a, b = edges[:-1], edges[1:]
         # piece feasibility (a superset): others fit below b + tie, the balance can be met

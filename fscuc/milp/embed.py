@@ -348,11 +348,22 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
             emb.info["envelopes_skipped"] = emb.info.get("envelopes_skipped", 0) + 1
         return ok
 
+    exact = tighten and not context and G <= 12
     for t in range(T):
         poly = polys[t]
         mu = None
         if lu:
             mu = _mu_tie_rule(uc, emb, t, poly)
+        top_cut = None
+        if lu and tighten and cuts_ok():  # the largest output this commitment can trip securely
+            env = bd.largest_envelope(net.layers, poly, context, need, TIE_BELOW)
+            if env is not None:
+                top = m.add_var(f"top_{t}", lb=0.0)  # >= every output: the largest
+                for g in range(G):
+                    m.add_constr(top >= uc.p[t][g])
+                emb.envelopes.append(Envelope(top, None, list(uc.u[t]), *env[2]))
+                emb.envelopes[-1].add(m, env[0], env[1])
+                top_cut = (env[0], env[1])
         best_hi = -np.inf
         n_possible = 0
         for g in range(G):
@@ -362,57 +373,46 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                 emb.neurons_folded += n_hidden
                 emb.copies_dropped += 1
                 continue
-            # Input region while active (g online; for largest-unit, nobody above P_g)...
-            p_on = poly.with_status(g, True)
-            if lu:
-                cap = np.full(G, pmax[g] + TIE_BELOW)
-                cap[g] = pmax[g]
-                p_on = p_on.with_pmax(cap)
-            # ...and while inactive (commitment of the others as the hour allows, slot free).
-            p_off = poly if lu else poly.with_status(g, False)
-            lo_x, hi_x = bd.feature_box(poly, context)
-            lo_x[G:2 * G], hi_x[G:2 * G] = 0.0, 0.0
-            lo_x[g] = hi_x[g] = 1.0
-            lo_x[G + g], hi_x[G + g] = pmin[g], pmax[g]
-            box = bd.interval_forward(net.layers, lo_x, hi_x)
-            if tighten:
-                on = bd.region_bounds(net.layers, p_on, context, box, trip=g, one=g)
-                off = bd.region_bounds(net.layers, p_off, context, box, one=g,
-                                       slot_box=(g, float(pmin[g]), float(pmax[g])))
+            if exact:
+                cb = bd.gated_copy_bounds(net.layers, poly, g, need, largest=lu,
+                                          tie_mw=TIE_BELOW, top_cut=top_cut,
+                                          envelope=not lu and cuts_ok())
+                on_full, on, off = cb.on_full, cb.on, cb.off
+                never = cb.cap is None or on is None
             else:
-                on = box if p_on.feasible() else None
-                off = box if p_off.feasible() else None
-            if on is not None:
-                best_hi = max(best_hi, float(on[-1][1][0]))
-            if presolve and (on is None or on[-1][1][0] < need):
-                gate.ub = 0.0  # never secure while active: g must not be online / largest
+                on, off = _region_bounds(net, uc, poly, g, lu, context, tighten)
+                on_full = on
+                never = on is None or on[-1][1][0] < need
+            if on_full is not None:
+                best_hi = max(best_hi, float(on_full[-1][1][0]))
+            if presolve and never:
+                gate.ub = 0.0  # no secure point while active: g must not be online / largest
                 emb.units_fixed_off += 1
                 emb.neurons_folded += n_hidden
                 emb.copies_dropped += 1
                 continue
             n_possible += 1
-            if presolve and on[-1][0][0] >= need:
+            if presolve and on_full[-1][0][0] >= need:
                 emb.neurons_folded += n_hidden  # always secure while active: no copy needed
                 emb.copies_dropped += 1
                 continue
-            if tighten:  # a proven output cap while the copy is active: a strong LP cut
-                cap = bd.secure_output_cap(net.layers, p_on, g, context, box, need)
-                if cap is not None and cap < pmax[g] - 1e-6:
-                    emb.info["caps"] = emb.info.get("caps", 0) + 1
-                    if lu:
-                        m.add_constr(uc.p[t][g] <= cap + float(pmax[g] - cap) * (1 - gate),
-                                     name=f"cap_{t}_{g}")
-                    else:
-                        m.add_constr(uc.p[t][g] <= cap * gate, name=f"cap_{t}_{g}")
-            if tighten and not lu and cuts_ok():  # the commitment this trip needs: a strong LP cut
-                env = bd.secure_envelope(net.layers, p_on, g, context, need)
-                if env is not None:
+            if exact:  # the rows the active region's bounds rely on: added always
+                _add_cap(uc, emb, t, g, lu, gate, cb.cap)
+                if cb.envelope is not None:
+                    env = cb.envelope
                     emb.envelopes.append(Envelope(uc.p[t][g], gate, list(uc.u[t]), *env[2]))
                     emb.envelopes[-1].add(m, env[0], env[1])
+            elif tighten:
+                _add_caps(uc, emb, net, poly, t, g, lu, context, gate, need, cuts_ok)
             pre = _hull(on, off)
             slot = m.add_var(f"s_{t}_{g}", lb=float(pmin[g]), ub=float(pmax[g]))
-            m.add_constr(slot >= uc.p[t][g], name=f"slot_lo_{t}_{g}")
-            m.add_constr(slot <= uc.p[t][g] + float(pmax[g]) * (1 - gate), name=f"slot_hi_{t}_{g}")
+            if lu:
+                m.add_constr(slot >= uc.p[t][g], name=f"slot_lo_{t}_{g}")
+                m.add_constr(slot <= uc.p[t][g] + float(pmax[g]) * (1 - gate),
+                             name=f"slot_hi_{t}_{g}")
+            else:  # P_g online, Pmin_g offline: the inactive region is one point per commitment
+                m.add_constr(slot == uc.p[t][g] + float(pmin[g]) * (1 - gate),
+                             name=f"slot_{t}_{g}")
             x = [uc.u[t][k] if k != g else 1.0 for k in range(G)]
             x += [0.0] * G
             x[G + g] = slot
@@ -420,22 +420,75 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                 x += [float(uc.day.load_mw[t]), uc.wind_expr(t)]
             y, neurons, folded = add_network(m, net, x, pre, fold=True, const_m=None,
                                              name=f"n{t}_{g}")
-            off_lo = off[-1][0][0] if off is not None else on[-1][0][0]
+            off_lo = off[-1][0][0] if off is not None else pre[-1][0][0]
             big = max(0.0, need - float(min(off_lo, pre[-1][0][0])))
             m.add_constr(y >= need - big * (1 - gate), name=f"freq_{t}_{g}")
             emb.neurons_folded += folded
             emb.copies.append(NetCopy((t, g), y, neurons, gate=gate, slot=slot, trip=g))
         if n_possible == 0:
             emb.info["hours_no_secure"][t] = best_hi
-        elif lu and tighten and cuts_ok():  # the largest output this commitment can trip securely
-            env = bd.largest_envelope(net.layers, poly, context, need, TIE_BELOW)
-            if env is not None:
-                top = m.add_var(f"top_{t}", lb=0.0)  # >= every output: the largest
-                for g in range(G):
-                    m.add_constr(top >= uc.p[t][g])
-                emb.envelopes.append(Envelope(top, None, list(uc.u[t]), *env[2]))
-                emb.envelopes[-1].add(m, env[0], env[1])
     return emb
+
+
+def _active_region(net, uc, poly, g, lu, context):
+    """Copy g's active region as an hour polytope (g online; for largest-unit nobody above
+    P_g + tie) and the interval bounds over the copy's plain input box."""
+    un = uc.system.units
+    G = un.count
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    p_on = poly.with_status(g, True)
+    if lu:
+        cap = np.full(G, pmax[g] + TIE_BELOW)
+        cap[g] = pmax[g]
+        p_on = p_on.with_pmax(cap)
+    lo_x, hi_x = bd.feature_box(poly, context)
+    lo_x[G:2 * G], hi_x[G:2 * G] = 0.0, 0.0
+    lo_x[g] = hi_x[g] = 1.0
+    lo_x[G + g], hi_x[G + g] = pmin[g], pmax[g]
+    return p_on, bd.interval_forward(net.layers, lo_x, hi_x)
+
+
+def _region_bounds(net, uc, poly, g, lu, context, tighten):
+    """Bounds of copy g over its active and inactive regions from the hour's relaxation
+    (LP over the hour polytope; used with context features or too many units to enumerate)."""
+    un = uc.system.units
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    p_on, box = _active_region(net, uc, poly, g, lu, context)
+    p_off = poly if lu else poly.with_status(g, False)  # the others as the hour allows
+    if not tighten:
+        return (box if p_on.feasible() else None), (box if p_off.feasible() else None)
+    on = bd.region_bounds(net.layers, p_on, context, box, trip=g, one=g)
+    # Inactive: largest-unit leaves the slot free in [Pmin, Pmax]; every-online-unit pins it
+    # to Pmin (slot = P_g + Pmin_g (1 - u_g)).
+    s_hi = float(pmax[g]) if lu else float(pmin[g])
+    off = bd.region_bounds(net.layers, p_off, context, box, one=g,
+                           slot_box=(g, float(pmin[g]), s_hi))
+    return on, off
+
+
+def _add_cap(uc, emb, t, g, lu, gate, cap):
+    """P_g <= cap while the copy of g is active (a proven secure output cap)."""
+    pmax_g = float(uc.system.units.pmax_mw[g])
+    if cap is None or cap >= pmax_g - 1e-6:
+        return
+    emb.info["caps"] = emb.info.get("caps", 0) + 1
+    p = uc.p[t][g]
+    if lu:
+        uc.model.add_constr(p <= cap + (pmax_g - cap) * (1 - gate), name=f"cap_{t}_{g}")
+    else:
+        uc.model.add_constr(p <= cap * gate, name=f"cap_{t}_{g}")
+
+
+def _add_caps(uc, emb, net, poly, t, g, lu, context, gate, need, cuts_ok):
+    """Relaxation-based output cap and envelope cut (the non-enumerated path)."""
+    p_on, box = _active_region(net, uc, poly, g, lu, context)
+    _add_cap(uc, emb, t, g, lu, gate,
+             bd.secure_output_cap(net.layers, p_on, g, context, box, need))
+    if not lu and cuts_ok():
+        env = bd.secure_envelope(net.layers, p_on, g, context, need)
+        if env is not None:
+            emb.envelopes.append(Envelope(uc.p[t][g], gate, list(uc.u[t]), *env[2]))
+            emb.envelopes[-1].add(uc.model, env[0], env[1])
 
 
 def _hull(a, b):
