@@ -306,6 +306,8 @@ def _interval_batch(layers: list[Layer], z_lo: np.ndarray, z_hi: np.ndarray):
 
 def _chunk_rows(layers: list[Layer]) -> int:
     width = max(sum(layer.weight.shape[0] for layer in layers), 1)
+    if len(layers) == 2:  # one hidden layer: [rows, width] arrays only
+        return max(1, int(2e6 // width))
     return max(1, int(2e6 // (width * width)))  # rows per chunk: bounded memory
 
 
@@ -316,6 +318,49 @@ def _pts_forward(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, points: np
     for layer in layers[1:upto + 1]:
         z = np.maximum(z, 0.0) @ layer.weight.T + layer.bias
     return z
+
+
+def _rowwise_count_le(keys: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Per row r, for each query q[r, j]: how many of keys[r, :] are <= q[r, j] (keys sorted
+    per row, finite; queries finite).  One flat searchsorted with row offsets."""
+    span = float(max(np.abs(keys).max(initial=0.0), np.abs(q).max(initial=0.0))) * 2.0 + 1.0
+    off = np.arange(len(keys))[:, None] * span * 2.0
+    flat = (keys + off).ravel()
+    idx = np.searchsorted(flat, (q + off).ravel(), side="right").reshape(q.shape)
+    return idx - np.arange(len(keys))[:, None] * keys.shape[1]
+
+
+def _output_1layer(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, pts: np.ndarray,
+                   lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """y at the points [U, P] of a one-hidden-layer network, without the [U, P, H] tensor:
+    neuron n is active right of its kink (ws_n > 0) or left of it (ws_n < 0), so the active
+    intercepts and slopes at a point are prefix sums over the kinks sorted per row."""
+    w2, b2 = layers[1].weight[0], float(layers[1].bias[0])
+    q = np.where(np.isnan(pts), lo[:, None], pts)
+    y = np.full(q.shape, b2)
+    zero = ws == 0.0
+    if zero.any():
+        y += (np.maximum(z0[:, zero], 0.0) @ w2[zero])[:, None]
+    for sign in (1.0, -1.0):
+        sel = ws * sign > 0
+        if not sel.any():
+            continue
+        k = -z0[:, sel] / ws[sel]
+        k = np.clip(k, (lo - 1.0)[:, None], (hi + 1.0)[:, None])  # outside: all or nothing
+        order = np.argsort(k, axis=1)
+        ks = np.take_along_axis(k, order, axis=1)
+        ci = np.take_along_axis(z0[:, sel] * w2[sel], order, axis=1)
+        cs = np.take_along_axis(np.broadcast_to(ws[sel] * w2[sel], k.shape), order, axis=1)
+        zero_col = np.zeros((len(k), 1))
+        ci = np.concatenate([zero_col, np.cumsum(ci, axis=1)], axis=1)
+        cs = np.concatenate([zero_col, np.cumsum(cs, axis=1)], axis=1)
+        n_le = _rowwise_count_le(ks, q)
+        rows = np.arange(len(k))[:, None]
+        if sign > 0:  # active where s >= kink: the first n_le sorted neurons
+            y += ci[rows, n_le] + q * cs[rows, n_le]
+        else:  # active where s <= kink: all but the first n_le (a neuron at its kink is 0)
+            y += (ci[:, -1:] - ci[rows, n_le]) + q * (cs[:, -1:] - cs[rows, n_le])
+    return np.where(np.isnan(pts), np.nan, y)
 
 
 def _kink_points(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
@@ -361,7 +406,10 @@ def max_secure_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.nd
                                for i in range(0, len(lo), step)])
     ok = lo <= hi
     pts = _kink_points(layers, z0, ws, lo, hi)
-    y = _pts_forward(layers, z0, ws, pts, len(layers) - 1)[..., 0]
+    if len(layers) == 2:
+        y = _output_1layer(layers, z0, ws, pts, lo, hi)
+    else:
+        y = _pts_forward(layers, z0, ws, pts, len(layers) - 1)[..., 0]
     ya, yb = y[:, :-1], y[:, 1:]
     sa, sb = pts[:, :-1], pts[:, 1:]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -391,11 +439,19 @@ def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndar
     out = None
     step = _chunk_rows(layers)
     for i in range(0, len(lo), step):
-        pts = _kink_points(layers, z0[i:i + step], ws, lo[i:i + step], hi[i:i + step])
-        part = []
-        for l in range(len(layers)):
-            z = _pts_forward(layers, z0[i:i + step], ws, pts, l)
-            part.append((np.nanmin(z, axis=(0, 1)), np.nanmax(z, axis=(0, 1))))
+        zc, lc, hc = z0[i:i + step], lo[i:i + step], hi[i:i + step]
+        # Layer 1 is linear in s: its extremes are at the segment ends.
+        ends = np.stack([zc + lc[:, None] * ws, zc + hc[:, None] * ws])
+        part = [(ends.min(axis=(0, 1)), ends.max(axis=(0, 1)))]
+        pts = _kink_points(layers, zc, ws, lc, hc)
+        if len(layers) == 2:
+            y = _output_1layer(layers, zc, ws, pts, lc, hc)
+            part.append((np.nanmin(y, axis=(0, 1))[None], np.nanmax(y, axis=(0, 1))[None]))
+        else:
+            z = _pts_forward(layers, zc, ws, pts, 0)
+            for layer in layers[1:]:
+                z = np.maximum(z, 0.0) @ layer.weight.T + layer.bias
+                part.append((np.nanmin(z, axis=(0, 1)), np.nanmax(z, axis=(0, 1))))
         out = part if out is None else [(np.minimum(a[0], b[0]), np.maximum(a[1], b[1]))
                                          for a, b in zip(out, part)]
     # Pad by a hair against float error in the kinks (the bounds stay valid).
