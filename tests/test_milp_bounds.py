@@ -42,11 +42,14 @@ def test_max_secure_output_matches_brute_force(hidden):
     lo = rng.uniform(-2, 0, rows)
     hi = lo + rng.uniform(0, 3, rows)
     hi[0] = lo[0]  # a one-point segment
+    lo[1], hi[1] = np.inf, 1.0  # an empty row (as an unreachable commitment gives)
     got = bd.max_secure_1d(layers, z0, ws, lo, hi, 0.0)
-    s, z = _dense(layers, z0, ws, lo, hi)
+    lo_d, hi_d = np.where(np.isfinite(lo), lo, 0.0), np.where(np.isfinite(lo), hi, 0.0)
+    s, z = _dense(layers, z0, ws, lo_d, hi_d)
     y = z[-1][..., 0]
-    step = (hi - lo).max() / 20000
-    for r in range(rows):
+    step = (hi_d - lo_d).max() / 20000
+    assert got[1] == -np.inf
+    for r in range(2, rows):
         ok = y[r] >= 0.0
         truth = s[r][ok].max() if ok.any() else -np.inf
         if np.isinf(truth):

@@ -404,7 +404,12 @@ def max_secure_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.nd
         return np.concatenate([max_secure_1d(layers, z0[i:i + step], ws, lo[i:i + step],
                                              hi[i:i + step], need)
                                for i in range(0, len(lo), step)])
-    ok = lo <= hi
+    ok = lo <= hi  # empty rows (lo > hi, possibly infinite) answer -inf
+    if not ok.all():
+        out = np.full(len(lo), -np.inf)
+        if ok.any():
+            out[ok] = max_secure_1d(layers, z0[ok], ws, lo[ok], hi[ok], need)
+        return out
     pts = _kink_points(layers, z0, ws, lo, hi)
     if len(layers) == 2:
         y = _output_1layer(layers, z0, ws, pts, lo, hi)
