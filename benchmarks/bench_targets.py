@@ -82,6 +82,8 @@ def main(argv=None) -> int:
                   f"{sol.wall_s:7.1f} {fmt(None if gap is None else 100 * gap, '7.3f'):>7} "
                   f"{fmt(sol.objective, '10.0f'):>10} {sol.n_binaries:6d} "
                   f"{fmt(sol.exactness_err, '8.1e'):>8}  {verdict}", flush=True)
+            if sol.status == "error":
+                print("    " + sol.message.replace("\n", "\n    "), flush=True)
     return 0
 
 

@@ -80,9 +80,10 @@ def test_enumerated_bounds_contain_and_attain(hidden):
     assert bd.enum_bounds(layers, z0[:3], ws, lo[:3], hi[:3]) is None
 
 
+@pytest.mark.parametrize("bounds", ["enumerate", "lp"])
 @pytest.mark.parametrize("criterion", ["every-online-unit", "largest-unit"])
-@pytest.mark.parametrize("seed", range(3))
-def test_no_secure_point_is_cut_off(criterion, seed):
+@pytest.mark.parametrize("seed", range(2))
+def test_no_secure_point_is_cut_off(criterion, seed, bounds):
     """Fix one hour of the full tight model (caps, envelope cuts, folded neurons, big-M
     from the enumerated bounds) to a random operating point that the float64 forward pass
     calls secure: the model must stay feasible.  Points it calls insecure must not."""
@@ -90,7 +91,8 @@ def test_no_secure_point_is_cut_off(criterion, seed):
     un, G = system.units, system.units.count
     net = random_net(2 * G, [6], 30 + seed, G)
     cfg = check_uc_settings({"criterion": criterion, "min_up_down": False, "ramps": False,
-                             "initial_state": False, "time_limit_s": 10, "threads": 1})
+                             "initial_state": False, "time_limit_s": 10, "threads": 1,
+                             "bounds": bounds})
     be = HighsBackend()
     rng = np.random.default_rng(seed)
     points = []  # random balanced points of random hours, with their predicted nadir

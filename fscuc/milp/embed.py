@@ -201,12 +201,14 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
 
 
 def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
-          tighten: bool, presolve: bool = True, cut_deadline: float | None = None
-          ) -> Embedding:
+          tighten: bool, presolve: bool = True, cut_deadline: float | None = None,
+          bounds: str = "enumerate") -> Embedding:
     """Add the frequency constraint of ``net`` for every hour of ``uc``.
 
     ``presolve`` (tight formulation with tightening): drop copies proven always secure and
-    fix off units (or mu) proven never secure."""
+    fix off units (or mu) proven never secure.  ``bounds``: ``"enumerate"`` (exact over the
+    hour's integer commitments, where the case is small enough and the features have no
+    context) or ``"lp"`` (the hour's relaxation)."""
     m, un = uc.model, uc.system.units
     T, G = uc.hours, un.count
     context = net.feature_set == "paper+context"
@@ -218,7 +220,8 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     presolve = presolve and tighten and not paper
     n_hidden = sum(net.hidden)
     if not paper:
-        return _embed_gated(uc, net, criterion, tighten, presolve, polys, emb, cut_deadline)
+        return _embed_gated(uc, net, criterion, tighten, presolve, polys, emb, cut_deadline,
+                            bounds == "enumerate")
 
     # Per-copy bounds.
     def interval_for(poly, trip_units):
@@ -319,7 +322,7 @@ def copy_input(x: np.ndarray, g: int, n_units: int, pmin_g: float) -> np.ndarray
 
 def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                  presolve: bool, polys: list, emb: Embedding,
-                 cut_deadline: float | None = None) -> Embedding:
+                 cut_deadline: float | None = None, enumerate_ok: bool = True) -> Embedding:
     """The ``tight`` formulation: one network copy per hour t and unit g, active when its
     gate is 1 — ``u_g`` (every-online-unit) or ``mu_g``, "g is the largest unit" (largest-unit,
     the disjunctive form of eqs. 6-7).
@@ -348,7 +351,7 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
             emb.info["envelopes_skipped"] = emb.info.get("envelopes_skipped", 0) + 1
         return ok
 
-    exact = tighten and not context and G <= 12
+    exact = enumerate_ok and tighten and not context and G <= 12
     for t in range(T):
         poly = polys[t]
         mu = None

@@ -45,6 +45,7 @@ UC_SETTINGS: dict[str, tuple] = {
     "ramps": (True, "bool", None),
     "initial_state": (True, "bool", None),
     "bound_tightening": (True, "bool", None),
+    "bounds": ("enumerate", ("enumerate", "lp"), None),
     "mip_start": (True, "bool", None),
     "start_time_frac": (0.25, "num", (0.0, 0.9)),
     "root_lp": (True, "bool", None),
@@ -128,7 +129,7 @@ def build(system: System, day: Day, model: TrainedModel | None, settings: dict, 
     if model is not None:
         emb = em.embed(uc, model, cfg["criterion"], cfg["formulation"],
                        cfg["bound_tightening"] and cfg["formulation"] == "tight",
-                       cut_deadline=cut_deadline)
+                       cut_deadline=cut_deadline, bounds=cfg["bounds"])
     return uc, emb, {"build_s": time.perf_counter() - t0}
 
 
