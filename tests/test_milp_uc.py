@@ -222,3 +222,24 @@ def test_start_is_returned_when_the_solver_finds_nothing():
         assert sol.exactness_err <= 1e-6 and sol.info["insecure_hours"] == 0
         assert sol.gap is not None and sol.gap >= 0
         check_schedule(system, day, sol)
+
+
+def test_a_fault_in_the_start_or_shed_cap_does_not_end_the_solve(monkeypatch):
+    """The heuristic start and the shed cap only help the solver: if either raises, the
+    solve goes on without it and the error is kept in the solve's info."""
+    import fscuc.milp.solve as sv
+    system, day = small_system(), small_day(4)
+    net = random_net(2 * system.units.count, [5], 3, system.units.count)
+
+    def boom(*a, **k):
+        raise RuntimeError("solver library fault")
+
+    monkeypatch.setattr(sv, "heuristic_start", boom)
+    sol = solve_uc(system, day, net, {"time_limit_s": 10, "threads": 1}, HighsBackend())
+    assert sol.status == "optimal" and sol.exactness_err <= 1e-6
+    assert sol.info["start_error"] == "RuntimeError: solver library fault"
+    monkeypatch.undo()
+    monkeypatch.setattr(sv, "shed_cap", boom)
+    sol = solve_uc(system, day, net, {"time_limit_s": 10, "threads": 1}, HighsBackend())
+    assert sol.status == "optimal" and sol.info["shed_cap_mwh"] is None
+    assert sol.info["shed_cap_error"].startswith("RuntimeError")

@@ -142,6 +142,7 @@ def shed_cap(system: System, day: Day, cfg: dict, backend, upper_bound: float,
     if not cfg["shedding"]:
         return None
     m = backend.new_model("fscuc-shed-cap")
+    m.threads = cfg["threads"]  # HiGHS: one thread count per process (see the backend)
     uc = build_uc(m, system, day, cfg)
     sheds = [s for s in uc.shed if s is not None]
     if not sheds:
@@ -279,7 +280,11 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     start, cap = None, None
     if cfg["mip_start"] and net is not None:
         ts = time.perf_counter() - t0
-        hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
+        try:  # the start and the shed cap only help: a fault in them must not end the solve
+            hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
+        except Exception as exc:
+            hs = {"log": [], "wall_s": time.perf_counter() - t0 - ts, "schedule": None}
+            info["start_error"] = f"{type(exc).__name__}: {exc}"
         info["start_log"] = hs["log"]
         info["start_s"] = hs["wall_s"]
         start = hs["schedule"]
@@ -288,7 +293,11 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
             info["start_found_s"] = ts + hs.get("first_s", hs["wall_s"])  # first secure one
             if cfg["formulation"] == "tight" and cfg["bound_tightening"]:
                 tc = time.perf_counter()
-                cap = shed_cap(system, day, cfg, backend, hs["objective"])
+                try:
+                    cap = shed_cap(system, day, cfg, backend, hs["objective"])
+                except Exception as exc:
+                    cap = None
+                    info["shed_cap_error"] = f"{type(exc).__name__}: {exc}"
                 info["shed_cap_mwh"] = cap
                 info["shed_cap_s"] = time.perf_counter() - tc
     # Envelope cuts may use the build until 40 % of the limit; past it they are skipped.
