@@ -84,6 +84,9 @@ def main(argv=None) -> int:
                   f"{fmt(sol.exactness_err, '8.1e'):>8}  {verdict}", flush=True)
             if sol.status == "error":
                 print("    " + sol.message.replace("\n", "\n    "), flush=True)
+            for key in ("start_error", "shed_cap_error"):
+                if key in sol.info:
+                    print(f"    {key}: {sol.info[key]}", flush=True)
     return 0
 
 
