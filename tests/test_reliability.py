@@ -126,9 +126,13 @@ def test_crashing_backend_is_recorded(tmp_path):
     summary, con = _run_with(tmp_path, text)
     rows = con.execute("SELECT status, message FROM solves").fetchall()
     fails = con.execute("SELECT plugin, error FROM failures WHERE stage = 'solve'").fetchall()
-    # Either the MILP layer turned the crash into a stored status, or the runner recorded it.
+    # Either the MILP layer turned the crash into a stored status, or the runner recorded it;
+    # a case proven infeasible before any solve (the inertia floor here: no commitment
+    # reaches it) never calls the backend.
     recorded = [r for r in rows if r[0] == "error"] + [f for f in fails if f[0] == "crashing"]
-    assert len(recorded) == 3, (rows, fails)
+    presolved = [r for r in rows if r[0] == "infeasible"
+                 and "no commitment is predicted secure" in r[1]]
+    assert len(recorded) >= 2 and len(recorded) + len(presolved) == 3, (rows, fails)
     assert con.execute("SELECT count(*) FROM models").fetchone()[0] == 2
 
 

@@ -430,7 +430,7 @@ def max_secure_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.nd
 
 
 def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
-                hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]] | None:
+                hi: np.ndarray, pad: bool = True) -> list[tuple[np.ndarray, np.ndarray]] | None:
     """Exact bounds of every layer's pre-activation (last = output) over the union of the
     segments ``{row r, s in [lo_r, hi_r]}`` (rows with lo > hi are empty; None if all are).
 
@@ -459,8 +459,12 @@ def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndar
                 part.append((np.nanmin(z, axis=(0, 1)), np.nanmax(z, axis=(0, 1))))
         out = part if out is None else [(np.minimum(a[0], b[0]), np.maximum(a[1], b[1]))
                                          for a, b in zip(out, part)]
-    # Pad by a hair against float error in the kinks (the bounds stay valid).
-    return [(a - 1e-7 * (1.0 + np.abs(a)), b + 1e-7 * (1.0 + np.abs(b))) for a, b in out]
+    return out if not pad else _pad(out)
+
+
+def _pad(bounds: list) -> list:
+    """Widen by a hair against float error in the kinks (the bounds stay valid)."""
+    return [(a - 1e-7 * (1.0 + np.abs(a)), b + 1e-7 * (1.0 + np.abs(b))) for a, b in bounds]
 
 
 def commitments(poly: HourPolytope, max_units: int = 12) -> np.ndarray | None:
@@ -489,6 +493,7 @@ class CopyBounds:
     off: list | None  # the inactive region
     cap: float | None  # the largest output at which g's trip can be secure
     envelope: tuple | None  # (alpha, beta, (us, ps, scale)): P_g <= alpha + beta . u
+    out_max: float = -np.inf  # the largest network output while active (unpadded)
 
 
 def gated_copy_bounds(layers: list[Layer], poly: HourPolytope, g: int, need: float, *,
@@ -529,7 +534,9 @@ def gated_copy_bounds(layers: list[Layer], poly: HourPolytope, g: int, need: flo
                           - ou @ pmax[others])
         hi_p = np.minimum(pmax[g], poly.load_mw - poly.wind_lo_mw - ou @ pmin[others])
     z0 = z0_of(on_rows)
-    on_full = enum_bounds(layers, z0, ws, lo_p, hi_p)
+    on_full = enum_bounds(layers, z0, ws, lo_p, hi_p, pad=False)
+    out_max = -np.inf if on_full is None else float(on_full[-1][1][0])
+    on_full = None if on_full is None else _pad(on_full)
     pbar = max_secure_1d(layers, z0, ws, lo_p, hi_p, need) if len(on_rows) else np.zeros(0)
     fin = np.isfinite(pbar)
     cap = float(pbar[fin].max()) if fin.any() else None
@@ -551,7 +558,7 @@ def gated_copy_bounds(layers: list[Layer], poly: HourPolytope, g: int, need: flo
         off_rows = rows[rows[:, g] == 0]
         lo_o = hi_o = np.full(len(off_rows), pmin[g])
     off = enum_bounds(layers, z0_of(off_rows), ws, lo_o, hi_o) if len(off_rows) else None
-    return CopyBounds(on_full, on, off, cap, env)
+    return CopyBounds(on_full, on, off, cap, env, out_max)
 
 
 def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bool,

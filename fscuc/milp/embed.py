@@ -382,11 +382,12 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                                           envelope=not lu and cuts_ok())
                 on_full, on, off = cb.on_full, cb.on, cb.off
                 never = cb.cap is None or on is None
+                best_hi = max(best_hi, cb.out_max)
             else:
                 on, off = _region_bounds(net, uc, poly, g, lu, context, tighten)
                 on_full = on
                 never = on is None or on[-1][1][0] < need
-            if on_full is not None:
+            if on_full is not None and not exact:
                 best_hi = max(best_hi, float(on_full[-1][1][0]))
             if presolve and never:
                 gate.ub = 0.0  # no secure point while active: g must not be online / largest

@@ -312,8 +312,10 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
                      "envelopes_skipped": emb.info.get("envelopes_skipped", 0)})
         bad = emb.info.get("hours_no_secure") or {}
         if bad:  # proven before any solve: the bounds say no commitment there is secure
-            msg = "; ".join(f"hour {t}: no commitment is predicted secure (max predicted "
-                            f"<= {hi:.3f} < bound {net.bound:.3f})" for t, hi in sorted(bad.items()))
+            msg = "; ".join(f"hour {t}: no commitment is predicted secure (the largest "
+                            f"possible prediction, {hi:.6f}, is below the bound "
+                            f"{net.bound:.6f} + {em.FEAS_EPS_HZ:g})"
+                            for t, hi in sorted(bad.items()))
             return _fail("infeasible", msg, time.perf_counter() - t0, info=info,
                          neurons_total=emb.neurons_total, neurons_folded=emb.neurons_folded,
                          **sizes)
