@@ -529,10 +529,7 @@ def gated_copy_bounds(layers: list[Layer], poly: HourPolytope, g: int, need: flo
     if largest:
         lo_p, hi_p = _largest_range(poly, on_rows, g, tie_mw)
     else:
-        ou = on_rows[:, others]
-        lo_p = np.maximum(pmin[g], poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
-                          - ou @ pmax[others])
-        hi_p = np.minimum(pmax[g], poly.load_mw - poly.wind_lo_mw - ou @ pmin[others])
+        lo_p, hi_p = _trip_range(poly, on_rows, g)
     z0 = z0_of(on_rows)
     on_full = enum_bounds(layers, z0, ws, lo_p, hi_p, pad=False)
     out_max = -np.inf if on_full is None else float(on_full[-1][1][0])
@@ -573,23 +570,14 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
     (>= the largest secure output: valid).  The cut is the linear function closest above
     ``pbar`` on the secure commitments (an LP).  Returns ``(alpha, beta [G], pbar_min)`` with
     ``beta[g] = 0``, or None (too many units, too much work, nothing to cut)."""
-    from itertools import product
-
     n_units = len(poly.pmin_mw)
     others = [k for k in range(n_units) if k != g]
-    if len(others) > max_units:
+    rows = commitments(poly, max_units + 1)  # poly has g online: rows[:, g] = 1
+    if rows is None:
         return None
-    on_ok = poly.allowed[:, 1] | poly.allowed[:, 2]
-    off_ok = poly.allowed[:, 0]
-    choices = [([0.0] if not on_ok[k] else [1.0] if not off_ok[k] else [0.0, 1.0])
-               for k in others]
-    u = np.array(list(product(*choices)), dtype=np.float64).reshape(-1, len(others))
-    pmin, pmax = poly.pmin_mw[others], poly.pmax_mw[others]
-    lo_p = np.maximum(poly.pmin_mw[g], poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
-                      - u @ pmax)
-    hi_p = np.minimum(poly.pmax_mw[g], poly.load_mw - poly.wind_lo_mw - u @ pmin)
+    lo_p, hi_p = _trip_range(poly, rows, g)
     ok = lo_p <= hi_p + 1e-9
-    u, lo_p, hi_p = u[ok], lo_p[ok], np.maximum(hi_p[ok], lo_p[ok])
+    u, lo_p, hi_p = rows[ok][:, others], lo_p[ok], np.maximum(hi_p[ok], lo_p[ok])
     if not len(u):
         return None
     w1, b1 = layers[0].weight, layers[0].bias
@@ -605,12 +593,11 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
     n_grid = min(n_grid, int(max_work / (len(u) * sum(l.weight.size for l in layers))))
     if n_grid < 4:
         return None
-    z_ctx_lo = z_ctx_hi = 0.0
-    if context:  # load is data; the injected wind anywhere in its range
-        wl, ww = w1[:, 2 * n_units], w1[:, 2 * n_units + 1]
-        base = base + wl * poly.load_mw
-        z_ctx_lo = np.minimum(ww * poly.wind_lo_mw, ww * poly.wind_hi_mw)
-        z_ctx_hi = np.maximum(ww * poly.wind_lo_mw, ww * poly.wind_hi_mw)
+    # Context: load is data; the injected wind anywhere in its range.
+    wl, ww = w1[:, 2 * n_units], w1[:, 2 * n_units + 1]
+    base = base + wl * poly.load_mw
+    z_ctx_lo = np.minimum(ww * poly.wind_lo_mw, ww * poly.wind_hi_mw)
+    z_ctx_hi = np.maximum(ww * poly.wind_lo_mw, ww * poly.wind_hi_mw)
     frac = np.linspace(0.0, 1.0, n_grid + 1)
     edges = lo_p[:, None] + (hi_p - lo_p)[:, None] * frac[None, :]  # [U, n+1]
     a, b = edges[:, :-1].reshape(-1), edges[:, 1:].reshape(-1)
@@ -666,6 +653,17 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
     coef = res.x
     slack = (coef[0] + us @ coef[1:]) - ps
     return float(coef[0] - min(0.0, slack.min()) + 1e-6), coef[1:]
+
+
+def _trip_range(poly: HourPolytope, u: np.ndarray, g: int):
+    """Per commitment row (u_g = 1): the range of P_g that the hour's balance allows with
+    the other online units anywhere within their limits (lo > hi: none)."""
+    others = u.copy()
+    others[:, g] = 0.0
+    lo = np.maximum(poly.pmin_mw[g], poly.load_mw - poly.wind_hi_mw - poly.shed_max_mw
+                    - others @ poly.pmax_mw)
+    hi = np.minimum(poly.pmax_mw[g], poly.load_mw - poly.wind_lo_mw - others @ poly.pmin_mw)
+    return lo, hi
 
 
 def _largest_range(poly: HourPolytope, u: np.ndarray, g: int, tie_mw: float):
