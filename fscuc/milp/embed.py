@@ -384,11 +384,12 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                 never = cb.cap is None or on is None
                 best_hi = max(best_hi, cb.out_max)
             else:
-                on, off = _region_bounds(net, uc, poly, g, lu, context, tighten)
+                p_on, box = _active_region(net, uc, poly, g, lu, context)
+                on, off = _region_bounds(net, poly, g, lu, context, tighten, p_on, box)
                 on_full = on
                 never = on is None or on[-1][1][0] < need
-            if on_full is not None and not exact:
-                best_hi = max(best_hi, float(on_full[-1][1][0]))
+                if on is not None:
+                    best_hi = max(best_hi, float(on[-1][1][0]))
             if presolve and never:
                 gate.ub = 0.0  # no secure point while active: g must not be online / largest
                 emb.units_fixed_off += 1
@@ -407,7 +408,7 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
                     emb.envelopes.append(Envelope(uc.p[t][g], gate, list(uc.u[t]), *env[2]))
                     emb.envelopes[-1].add(m, env[0], env[1])
             elif tighten:
-                _add_caps(uc, emb, net, poly, t, g, lu, context, gate, need, cuts_ok)
+                _add_caps(uc, emb, net, p_on, box, t, g, lu, context, gate, need, cuts_ok)
             pre = _hull(on, off)
             slot = m.add_var(f"s_{t}_{g}", lb=float(pmin[g]), ub=float(pmax[g]))
             if lu:
@@ -452,12 +453,11 @@ def _active_region(net, uc, poly, g, lu, context):
     return p_on, bd.interval_forward(net.layers, lo_x, hi_x)
 
 
-def _region_bounds(net, uc, poly, g, lu, context, tighten):
-    """Bounds of copy g over its active and inactive regions from the hour's relaxation
-    (LP over the hour polytope; used with context features or too many units to enumerate)."""
-    un = uc.system.units
-    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
-    p_on, box = _active_region(net, uc, poly, g, lu, context)
+def _region_bounds(net, poly, g, lu, context, tighten, p_on, box):
+    """Bounds of copy g over its active region ``p_on`` and its inactive region from the
+    hour's relaxation (LP over the hour polytope; used with context features or too many
+    units to enumerate); ``box``: the interval bounds of :func:`_active_region`."""
+    pmin, pmax = poly.pmin_mw, poly.pmax_mw
     p_off = poly if lu else poly.with_status(g, False)  # the others as the hour allows
     if not tighten:
         return (box if p_on.feasible() else None), (box if p_off.feasible() else None)
@@ -483,9 +483,8 @@ def _add_cap(uc, emb, t, g, lu, gate, cap):
         uc.model.add_constr(p <= cap * gate, name=f"cap_{t}_{g}")
 
 
-def _add_caps(uc, emb, net, poly, t, g, lu, context, gate, need, cuts_ok):
+def _add_caps(uc, emb, net, p_on, box, t, g, lu, context, gate, need, cuts_ok):
     """Relaxation-based output cap and envelope cut (the non-enumerated path)."""
-    p_on, box = _active_region(net, uc, poly, g, lu, context)
     _add_cap(uc, emb, t, g, lu, gate,
              bd.secure_output_cap(net.layers, p_on, g, context, box, need))
     if not lu and cuts_ok():
