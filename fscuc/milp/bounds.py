@@ -429,6 +429,43 @@ def max_secure_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.nd
     return np.where(fin, np.minimum(up + 1e-6 * (1.0 + np.abs(up)), hi), best)
 
 
+def secure_span_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, need: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row r (as :func:`max_secure_1d`, exact, not rounded): the smallest and largest
+    secure s in [lo_r, hi_r] (both -inf where none) and whether every s between them is
+    secure (the secure set is one interval).  ``y_r`` is linear between kink points, so the
+    set is one interval exactly when no kink point strictly inside it is insecure."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    n = len(lo)
+    a, b, one = np.full(n, -np.inf), np.full(n, -np.inf), np.ones(n, dtype=bool)
+    ok = lo <= hi
+    step = _chunk_rows(layers)
+    idx = np.nonzero(ok)[0]
+    for i in range(0, len(idx), step):
+        r = idx[i:i + step]
+        pts = _kink_points(layers, z0[r], ws, lo[r], hi[r])
+        if len(layers) == 2:
+            y = _output_1layer(layers, z0[r], ws, pts, lo[r], hi[r])
+        else:
+            y = _pts_forward(layers, z0[r], ws, pts, len(layers) - 1)[..., 0]
+        ya, yb, sa, sb = y[:, :-1], y[:, 1:], pts[:, :-1], pts[:, 1:]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = sa + (need - ya) / (yb - ya) * (sb - sa)
+        top = np.where(yb >= need, sb, np.where(ya >= need, cross, np.nan))
+        bot = np.where(ya >= need, sa, np.where(yb >= need, cross, np.nan))
+        first_ok = y[:, 0] >= need  # a single-point row has no segment
+        hi_r = np.fmax(np.nanmax(np.where(np.isnan(top), -np.inf, top), axis=1,
+                                 initial=-np.inf), np.where(first_ok, pts[:, 0], -np.inf))
+        lo_r = np.fmin(np.nanmin(np.where(np.isnan(bot), np.inf, bot), axis=1,
+                                 initial=np.inf), np.where(first_ok, pts[:, 0], np.inf))
+        fin = np.isfinite(hi_r)
+        lo_r = np.where(fin, lo_r, -np.inf)
+        between = (pts > lo_r[:, None]) & (pts < hi_r[:, None])
+        hole = (between & (y < need)).any(axis=1)
+        a[r], b[r], one[r] = lo_r, hi_r, ~hole
+    return a, b, one
+
+
 def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
                 hi: np.ndarray, pad: bool = True) -> list[tuple[np.ndarray, np.ndarray]] | None:
     """Exact bounds of every layer's pre-activation (last = output) over the union of the

@@ -24,7 +24,7 @@ from fscuc.protocols import Progress, no_progress
 from fscuc.system.features import features, largest_unit
 from fscuc.types import Day, Solution, System, TrainedModel
 
-FORMULATIONS = ("tight", "paper")
+FORMULATIONS = ("tight", "paper", "check")
 CRITERIA = ("largest-unit", "every-online-unit")
 
 #: key -> (default, kind, range) ; kind "bool", "num", "int" or a tuple of choices.
@@ -75,6 +75,9 @@ def check_uc_settings(params: dict) -> dict:
             lo_open = key in ("time_limit_s", "voll_per_mwh")
             out[key] = number(params, key, default, lo=lo, hi=hi, lo_open=lo_open,
                               integer=kind == "int")
+    if out["formulation"] == "check" and out["criterion"] != "every-online-unit":
+        raise ParamError("formulation", "'check' (branch-and-check) needs criterion = "
+                         "\"every-online-unit\"; for largest-unit use \"tight\" or \"paper\"")
     return out
 
 
@@ -273,15 +276,15 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings: dic
                      time.perf_counter() - t0)
 
 
-def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
-    info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
-                            "backend": getattr(backend, "name", "?")}
-    limit = cfg["time_limit_s"]
+def _start_and_cap(system, day, net, cfg, backend, t0, info):
+    """The heuristic MIP start and, from its cost, the proven shed cap (both optional: a
+    fault in them is kept in ``info`` and the solve goes on)."""
     start, cap = None, None
     if cfg["mip_start"] and net is not None:
         ts = time.perf_counter() - t0
         try:  # the start and the shed cap only help: a fault in them must not end the solve
-            hs = heuristic_start(system, day, net, cfg, backend, cfg["start_time_frac"] * limit)
+            hs = heuristic_start(system, day, net, cfg, backend,
+                                 cfg["start_time_frac"] * cfg["time_limit_s"])
         except Exception as exc:
             hs = {"log": [], "wall_s": time.perf_counter() - t0 - ts, "schedule": None}
             info["start_error"] = f"{type(exc).__name__}: {exc}"
@@ -291,7 +294,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         if start is not None:
             info["start_objective"] = hs.get("objective")
             info["start_found_s"] = ts + hs.get("first_s", hs["wall_s"])  # first secure one
-            if cfg["formulation"] == "tight" and cfg["bound_tightening"]:
+            if cfg["formulation"] in ("tight", "check") and cfg["bound_tightening"]:
                 tc = time.perf_counter()
                 try:
                     cap = shed_cap(system, day, cfg, backend, hs["objective"])
@@ -300,6 +303,25 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
                     info["shed_cap_error"] = f"{type(exc).__name__}: {exc}"
                 info["shed_cap_mwh"] = cap
                 info["shed_cap_s"] = time.perf_counter() - tc
+    return start, cap
+
+
+def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
+    info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
+                            "backend": getattr(backend, "name", "?")}
+    limit = cfg["time_limit_s"]
+    start, cap = _start_and_cap(system, day, net, cfg, backend, t0, info)
+    if cfg["formulation"] == "check" and net is not None:
+        from fscuc.milp import check
+        why = check.applicable(net, system.units.count)
+        if why is None:
+            sol = check.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
+            if sol is not None:
+                return sol
+            why = info.get("check_fallback")
+        info["check_fallback"] = why
+        info["formulation"] = "tight"  # exact too, just slower
+        cfg = {**cfg, "formulation": "tight"}
     # Envelope cuts may use the build until 40 % of the limit; past it they are skipped.
     uc, emb, binfo = build(system, day, net, cfg, backend, shed_cap_mw=cap,
                            cut_deadline=t0 + 0.4 * limit)

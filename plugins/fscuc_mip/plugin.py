@@ -126,6 +126,9 @@ class CbcBackend(MipBackend):
 class HighsBackend(MipBackend):
     name = "highs"
     solver_name = "HIGHS"
+    # python-mip's HiGHS counts max_seconds from the model's first run, not this call's start
+    # (repeated solves of one model, e.g. branch-and-check rounds, must add the time spent).
+    cumulative_time_limit = True
 
     def _attach(self, model, track, progress):
         try:

@@ -1,0 +1,418 @@
+"""Branch-and-check for the every-online-unit criterion (``[uc] formulation = "check"``).
+
+With the eq. (2) features (no context), the copy of unit g in hour t reads only the hour's
+commitment u and g's own output P_g.  For one integer commitment the network is piecewise
+linear in P_g, so the constraint "tripping g is predicted secure" is exactly
+``a(u) <= P_g <= b(u)`` when the secure set of each commitment is one interval (checked, see
+:func:`bounds.secure_span_1d`; ``a``, ``b`` exact from the kink points).  No network is
+embedded.  The master problem is the UC with valid cuts only — ``P_g <= cap u_g``, the
+envelope ``P_g <= alpha + beta . u`` fitted above every commitment's ``b`` — so each master
+is a relaxation of the embedded model and its bound is a valid lower bound.  Each round:
+
+1. solve the master (MIP start: the best secure schedule so far);
+2. for every online (t, g) whose output leaves ``[a(u*), b(u*)]`` add a cut that is exact at
+   the master's commitment ``u*`` and valid at every other commitment (a small LP);
+3. fix the commitment and re-solve the dispatch LP with every online output inside its
+   secure interval: if that is feasible the schedule is secure by the forward pass — an
+   incumbent.
+
+It stops when the best incumbent is within ``mip_gap`` of the best master bound (a proof of
+optimality for the embedded model, up to the 1e-6 relative rounding of ``a``, ``b``) or at the
+time limit.  Finitely many commitments exist, so the cuts cannot cycle: a commitment whose
+cut is in the master can only come back with its output inside the interval.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import mip
+import numpy as np
+
+from fscuc.milp import bounds as bd
+from fscuc.milp import embed as em
+from fscuc.milp.uc import UCModel
+from fscuc.types import TrainedModel
+
+#: An output beyond its secure interval by less than this (MW) is the solver's tolerance;
+#: the polish step puts it inside.
+TOL_MW = 1e-4
+#: a, b are moved inward by this relative amount for the polish LP (never leaves the set).
+INWARD = 1e-6
+
+
+def applicable(net: TrainedModel, n_units: int) -> str | None:
+    """Why branch-and-check cannot be used for ``net`` (None: it can)."""
+    if net.feature_set == "paper+context":
+        return "the predictor reads load and wind (context features): copies are not 1-D"
+    if n_units > 12:
+        return f"{n_units} units: too many commitments to enumerate (at most 12)"
+    return None
+
+
+class CapTable:
+    """Per (hour, unit): every commitment the hour allows with the unit online and the exact
+    secure interval of the unit's output for each; plus the cuts added so far."""
+
+    def __init__(self, uc: UCModel, net: TrainedModel, polys: list):
+        self.uc, self.net, self.polys = uc, net, polys
+        G = uc.system.units.count
+        self.G = G
+        need = net.bound + em.FEAS_EPS_HZ
+        w1, b1 = net.layers[0].weight, net.layers[0].bias
+        self.rows: dict[tuple, np.ndarray] = {}
+        self.index: dict[tuple, dict[bytes, int]] = {}
+        self.a: dict[tuple, np.ndarray] = {}
+        self.b: dict[tuple, np.ndarray] = {}
+        self.lo: dict[tuple, np.ndarray] = {}  # the output range the hour admits
+        self.hi: dict[tuple, np.ndarray] = {}
+        self.holes = 0
+        per_g: dict[int, list] = {g: [] for g in range(G)}
+        for t, poly in enumerate(polys):
+            rows = bd.commitments(poly)
+            for g in range(G):
+                on = rows[rows[:, g] > 0]
+                lo, hi = bd._trip_range(poly, on, g)
+                per_g[g].append((t, on, lo, hi))
+        for g in range(G):  # one batched evaluation per unit (the slot weights are g's)
+            parts = [p for p in per_g[g] if len(p[1])]
+            if not parts:
+                continue
+            on_all = np.concatenate([p[1] for p in parts])
+            z0 = on_all @ w1[:, :G].T + b1
+            lo = np.concatenate([p[2] for p in parts])
+            hi = np.concatenate([p[3] for p in parts])
+            a, b, one = bd.secure_span_1d(net.layers, z0, w1[:, G + g], lo, hi, need)
+            self.holes += int((~one & np.isfinite(b)).sum())
+            k = 0
+            for t, on, lo_t, hi_t in parts:
+                n = len(on)
+                key = (t, g)
+                self.rows[key] = on
+                self.lo[key], self.hi[key] = lo_t, hi_t
+                self.a[key], self.b[key] = a[k:k + n], b[k:k + n]
+                self.index[key] = {r.astype(np.int8).tobytes(): i for i, r in enumerate(on)}
+                k += n
+        self.cuts = 0
+
+    def lookup(self, t: int, g: int, u_t: np.ndarray) -> int | None:
+        idx = self.index.get((t, g))
+        if idx is None:
+            return None
+        return idx.get(np.rint(u_t).astype(np.int8).tobytes())
+
+    # -- master rows ----------------------------------------------------------------------
+    def add_static_rows(self, emb: em.Embedding) -> dict:
+        """Fix units that are never secure online, add caps and envelope cuts; returns the
+        counts (stored in the solve's info)."""
+        uc, m, G = self.uc, self.uc.model, self.G
+        pmin = np.asarray(uc.system.units.pmin_mw, float)
+        pmax = np.asarray(uc.system.units.pmax_mw, float)
+        fixed = caps = floors = envs = 0
+        for t in range(uc.hours):
+            for g in range(G):
+                gate = uc.u[t][g]
+                key = (t, g)
+                if gate.ub < 0.5 or key not in self.rows:
+                    continue
+                b, a = self.b[key], self.a[key]
+                fin = np.isfinite(b)
+                if not fin.any():
+                    gate.ub = 0.0  # no commitment makes g's trip secure: g stays off
+                    fixed += 1
+                    continue
+                cap = float(b[fin].max()) * (1 + INWARD) + INWARD
+                if cap < pmax[g] - 1e-6:
+                    m.add_constr(uc.p[t][g] <= cap * gate, name=f"cap_{t}_{g}")
+                    caps += 1
+                floor = float(a[fin].min()) * (1 - INWARD) - INWARD
+                if floor > pmin[g] + 1e-6:
+                    m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
+                    floors += 1
+                if np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all():
+                    continue  # secure wherever the hour admits: no envelope needed
+                others = [k for k in range(G) if k != g]
+                env = bd._finish_envelope(self.rows[key][:, others], self._b_up(key), others,
+                                          G, g, self.polys[t])
+                if env is not None:
+                    emb.envelopes.append(em.Envelope(uc.p[t][g], gate, list(uc.u[t]),
+                                                     *env[2]))
+                    emb.envelopes[-1].add(m, env[0], env[1])
+                    envs += 1
+        return {"units_fixed_off": fixed, "caps": caps, "floors": floors, "envelopes": envs}
+
+    def _a_dn(self, key):
+        a = self.a[key]
+        return np.where(np.isfinite(a), a * (1 - INWARD) - INWARD, a)
+
+    def _b_up(self, key):
+        b = self.b[key]
+        return np.where(np.isfinite(b), b * (1 + INWARD) + INWARD, b)
+
+    # -- round: violations, cuts and the secure repair -------------------------------------
+    def violations(self, sched: dict) -> list[tuple[int, int, str]]:
+        """(t, g, "above" | "below" | "never") for every online output outside its interval."""
+        u, p = sched["commitment"], sched["dispatch_mw"]
+        out = []
+        for t in range(u.shape[0]):
+            for g in range(self.G):
+                if u[t, g] < 0.5:
+                    continue
+                i = self.lookup(t, g, u[t])
+                if i is None or not np.isfinite(self.b[(t, g)][i]):
+                    out.append((t, g, "never"))
+                elif p[t, g] > self._b_up((t, g))[i] + TOL_MW:
+                    out.append((t, g, "above"))
+                elif p[t, g] < self._a_dn((t, g))[i] - TOL_MW:
+                    out.append((t, g, "below"))
+        return out
+
+    def add_cut(self, t: int, g: int, u_t: np.ndarray, kind: str) -> bool:
+        """A cut exact at commitment ``u_t`` and valid at every other one (see module doc)."""
+        uc, G = self.uc, self.G
+        key = (t, g)
+        others = [k for k in range(G) if k != g]
+        rows, b, a = self.rows[key], self.b[key], self.a[key]
+        fin = np.isfinite(b)
+        us = rows[fin][:, others]
+        ustar = np.rint(u_t)[others]
+        i = self.lookup(t, g, u_t)
+        pmin_g = float(uc.system.units.pmin_mw[g])
+        if kind == "below":  # -P_g <= -a(u): the same fit on the negated floor
+            vals = -(a[fin] * (1 - INWARD) - INWARD)
+            target = -(a[i] * (1 - INWARD) - INWARD)
+            lhs = -1.0 * uc.p[t][g]
+        else:
+            vals = b[fin] * (1 + INWARD) + INWARD
+            # "never": no secure output at u*: the cut forces u_g = 0 there (P_g >= Pmin_g)
+            target = vals[fin[:i].sum()] if kind == "above" else pmin_g - 1.0
+            lhs = uc.p[t][g]
+        fit = _fit_at(us, vals, ustar, target)
+        if fit is None:
+            return False
+        alpha, coef = fit
+        beta = np.zeros(G)
+        beta[others] = coef
+        env = em.Envelope(lhs, uc.u[t][g], list(uc.u[t]), None, None, 1.0)
+        env.add(uc.model, alpha, beta)
+        self.cuts += 1
+        return True
+
+    def secure_bounds(self, sched: dict) -> dict | None:
+        """Per online (t, g) the output bounds inside the secure interval (moved inward), or
+        None if some online unit has no secure output at its commitment."""
+        u = sched["commitment"]
+        out = {}
+        for t in range(u.shape[0]):
+            for g in range(self.G):
+                if u[t, g] < 0.5:
+                    continue
+                i = self.lookup(t, g, u[t])
+                if i is None or not np.isfinite(self.b[(t, g)][i]):
+                    return None
+                a, b = float(self.a[(t, g)][i]), float(self.b[(t, g)][i])
+                # An end of the range the hour admits needs no bound (and moving it inward
+                # could clash with a ramp or Pmin/Pmax row).
+                at_lo = a <= float(self.lo[(t, g)][i]) + 1e-9
+                at_hi = b >= float(self.hi[(t, g)][i]) - 1e-9
+                lo = -np.inf if at_lo else a + INWARD * (1 + abs(a))
+                hi = np.inf if at_hi else b - INWARD * (1 + abs(b))
+                if lo > hi:  # a one-point interval: the exact point
+                    lo = hi = b
+                out[(t, g)] = (lo, hi)
+        return out
+
+
+def _fit_at(us: np.ndarray, vals: np.ndarray, ustar: np.ndarray, target: float):
+    """``alpha + beta . u >= vals`` on every row of ``us`` with equality at ``ustar``: the
+    linear function closest to ``vals`` near ``ustar`` (slack weighted by 2^-hamming)."""
+    from scipy.optimize import linprog
+    d = us - ustar[None, :]
+    w = 0.5 ** np.abs(d).sum(axis=1)
+    # beta free (bounded for the LP); alpha = target - beta . ustar
+    res = linprog(w @ d, A_ub=-d, b_ub=-(vals - target),
+                  bounds=[(-1e5, 1e5)] * us.shape[1], method="highs")
+    if res.status != 0:
+        return None
+    beta = res.x
+    slack = target + d @ beta - vals
+    alpha = target - float(beta @ ustar) - min(0.0, float(slack.min()))
+    return alpha + 1e-7 * (1.0 + abs(alpha)), beta
+
+
+def secure_polish(uc: UCModel, table: CapTable, sched: dict, max_seconds: float = 1e5):
+    """Fix the commitment of ``sched``, keep every online output inside its secure interval
+    and re-solve the LP: (schedule, objective), or None if that LP has no solution."""
+    bounds = table.secure_bounds(sched)
+    if bounds is None:
+        return None
+    m = uc.model
+    u = sched["commitment"]
+    saved = []
+    try:
+        for t in range(uc.hours):
+            for g in range(table.G):
+                v = uc.u[t][g]
+                saved.append((v, v.lb, v.ub))
+                v.lb = v.ub = float(np.rint(u[t, g]))
+        for (t, g), (lo, hi) in bounds.items():
+            p = uc.p[t][g]
+            saved.append((p, p.lb, p.ub))
+            p.lb, p.ub = max(p.lb, lo), min(p.ub, hi)
+        from fscuc.milp.solve import _relax
+        st = _relax(m, max_seconds)
+        if st != mip.OptimizationStatus.OPTIMAL:
+            return None
+        return uc.schedule(), float(m.objective_value)
+    finally:
+        for v, lb, ub in saved:
+            v.lb, v.ub = lb, ub
+
+
+def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg: dict,
+        backend, progress, deadline: float, incumbent: tuple | None, secure) -> dict[str, Any]:
+    """The rounds of the module doc until proven within ``mip_gap`` or ``deadline``.
+
+    ``incumbent``: (schedule, objective) known secure (the heuristic start) or None;
+    ``secure(sched)``: the forward-pass check.  Returns the best incumbent, the best bound
+    and the per-round log."""
+    m = uc.model
+    lb = -np.inf
+    rounds: list[dict] = []
+    first_run = None
+    cumulative = getattr(backend, "cumulative_time_limit", False)
+    status, nodes, message = "no_incumbent", 0, ""
+    while True:
+        left = deadline - time.perf_counter()
+        if left < 0.5 and rounds:
+            break
+        left = max(left, 0.5)
+        if incumbent is not None:
+            s = incumbent[0]
+            m.start = uc.start_values(s["commitment"], s["dispatch_mw"], s["wind_used_mw"],
+                                      s["shed_mw"])
+        if first_run is None:
+            first_run = time.perf_counter()
+        limit = left + (time.perf_counter() - first_run if cumulative else 0.0)
+        tr = time.perf_counter()
+        res = backend.optimize(m, time_limit_s=limit, mip_gap=cfg["mip_gap"],
+                               threads=cfg["threads"], progress=progress)
+        nodes += int(res["nodes"] or 0)
+        message = res.get("message", "")
+        entry = {"solve_s": round(res["wall_s"], 3), "status": res["status"],
+                 "objective": res["objective"], "bound": res["best_bound"]}
+        rounds.append(entry)
+        if res["status"] == "infeasible":  # a relaxation is infeasible: so is the model
+            status = "infeasible"
+            break
+        if res["best_bound"] is not None:
+            lb = max(lb, res["best_bound"])
+        if res["objective"] is None:
+            break
+        sched = uc.schedule()
+        bad = table.violations(sched)
+        entry["violations"] = len(bad)
+        for t, g, kind in bad:
+            table.add_cut(t, g, sched["commitment"][t], kind)
+        pol = secure_polish(uc, table, sched)
+        entry["polish"] = "infeasible" if pol is None else ("secure" if secure(pol[0]) else "insecure")
+        if pol is not None and secure(pol[0]):
+            entry["repaired"] = pol[1]
+            if incumbent is None or pol[1] < incumbent[1] - 1e-9:
+                incumbent = pol
+        entry["wall_s"] = round(time.perf_counter() - tr, 3)
+        if incumbent is not None and lb > -np.inf and \
+                incumbent[1] - lb <= cfg["mip_gap"] * max(abs(incumbent[1]), 1e-9) + 1e-6:
+            status = "optimal"
+            break
+        if not bad and res["status"] != "optimal":
+            break  # the time ran out inside a master: its bound is the best there is
+    if incumbent is not None and status != "optimal" and status != "infeasible":
+        status = "feasible"
+    return {"status": status, "incumbent": incumbent, "best_bound": lb if lb > -np.inf
+            else None, "rounds": rounds, "nodes": nodes, "message": message}
+
+
+def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
+          info: dict, start: dict | None, shed_cap_mw: float | None):
+    """One UC day by branch-and-check (``solve.solve_uc`` dispatches here); None when a
+    secure set is not one interval (``info["check_fallback"]`` says so: the caller then
+    embeds the network, which is exact for any shape)."""
+    from fscuc.milp.solve import _fail, _relax, _separate, build
+    from fscuc.milp.start import predicted
+    limit = cfg["time_limit_s"]
+    uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
+                         shed_cap_mw=shed_cap_mw)
+    tb = time.perf_counter()
+    table = CapTable(uc, net, em.hour_polytopes(uc))
+    if table.holes:
+        info["check_fallback"] = (f"{table.holes} (hour, unit, commitment) secure sets are "
+                                  "not one interval")
+        return None
+    emb = em.Embedding()
+    info.update(table.add_static_rows(emb))
+    info["build_s"] = binfo["build_s"] + time.perf_counter() - tb
+    info["commitments"] = int(sum(len(r) for r in table.rows.values()))
+    m = uc.model
+    n_hidden = sum(net.hidden)
+    n_copies = int(sum(1 for (t, g) in table.rows if uc.u[t][g].ub > 0.5))
+    common = dict(neurons_total=n_hidden * n_copies, neurons_folded=n_hidden * n_copies)
+    if emb.envelopes and cfg["cut_rounds"] > 0:
+        info.update(_separate(m, emb, cfg, min(0.15 * limit,
+                                               t0 + 0.5 * limit - time.perf_counter())))
+    root_lp = None
+    if cfg["root_lp"]:
+        tr = time.perf_counter()
+        m.threads = cfg["threads"]
+        if _relax(m, max(1.0, 0.1 * limit)) == mip.OptimizationStatus.OPTIMAL:
+            root_lp = float(m.objective_value)
+        info["root_lp_s"] = time.perf_counter() - tr
+    need = net.bound
+
+    def secure(sched):
+        y = predicted(net, "every-online-unit", day, sched)
+        return bool((np.nan_to_num(y, nan=np.inf) >= need).all())
+
+    incumbent = None
+    if start is not None:
+        pol = secure_polish(uc, table, start)  # the start with its dispatch re-optimised
+        incumbent = pol if pol is not None and secure(pol[0]) else None
+        if incumbent is None and secure(start):
+            incumbent = (start, float(info.get("start_objective") or np.inf))
+    info["solver_offset_s"] = time.perf_counter() - t0
+    out = run(uc, emb, table, net, cfg, backend, progress, t0 + limit, incumbent, secure)
+    info["solver_s"] = sum(r["solve_s"] for r in out["rounds"])
+    info["check_rounds"] = out["rounds"]
+    info["check_cuts"] = table.cuts
+    info["solver_message"] = out["message"]
+    sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
+    best = out["best_bound"]
+    if root_lp is not None:
+        best = root_lp if best is None else max(best, root_lp)
+    if out["incumbent"] is None:
+        status = out["status"]
+        if status == "no_incumbent":
+            status = "time_limit_no_incumbent"
+        sol = _fail(status, out["message"] or f"branch-and-check ended {status}",
+                    time.perf_counter() - t0, root_lp=root_lp, info=info, **common, **sizes)
+        sol.best_bound, sol.nodes = best, out["nodes"]
+        return sol
+    sched, objective = out["incumbent"]
+    if best is not None:
+        best = min(best, objective)
+    gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
+    first = info.get("start_found_s") if start is not None else None
+    from fscuc.types import Solution
+    sol = Solution(status=out["status"], objective=objective, best_bound=best, gap=gap,
+                   wall_s=time.perf_counter() - t0, first_incumbent_s=first,
+                   nodes=out["nodes"], root_lp=root_lp, message=out["message"], info=info,
+                   **common, **sizes, **sched)
+    sol.predicted_nadir = predicted(net, "every-online-unit", day, sched)
+    pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
+    # No network is embedded: the schedule is accepted by the forward pass itself, so the
+    # stored error is how far any online unit's prediction falls short of the bound (0).
+    sol.exactness_err = float(max(0.0, need - pn.min()))
+    sol.info["insecure_hours"] = int((pn.min(axis=1) < need).sum())
+    if sched["shed_mw"].sum() > 1e-6:
+        sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
+    return sol
