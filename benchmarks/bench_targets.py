@@ -6,8 +6,9 @@ Issue 9 (every-online-unit): 8 neurons optimal within 10 s; [16, 16] optimal wit
 32 neurons gap <= 0.5 % at 300 s.
 
 Networks and data as in ``bench_milp.py`` (plain-MSE torch MLPs on ``swing`` labels of
-3,000 sampled operating points, seed 0), the ``tight`` formulation, default ``[uc]``
-settings, 2 threads.  ``--only`` picks rows by criterion prefix and net, e.g.
+3,000 sampled operating points, seed 0), default ``[uc]`` settings, 2 threads.  Formulations:
+``tight`` (the network embedded) for largest-unit; ``check`` (branch-and-check, the default
+for every-online-unit) and ``tight`` for every-online-unit (``--formulations``).  ``--only`` picks rows by criterion prefix and net, e.g.
 ``--only eou:8,lu:32``; ``--scale 0.2`` shortens every limit for a quick look (targets are
 then not judged).
 
@@ -46,13 +47,15 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="", help="e.g. eou:8,lu:32 (default: every target)")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every time limit")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--formulations", default="check,tight",
+                    help="every-online-unit rows (largest-unit always runs tight)")
     args = ap.parse_args(argv)
     from fscuc_mip.plugin import CbcBackend, HighsBackend
     backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
     only = {tuple(x.split(":")) for x in args.only.split(",") if x}
     system = load_system({"case": "ieee39-wind"}, Path("."))
     day = make_day(system, {})
-    print(f"{'criterion':17} {'net':6} {'solver':6} {'limit s':>7} {'target':>12} "
+    print(f"{'criterion':17} {'net':6} {'form':5} {'solver':6} {'limit s':>7} {'target':>12} "
           f"{'status':9} {'wall s':>7} {'gap %':>7} {'objective':>10} {'bins':>6} "
           f"{'exact Hz':>8}  verdict")
     data: dict = {}
@@ -64,9 +67,11 @@ def main(argv=None) -> int:
             data[criterion] = bm.dataset(system, criterion, 3000)
         model = bm.train_mlp(*data[criterion], [int(h) for h in net.split("-")])
         lim = limit * args.scale
-        for bname in args.backends.split(","):
+        forms = args.formulations.split(",") if crit == "eou" else ["tight"]
+        for form, bname in [(f, b) for f in forms for b in args.backends.split(",")]:
             sol = solve_uc(system, day, model, {"criterion": criterion, "time_limit_s": lim,
-                                                "threads": args.threads}, backends[bname])
+                                                "threads": args.threads, "formulation": form},
+                           backends[bname])
             gap = sol.gap
             want = "optimal" if target <= 1e-4 else f"gap<={100 * target:g}%"
             if args.scale != 1.0:
@@ -78,13 +83,13 @@ def main(argv=None) -> int:
             else:
                 verdict = "NOT met"
             fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-            print(f"{criterion:17} {net:6} {bname:6} {lim:7.0f} {want:>12} {sol.status:9} "
+            print(f"{criterion:17} {net:6} {form:5} {bname:6} {lim:7.0f} {want:>12} {sol.status:9} "
                   f"{sol.wall_s:7.1f} {fmt(None if gap is None else 100 * gap, '7.3f'):>7} "
                   f"{fmt(sol.objective, '10.0f'):>10} {sol.n_binaries:6d} "
                   f"{fmt(sol.exactness_err, '8.1e'):>8}  {verdict}", flush=True)
             if sol.status == "error":
                 print("    " + sol.message.replace("\n", "\n    "), flush=True)
-            for key in ("start_error", "shed_cap_error"):
+            for key in ("start_error", "shed_cap_error", "check_fallback"):
                 if key in sol.info:
                     print(f"    {key}: {sol.info[key]}", flush=True)
     return 0

@@ -437,7 +437,9 @@ class Runner:
             meta = {"run_id": self.summary.run_id, "model_key": m_key,
                     "backend": case.backend.name,
                     "backend_version": reg.entry("backend", case.backend.name).version,
-                    "formulation": case.uc.get("formulation"),
+                    # what ran: "check" falls back to "tight" where it cannot be exact
+                    "formulation": (sol.info or {}).get("formulation",
+                                                        case.uc.get("formulation")),
                     "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed}
             records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
                                 unit_names=s.system.units.name, kinetic_energy=ke,

@@ -282,6 +282,7 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
     first_run = None
     cumulative = getattr(backend, "cumulative_time_limit", False)
     status, nodes, message = "no_incumbent", 0, ""
+    source = "start" if incumbent is not None else None
     while True:
         left = deadline - time.perf_counter()
         if left < 0.5 and rounds:
@@ -319,7 +320,7 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
         if pol is not None and secure(pol[0]):
             entry["repaired"] = pol[1]
             if incumbent is None or pol[1] < incumbent[1] - 1e-9:
-                incumbent = pol
+                incumbent, source = pol, f"round {len(rounds)}"
         entry["wall_s"] = round(time.perf_counter() - tr, 3)
         if incumbent is not None and lb > -np.inf and \
                 incumbent[1] - lb <= cfg["mip_gap"] * max(abs(incumbent[1]), 1e-9) + 1e-6:
@@ -330,7 +331,8 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
     if incumbent is not None and status != "optimal" and status != "infeasible":
         status = "feasible"
     return {"status": status, "incumbent": incumbent, "best_bound": lb if lb > -np.inf
-            else None, "rounds": rounds, "nodes": nodes, "message": message}
+            else None, "rounds": rounds, "nodes": nodes, "message": message,
+            "source": source}
 
 
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
@@ -384,6 +386,8 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     info["solver_s"] = sum(r["solve_s"] for r in out["rounds"])
     info["check_rounds"] = out["rounds"]
     info["check_cuts"] = table.cuts
+    info["incumbent_from"] = out["source"]
+    info["solution_from_start"] = out["source"] == "start"
     info["solver_message"] = out["message"]
     sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
     best = out["best_bound"]
