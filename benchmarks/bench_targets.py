@@ -6,9 +6,8 @@ Issue 9 (every-online-unit): 8 neurons optimal within 10 s; [16, 16] optimal wit
 32 neurons gap <= 0.5 % at 300 s.
 
 Networks and data as in ``bench_milp.py`` (plain-MSE torch MLPs on ``swing`` labels of
-3,000 sampled operating points, seed 0), default ``[uc]`` settings, 2 threads.  Formulations:
-``tight`` (the network embedded) for largest-unit; ``check`` (branch-and-check, the default
-for every-online-unit) and ``tight`` for every-online-unit (``--formulations``).  ``--only`` picks rows by criterion prefix and net, e.g.
+3,000 sampled operating points, seed 0), default ``[uc]`` settings, 2 threads, each row
+with ``check`` (branch-and-check) and ``tight`` (the network embedded; ``--formulations``).  ``--only`` picks rows by criterion prefix and net, e.g.
 ``--only eou:8,lu:32``; ``--scale 0.2`` shortens every limit for a quick look (targets are
 then not judged).
 
@@ -47,8 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("--only", default="", help="e.g. eou:8,lu:32 (default: every target)")
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every time limit")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--formulations", default="check,tight",
-                    help="every-online-unit rows (largest-unit always runs tight)")
+    ap.add_argument("--formulations", default="check,tight")
     args = ap.parse_args(argv)
     from fscuc_mip.plugin import CbcBackend, HighsBackend
     backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
@@ -67,7 +65,7 @@ def main(argv=None) -> int:
             data[criterion] = bm.dataset(system, criterion, 3000)
         model = bm.train_mlp(*data[criterion], [int(h) for h in net.split("-")])
         lim = limit * args.scale
-        forms = args.formulations.split(",") if crit == "eou" else ["tight"]
+        forms = args.formulations.split(",")
         for form, bname in [(f, b) for f in forms for b in args.backends.split(",")]:
             sol = solve_uc(system, day, model, {"criterion": criterion, "time_limit_s": lim,
                                                 "threads": args.threads, "formulation": form},

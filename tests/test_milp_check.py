@@ -63,15 +63,18 @@ def test_fitted_cut_is_exact_at_its_commitment_and_valid_elsewhere():
         assert abs(lhs[i] - vals[i]) <= 1e-4 * (1 + abs(vals[i]))
 
 
-def _secure(net, day, sol):
-    y = predicted(net, "every-online-unit", day, {"commitment": sol.commitment,
+def _secure(net, criterion, day, sol):
+    y = predicted(net, criterion, day, {"commitment": sol.commitment,
                                                   "dispatch_mw": sol.dispatch_mw,
                                                   "wind_used_mw": sol.wind_used_mw})
     return bool((np.nan_to_num(y, nan=np.inf) >= net.bound).all())
 
 
-@pytest.mark.parametrize("backend", [CbcBackend, HighsBackend])
-def test_check_finds_the_embedded_networks_optimum(backend):
+@pytest.mark.parametrize("criterion,backend", [("every-online-unit", CbcBackend),
+                                               ("every-online-unit", HighsBackend),
+                                               ("largest-unit", CbcBackend),
+                                               ("largest-unit", HighsBackend)])
+def test_check_finds_the_embedded_networks_optimum(criterion, backend):
     """Same optimum as the embedded (tight) formulation on small instances whose frequency
     constraint binds (the bound is a quantile of the predictions on the unconstrained
     schedule), every accepted schedule secure by the float64 forward pass, and the cut
@@ -82,21 +85,24 @@ def test_check_finds_the_embedded_networks_optimum(backend):
     gap, binding, rounds, n = 1e-6, 0, 0, 0
     for seed in range(6):
         net = random_net(2 * G, [5], seed, G)
-        y = predicted(net, "every-online-unit", day, {"commitment": free.commitment,
+        y = predicted(net, criterion, day, {"commitment": free.commitment,
                                                       "dispatch_mw": free.dispatch_mw,
                                                       "wind_used_mw": free.wind_used_mw})
         for q in (0.3, 0.6):
-            net.bound = float(np.quantile(y[~np.isnan(y)], q))
-            base = {"criterion": "every-online-unit", "time_limit_s": 30, "threads": 1,
-                    "mip_gap": gap}
-            tight = solve_uc(system, day, net, base, backend())
+            # off any plateau of the net (a bound equal to a flat output is met within the
+            # 1e-6 exactness tolerance by one formulation and not by the other)
+            net.bound = float(np.quantile(y[~np.isnan(y)], q)) + 1e-4
+            base = {"criterion": criterion, "time_limit_s": 30, "threads": 1, "mip_gap": gap}
+            tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, backend())
             chk = solve_uc(system, day, net, {**base, "formulation": "check"}, backend())
             assert chk.status == tight.status == "optimal", (seed, q, chk.message)
             assert chk.info.get("check_fallback") is None
-            assert chk.info["formulation"] == "check" and chk.n_binaries == day.hours * G
+            n_bin = day.hours * G * (2 if criterion == "largest-unit" else 1)  # u (and mu)
+            assert chk.info["formulation"] == "check" and chk.n_binaries == n_bin
             # the secure intervals are moved inward by 1e-6 relative: a hair above at most
             assert -gap <= (chk.objective - tight.objective) / tight.objective <= 5e-6
-            assert _secure(net, day, chk) and chk.exactness_err == 0.0 and chk.gap <= gap
+            assert _secure(net, criterion, day, chk) and chk.exactness_err == 0.0
+            assert chk.gap <= gap
             binding += chk.objective > free.objective + 1.0
             rounds += len(chk.info["check_rounds"])
             n += 1
@@ -121,8 +127,10 @@ def test_check_falls_back_to_the_embedding_when_a_secure_set_has_holes(monkeypat
     assert sol.status == "optimal" and sol.exactness_err <= 1e-6
 
 
-def test_check_is_only_for_every_online_unit():
-    with pytest.raises(ParamError, match="every-online-unit"):
-        check_uc_settings({"formulation": "check"})
-    assert check_uc_settings({"formulation": "check",
-                              "criterion": "every-online-unit"})["formulation"] == "check"
+def test_default_formulation_follows_the_criterion():
+    assert check_uc_settings({})["formulation"] == "tight"
+    assert check_uc_settings({"criterion": "every-online-unit"})["formulation"] == "check"
+    assert check_uc_settings({"criterion": "every-online-unit",
+                              "formulation": "tight"})["formulation"] == "tight"
+    with pytest.raises(ParamError, match="formulation"):
+        check_uc_settings({"formulation": "chek"})

@@ -54,10 +54,13 @@ class CapTable:
     """Per (hour, unit): every commitment the hour allows with the unit online and the exact
     secure interval of the unit's output for each; plus the cuts added so far."""
 
-    def __init__(self, uc: UCModel, net: TrainedModel, polys: list):
-        self.uc, self.net, self.polys = uc, net, polys
+    def __init__(self, uc: UCModel, net: TrainedModel, polys: list, mu: dict | None = None):
+        """``mu``: t -> the selection binaries of the largest-unit criterion (None:
+        every-online-unit, gated by the commitment)."""
+        self.uc, self.net, self.polys, self.mu = uc, net, polys, mu
         G = uc.system.units.count
         self.G = G
+        self.largest = mu is not None
         need = net.bound + em.FEAS_EPS_HZ
         w1, b1 = net.layers[0].weight, net.layers[0].bias
         self.rows: dict[tuple, np.ndarray] = {}
@@ -72,7 +75,10 @@ class CapTable:
             rows = bd.commitments(poly)
             for g in range(G):
                 on = rows[rows[:, g] > 0]
-                lo, hi = bd._trip_range(poly, on, g)
+                if self.largest:  # g's output while it is the largest (others <= P_g + tie)
+                    lo, hi = bd._largest_range(poly, on, g, em.TIE_BELOW)
+                else:
+                    lo, hi = bd._trip_range(poly, on, g)
                 per_g[g].append((t, on, lo, hi))
         for g in range(G):  # one batched evaluation per unit (the slot weights are g's)
             parts = [p for p in per_g[g] if len(p[1])]
@@ -95,6 +101,34 @@ class CapTable:
                 k += n
         self.cuts = 0
 
+    def gate(self, t: int, g: int):
+        """The binary that makes (t, g) binding: u_g (every-online-unit) or mu_g."""
+        return self.mu[t][g] if self.largest else self.uc.u[t][g]
+
+    def _off_max(self, g: int) -> float:
+        """P_g's largest value while the gate is off (0, or Pmax_g: online, not largest)."""
+        return float(self.uc.system.units.pmax_mw[g]) if self.largest else 0.0
+
+    def selection(self, sched: dict, mu_values: dict | None = None) -> dict:
+        """t -> the units whose trip must be secure: every online one, or the largest
+        (``mu_values`` t -> g or None from the master; default the tie rule of eq. 3)."""
+        u = sched["commitment"]
+        if not self.largest:
+            return {t: [g for g in range(self.G) if u[t, g] > 0.5] for t in range(len(u))}
+        if mu_values is None:
+            from fscuc.system.features import largest_unit
+            lu = largest_unit(u, sched["dispatch_mw"])
+            mu_values = {t: (int(lu[t]) if u[t].any() else None) for t in range(len(u))}
+        return {t: ([] if h is None else [h]) for t, h in mu_values.items()}
+
+    def mu_values(self) -> dict:
+        """The master solution's largest unit per hour (None: nobody online)."""
+        out = {}
+        for t, mu in self.mu.items():
+            x = [v.x for v in mu]
+            out[t] = int(np.argmax(x)) if max(x) > 0.5 else None
+        return out
+
     def lookup(self, t: int, g: int, u_t: np.ndarray) -> int | None:
         idx = self.index.get((t, g))
         if idx is None:
@@ -111,7 +145,7 @@ class CapTable:
         fixed = caps = floors = envs = 0
         for t in range(uc.hours):
             for g in range(G):
-                gate = uc.u[t][g]
+                gate = self.gate(t, g)
                 key = (t, g)
                 if gate.ub < 0.5 or key not in self.rows:
                     continue
@@ -119,11 +153,14 @@ class CapTable:
                 fin = np.isfinite(b)
                 if not fin.any():
                     gate.ub = 0.0  # no commitment makes g's trip secure: g stays off
+                    # (largest-unit: g is never the largest)
                     fixed += 1
                     continue
                 cap = float(b[fin].max()) * (1 + INWARD) + INWARD
                 if cap < pmax[g] - 1e-6:
-                    m.add_constr(uc.p[t][g] <= cap * gate, name=f"cap_{t}_{g}")
+                    off = self._off_max(g)
+                    m.add_constr(uc.p[t][g] <= cap * gate + off * (1 - gate),
+                                 name=f"cap_{t}_{g}")
                     caps += 1
                 floor = float(a[fin].min()) * (1 - INWARD) - INWARD
                 if floor > pmin[g] + 1e-6:
@@ -136,7 +173,7 @@ class CapTable:
                                           G, g, self.polys[t])
                 if env is not None:
                     emb.envelopes.append(em.Envelope(uc.p[t][g], gate, list(uc.u[t]),
-                                                     *env[2]))
+                                                     *env[2], off_max=self._off_max(g)))
                     emb.envelopes[-1].add(m, env[0], env[1])
                     envs += 1
         return {"units_fixed_off": fixed, "caps": caps, "floors": floors, "envelopes": envs}
@@ -150,14 +187,13 @@ class CapTable:
         return np.where(np.isfinite(b), b * (1 + INWARD) + INWARD, b)
 
     # -- round: violations, cuts and the secure repair -------------------------------------
-    def violations(self, sched: dict) -> list[tuple[int, int, str]]:
-        """(t, g, "above" | "below" | "never") for every online output outside its interval."""
+    def violations(self, sched: dict, sel: dict) -> list[tuple[int, int, str]]:
+        """(t, g, "above" | "below" | "never") for every selected output outside its
+        interval (``sel`` from :meth:`selection`)."""
         u, p = sched["commitment"], sched["dispatch_mw"]
         out = []
-        for t in range(u.shape[0]):
-            for g in range(self.G):
-                if u[t, g] < 0.5:
-                    continue
+        for t, units in sel.items():
+            for g in units:
                 i = self.lookup(t, g, u[t])
                 if i is None or not np.isfinite(self.b[(t, g)][i]):
                     out.append((t, g, "never"))
@@ -193,20 +229,19 @@ class CapTable:
         alpha, coef = fit
         beta = np.zeros(G)
         beta[others] = coef
-        env = em.Envelope(lhs, uc.u[t][g], list(uc.u[t]), None, None, 1.0)
+        env = em.Envelope(lhs, self.gate(t, g), list(uc.u[t]), None, None, 1.0,
+                          off_max=self._off_max(g) if kind != "below" else 0.0)
         env.add(uc.model, alpha, beta)
         self.cuts += 1
         return True
 
-    def secure_bounds(self, sched: dict) -> dict | None:
-        """Per online (t, g) the output bounds inside the secure interval (moved inward), or
-        None if some online unit has no secure output at its commitment."""
+    def secure_bounds(self, sched: dict, sel: dict) -> dict | None:
+        """Per selected (t, g) the output bounds inside the secure interval (moved inward),
+        or None if one has no secure output at its commitment."""
         u = sched["commitment"]
         out = {}
-        for t in range(u.shape[0]):
-            for g in range(self.G):
-                if u[t, g] < 0.5:
-                    continue
+        for t, units in sel.items():
+            for g in units:
                 i = self.lookup(t, g, u[t])
                 if i is None or not np.isfinite(self.b[(t, g)][i]):
                     return None
@@ -229,9 +264,14 @@ def _fit_at(us: np.ndarray, vals: np.ndarray, ustar: np.ndarray, target: float):
     from scipy.optimize import linprog
     d = us - ustar[None, :]
     w = 0.5 ** np.abs(d).sum(axis=1)
-    # beta free (bounded for the LP); alpha = target - beta . ustar
-    res = linprog(w @ d, A_ub=-d, b_ub=-(vals - target),
-                  bounds=[(-1e5, 1e5)] * us.shape[1], method="highs")
+    # alpha = target - beta . ustar.  Small |beta| first: a coefficient c lets a solver's
+    # integrality tolerance (1e-6 on u) leak c * 1e-6 MW past the cut.
+    span = float(np.abs(vals).max(initial=1.0))
+    for lim in (4.0 * span, 1e5):
+        res = linprog(w @ d, A_ub=-d, b_ub=-(vals - target),
+                      bounds=[(-lim, lim)] * us.shape[1], method="highs")
+        if res.status == 0:
+            break
     if res.status != 0:
         return None
     beta = res.x
@@ -240,21 +280,29 @@ def _fit_at(us: np.ndarray, vals: np.ndarray, ustar: np.ndarray, target: float):
     return alpha + 1e-7 * (1.0 + abs(alpha)), beta
 
 
-def secure_polish(uc: UCModel, table: CapTable, sched: dict, max_seconds: float = 1e5):
-    """Fix the commitment of ``sched``, keep every online output inside its secure interval
-    and re-solve the LP: (schedule, objective), or None if that LP has no solution."""
-    bounds = table.secure_bounds(sched)
+def secure_polish(uc: UCModel, table: CapTable, sched: dict, sel: dict,
+                  max_seconds: float = 1e5):
+    """Fix the commitment of ``sched`` (and the largest unit ``sel``), keep every selected
+    output inside its secure interval and re-solve the LP: (schedule, objective), or None if
+    that LP has no solution."""
+    bounds = table.secure_bounds(sched, sel)
     if bounds is None:
         return None
     m = uc.model
     u = sched["commitment"]
+    fix = [(uc.u[t][g], float(np.rint(u[t, g]))) for t in range(uc.hours)
+           for g in range(table.G)]
+    if table.largest:
+        em_none = table.mu_none
+        for t, mu in table.mu.items():
+            fix += [(v, 1.0 if g in sel[t] else 0.0) for g, v in enumerate(mu)]
+            if t in em_none:
+                fix.append((em_none[t], 0.0 if sel[t] else 1.0))
     saved = []
     try:
-        for t in range(uc.hours):
-            for g in range(table.G):
-                v = uc.u[t][g]
-                saved.append((v, v.lb, v.ub))
-                v.lb = v.ub = float(np.rint(u[t, g]))
+        for v, val in fix:
+            saved.append((v, v.lb, v.ub))
+            v.lb = v.ub = val
         for (t, g), (lo, hi) in bounds.items():
             p = uc.p[t][g]
             saved.append((p, p.lb, p.ub))
@@ -270,11 +318,12 @@ def secure_polish(uc: UCModel, table: CapTable, sched: dict, max_seconds: float 
 
 
 def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg: dict,
-        backend, progress, deadline: float, incumbent: tuple | None, secure) -> dict[str, Any]:
+        backend, progress, deadline: float, incumbent: tuple | None, secure,
+        start_values) -> dict[str, Any]:
     """The rounds of the module doc until proven within ``mip_gap`` or ``deadline``.
 
     ``incumbent``: (schedule, objective) known secure (the heuristic start) or None;
-    ``secure(sched)``: the forward-pass check.  Returns the best incumbent, the best bound
+    ``secure(sched)``: the forward-pass check; ``start_values(sched)``: a MIP start.  Returns the best incumbent, the best bound
     and the per-round log."""
     m = uc.model
     lb = -np.inf
@@ -283,15 +332,14 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
     cumulative = getattr(backend, "cumulative_time_limit", False)
     status, nodes, message = "no_incumbent", 0, ""
     source = "start" if incumbent is not None else None
+    seen: set = set()
     while True:
         left = deadline - time.perf_counter()
         if left < 0.5 and rounds:
             break
         left = max(left, 0.5)
         if incumbent is not None:
-            s = incumbent[0]
-            m.start = uc.start_values(s["commitment"], s["dispatch_mw"], s["wind_used_mw"],
-                                      s["shed_mw"])
+            m.start = start_values(incumbent[0])
         if first_run is None:
             first_run = time.perf_counter()
         limit = left + (time.perf_counter() - first_run if cumulative else 0.0)
@@ -311,11 +359,13 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
         if res["objective"] is None:
             break
         sched = uc.schedule()
-        bad = table.violations(sched)
+        sel = table.selection(sched, table.mu_values() if table.largest else None)
+        point = (np.rint(sched["commitment"]).astype(np.int8).tobytes(), repr(sorted(sel.items())))
+        bad = table.violations(sched, sel)
         entry["violations"] = len(bad)
         for t, g, kind in bad:
             table.add_cut(t, g, sched["commitment"][t], kind)
-        pol = secure_polish(uc, table, sched)
+        pol = secure_polish(uc, table, sched, sel)
         entry["polish"] = "infeasible" if pol is None else ("secure" if secure(pol[0]) else "insecure")
         if pol is not None and secure(pol[0]):
             entry["repaired"] = pol[1]
@@ -328,6 +378,10 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             break
         if not bad and res["status"] != "optimal":
             break  # the time ran out inside a master: its bound is the best there is
+        if point in seen:  # the cuts at this commitment are in: only solver tolerance
+            entry["repeated"] = True  # lets it back, and its polish is already counted
+            break
+        seen.add(point)
     if incumbent is not None and status != "optimal" and status != "infeasible":
         status = "feasible"
     return {"status": status, "incumbent": incumbent, "best_bound": lb if lb > -np.inf
@@ -346,18 +400,37 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
                          shed_cap_mw=shed_cap_mw)
     tb = time.perf_counter()
-    table = CapTable(uc, net, em.hour_polytopes(uc))
+    criterion = cfg["criterion"]
+    polys = em.hour_polytopes(uc)
+    emb = em.Embedding()
+    mu = None
+    if criterion == "largest-unit":  # mu_g = 1 iff g is the largest by eq. (3)'s tie rule
+        for t in range(uc.hours):
+            em._mu_tie_rule(uc, emb, t, polys[t])
+        mu = emb.mu
+    table = CapTable(uc, net, polys, mu=mu)
+    table.mu_none = emb.mu_none
     if table.holes:
         info["check_fallback"] = (f"{table.holes} (hour, unit, commitment) secure sets are "
                                   "not one interval")
         return None
-    emb = em.Embedding()
     info.update(table.add_static_rows(emb))
+    m = uc.model
+    if mu is not None:  # the hour's largest output may trip securely (no mu: strong in LP)
+        need_hz = net.bound + em.FEAS_EPS_HZ
+        for t in range(uc.hours):
+            env = bd.largest_envelope(net.layers, polys[t], False, need_hz, em.TIE_BELOW)
+            if env is None:
+                continue
+            top = m.add_var(f"top_{t}", lb=0.0)
+            for g in range(uc.system.units.count):
+                m.add_constr(top >= uc.p[t][g])
+            emb.envelopes.append(em.Envelope(top, None, list(uc.u[t]), *env[2]))
+            emb.envelopes[-1].add(m, env[0], env[1])
     info["build_s"] = binfo["build_s"] + time.perf_counter() - tb
     info["commitments"] = int(sum(len(r) for r in table.rows.values()))
-    m = uc.model
     n_hidden = sum(net.hidden)
-    n_copies = int(sum(1 for (t, g) in table.rows if uc.u[t][g].ub > 0.5))
+    n_copies = int(sum(1 for (t, g) in table.rows if table.gate(t, g).ub > 0.5))
     common = dict(neurons_total=n_hidden * n_copies, neurons_folded=n_hidden * n_copies)
     if emb.envelopes and cfg["cut_rounds"] > 0:
         info.update(_separate(m, emb, cfg, min(0.15 * limit,
@@ -372,17 +445,28 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     need = net.bound
 
     def secure(sched):
-        y = predicted(net, "every-online-unit", day, sched)
+        y = predicted(net, criterion, day, sched)
         return bool((np.nan_to_num(y, nan=np.inf) >= need).all())
+
+    def start_values(sched):
+        values = uc.start_values(sched["commitment"], sched["dispatch_mw"],
+                                 sched["wind_used_mw"], sched["shed_mw"])
+        if mu is not None:
+            sel = table.selection(sched)
+            values += em.start_values(emb, net, {}, {t: (g[0] if g else None)
+                                                     for t, g in sel.items()})
+        return values
 
     incumbent = None
     if start is not None:
-        pol = secure_polish(uc, table, start)  # the start with its dispatch re-optimised
+        # the start with its dispatch re-optimised
+        pol = secure_polish(uc, table, start, table.selection(start))
         incumbent = pol if pol is not None and secure(pol[0]) else None
         if incumbent is None and secure(start):
             incumbent = (start, float(info.get("start_objective") or np.inf))
     info["solver_offset_s"] = time.perf_counter() - t0
-    out = run(uc, emb, table, net, cfg, backend, progress, t0 + limit, incumbent, secure)
+    out = run(uc, emb, table, net, cfg, backend, progress, t0 + limit, incumbent, secure,
+              start_values)
     info["solver_s"] = sum(r["solve_s"] for r in out["rounds"])
     info["check_rounds"] = out["rounds"]
     info["check_cuts"] = table.cuts
@@ -411,12 +495,12 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
                    wall_s=time.perf_counter() - t0, first_incumbent_s=first,
                    nodes=out["nodes"], root_lp=root_lp, message=out["message"], info=info,
                    **common, **sizes, **sched)
-    sol.predicted_nadir = predicted(net, "every-online-unit", day, sched)
+    sol.predicted_nadir = predicted(net, criterion, day, sched)
     pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
     # No network is embedded: the schedule is accepted by the forward pass itself, so the
-    # stored error is how far any online unit's prediction falls short of the bound (0).
+    # stored error is how far any secured trip's prediction falls short of the bound (0).
     sol.exactness_err = float(max(0.0, need - pn.min()))
-    sol.info["insecure_hours"] = int((pn.min(axis=1) < need).sum())
+    sol.info["insecure_hours"] = int(((pn.min(axis=1) if pn.ndim == 2 else pn) < need).sum())
     if sched["shed_mw"].sum() > 1e-6:
         sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     return sol

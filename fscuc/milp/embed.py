@@ -82,12 +82,16 @@ class Envelope:
     pbar: np.ndarray
     scale: float
     n_cuts: int = 0
+    off_max: float = 0.0  # the largest lhs while the gate is off (0: u_g = 0 => P_g = 0)
+
+    def _big(self, alpha: float, beta: np.ndarray) -> float:
+        """Off: lhs <= off_max must fit whatever u is."""
+        return max(0.0, self.off_max - (float(alpha) + float(np.minimum(beta, 0.0).sum())))
 
     def add(self, m: mip.Model, alpha: float, beta: np.ndarray) -> None:
         rhs = mip.xsum(float(b) * v for b, v in zip(beta, self.u) if b != 0.0) + float(alpha)
-        if self.gate is not None:  # off: lhs = 0 must fit whatever u is
-            big = max(0.0, -(float(alpha) + float(np.minimum(beta, 0.0).sum())))
-            rhs = rhs + big * (1 - self.gate)
+        if self.gate is not None:
+            rhs = rhs + self._big(alpha, beta) * (1 - self.gate)
         m.add_constr(self.lhs <= rhs)
         self.n_cuts += 1
 
@@ -95,7 +99,7 @@ class Envelope:
                   gate_val: float) -> float:
         rhs = alpha + beta @ u_val
         if self.gate is not None:
-            rhs += max(0.0, -(alpha + float(np.minimum(beta, 0.0).sum()))) * (1 - gate_val)
+            rhs += self._big(alpha, beta) * (1 - gate_val)
         return lhs_val - rhs
 
     def separate(self, m: mip.Model, tol: float = 1.0) -> bool:

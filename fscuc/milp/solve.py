@@ -79,9 +79,6 @@ def check_uc_settings(params: dict) -> dict:
                               integer=kind == "int")
     if out["formulation"] is None:  # the fastest exact method for the criterion
         out["formulation"] = "check" if out["criterion"] == "every-online-unit" else "tight"
-    if out["formulation"] == "check" and out["criterion"] != "every-online-unit":
-        raise ParamError("formulation", "'check' (branch-and-check) needs criterion = "
-                         "\"every-online-unit\"; for largest-unit use \"tight\" or \"paper\"")
     return out
 
 
