@@ -127,10 +127,9 @@ def test_check_falls_back_to_the_embedding_when_a_secure_set_has_holes(monkeypat
     assert sol.status == "optimal" and sol.exactness_err <= 1e-6
 
 
-def test_default_formulation_follows_the_criterion():
-    assert check_uc_settings({})["formulation"] == "tight"
+def test_default_formulation_is_check_for_both_criteria():
+    assert check_uc_settings({})["formulation"] == "check"
     assert check_uc_settings({"criterion": "every-online-unit"})["formulation"] == "check"
-    assert check_uc_settings({"criterion": "every-online-unit",
-                              "formulation": "tight"})["formulation"] == "tight"
+    assert check_uc_settings({"formulation": "tight"})["formulation"] == "tight"
     with pytest.raises(ParamError, match="formulation"):
         check_uc_settings({"formulation": "chek"})

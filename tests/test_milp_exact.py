@@ -142,18 +142,21 @@ def test_lagrangian_bound_matches_lp():
         assert abs(-ref.fun - got) < 1e-7
 
 
+@pytest.mark.parametrize("formulation", ["tight", "check"])
 @pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
-def test_full_solve_is_exact_and_secure(criterion):
+def test_full_solve_is_exact_and_secure(criterion, formulation):
     system, day = small_system(), small_day(5)
     net = random_net(2 * system.units.count, [6], 7, system.units.count)
     sol = solve_uc(system, day, net, {"criterion": criterion, "time_limit_s": 20,
-                                      "threads": 1}, HighsBackend())
+                                      "threads": 1, "formulation": formulation},
+                   HighsBackend())
+    assert sol.info["formulation"] == formulation
     assert sol.status in ("optimal", "feasible"), sol.message
     assert sol.exactness_err is not None and sol.exactness_err <= 1e-6
     pn = sol.predicted_nadir
     worst = np.nanmin(pn, axis=1) if pn.ndim == 2 else pn
     assert np.all(worst >= net.bound)  # secure per the float64 forward pass, no tolerance
-    assert sol.neurons_total == 6 * day.hours * 4  # one copy per hour and unit (tight)
+    assert sol.neurons_total == 6 * day.hours * 4  # one copy per hour and unit
 
 
 def _tie_model(formulation: str, p1: float, p2: float | None, backend):

@@ -113,7 +113,7 @@ def test_line_limits_bind():
 
 def test_settings_validation():
     cfg = check_uc_settings({})
-    assert cfg["formulation"] == "tight" and cfg["criterion"] == "largest-unit"
+    assert cfg["formulation"] == "check" and cfg["criterion"] == "largest-unit"
     with pytest.raises(ParamError, match="did you mean 'time_limit_s'"):
         check_uc_settings({"time_limt_s": 5})
     with pytest.raises(ParamError, match=r"mip_gap.*out of range.*\[0.0, 1.0\]"):

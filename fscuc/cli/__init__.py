@@ -35,6 +35,15 @@ def _sigterm(_signum, _frame):
     raise KeyboardInterrupt
 
 
+def _interrupted(message: str) -> None:
+    # A solver's own SIGINT handler can pass the signal on a second time; one arriving while
+    # SystemExit unwinds would end the process by the signal (status -2, not 130).
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    click.echo(message, err=True)
+    sys.exit(130)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: every user error is one line on stderr and exit status 2."""
     signal.signal(signal.SIGTERM, _sigterm)
@@ -51,11 +60,9 @@ def main(argv: list[str] | None = None) -> None:
         click.echo(f"{cmd}: error: {exc.format_message()}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:
-        click.echo("fscuc: interrupted", err=True)
-        sys.exit(130)
+        _interrupted("fscuc: interrupted")
     except KeyboardInterrupt:
-        click.echo("fscuc: interrupted; stored results are complete, rerun to resume", err=True)
-        sys.exit(130)
+        _interrupted("fscuc: interrupted; stored results are complete, rerun to resume")
     except BrokenPipeError:
         os._exit(0)
     except Exception as exc:  # a bug, not bad input: still one line unless debugging

@@ -429,12 +429,13 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
             emb.envelopes[-1].add(m, env[0], env[1])
     info["build_s"] = binfo["build_s"] + time.perf_counter() - tb
     info["commitments"] = int(sum(len(r) for r in table.rows.values()))
-    n_hidden = sum(net.hidden)
-    n_copies = int(sum(1 for (t, g) in table.rows if table.gate(t, g).ub > 0.5))
-    common = dict(neurons_total=n_hidden * n_copies, neurons_folded=n_hidden * n_copies)
+    # as the tight formulation counts them: a copy per (hour, unit), here every one folded
+    n_neurons = sum(net.hidden) * uc.hours * uc.system.units.count
+    common = dict(neurons_total=n_neurons, neurons_folded=n_neurons)
     if emb.envelopes and cfg["cut_rounds"] > 0:
-        info.update(_separate(m, emb, cfg, min(0.15 * limit,
-                                               t0 + 0.5 * limit - time.perf_counter())))
+        # bounded by cut_rounds, not by a time budget (a faster machine must not add cuts
+        # and so change the schedule); the time cap is only a safety
+        info.update(_separate(m, emb, cfg, t0 + 0.5 * limit - time.perf_counter()))
     root_lp = None
     if cfg["root_lp"]:
         tr = time.perf_counter()

@@ -29,8 +29,8 @@ CRITERIA = ("largest-unit", "every-online-unit")
 
 #: key -> (default, kind, range) ; kind "bool", "num", "int" or a tuple of choices.
 UC_SETTINGS: dict[str, tuple] = {
-    # default: "check" for every-online-unit, "tight" for largest-unit (check_uc_settings)
-    "formulation": (None, FORMULATIONS, None),
+    # branch-and-check; "tight" where it cannot be exact (context features, > 12 units)
+    "formulation": ("check", FORMULATIONS, None),
     "criterion": ("largest-unit", CRITERIA, None),
     "time_limit_s": (60.0, "num", (0.0, 1e6)),
     "mip_gap": (1e-4, "num", (0.0, 1.0)),
@@ -65,8 +65,7 @@ def check_uc_settings(params: dict) -> dict:
     out: dict[str, Any] = {}
     for key, (default, kind, rng) in UC_SETTINGS.items():
         if isinstance(kind, tuple):
-            out[key] = default if default is None and params.get(key) is None \
-                else choice(params, key, kind, default)
+            out[key] = choice(params, key, kind, default)
         elif kind == "bool":
             value = params.get(key, default)
             if not isinstance(value, bool):
@@ -77,8 +76,6 @@ def check_uc_settings(params: dict) -> dict:
             lo_open = key in ("time_limit_s", "voll_per_mwh")
             out[key] = number(params, key, default, lo=lo, hi=hi, lo_open=lo_open,
                               integer=kind == "int")
-    if out["formulation"] is None:  # the fastest exact method for the criterion
-        out["formulation"] = "check" if out["criterion"] == "every-online-unit" else "tight"
     return out
 
 
