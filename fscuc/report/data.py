@@ -102,8 +102,10 @@ def collect(db_path: str, study_hash: str) -> ReportData:
             hours = _rows(con, "SELECT hour, shed_mw, predicted FROM solve_hours WHERE "
                                "solve_key = ? ORDER BY hour", [key])
             c["shed_mwh"] = float(sum(h["shed_mw"] or 0 for h in hours))
-            preds = [min(v for v in h["predicted"] if v == v) for h in hours
-                     if h["predicted"] and any(v == v for v in h["predicted"])]  # v == v: not NaN
+            # an offline unit's entry (every-online-unit) is NULL or NaN; v == v: not NaN
+            preds = [min(v for v in h["predicted"] if v is not None and v == v) for h in hours
+                     if h["predicted"] and any(v is not None and v == v
+                                               for v in h["predicted"])]
             # Only a nadir is meaningful to show; a score (logit, kinetic-energy surplus) is not.
             nadir_model = m is not None and m["output"] == "nadir_hz"
             c["min_predicted"] = min(preds) if preds and nadir_model else None
