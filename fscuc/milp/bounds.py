@@ -654,21 +654,11 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
 
 def _finish_envelope(u, pbar, others, n_units, g, poly):
     """The closest linear cut above ``pbar`` (-inf: insecure commitment) for unit g."""
-    secure = np.isfinite(pbar)
-    if not secure.any():
+    prob = envelope_problem(u, pbar, others, g, poly)
+    if prob is None:
         return None
-    us, ps = u[secure], pbar[secure]
-    res = _fit_envelope(us, ps, float(poly.pmax_mw[g]))
-    if res is None:
-        return None
-    alpha, coef = res
-    beta = np.zeros(n_units)
-    beta[others] = coef
-    if (alpha + us @ coef).min() >= poly.pmax_mw[g] - 1e-6:
-        return None  # implied by P_g <= Pmax_g
-    full = np.ones((len(us), n_units))  # u_g = 1 whenever the cut is active
-    full[:, others] = us
-    return alpha, beta, (full, ps, float(poly.pmax_mw[g]))
+    us, ps, scale = prob
+    return finish_fit(_fit_envelope(us, ps, scale), us, ps, others, n_units, g, poly)
 
 
 def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
@@ -741,7 +731,7 @@ def finish_fit(fit, us, ps, others, n_units, g, poly):
     beta[others] = coef
     if (alpha + us @ coef).min() >= poly.pmax_mw[g] - 1e-6:
         return None  # implied by P_g <= Pmax_g
-    full = np.ones((len(us), n_units))
+    full = np.ones((len(us), n_units))  # u_g = 1 whenever the cut is active
     full[:, others] = us
     return alpha, beta, (full, ps, float(poly.pmax_mw[g]))
 
