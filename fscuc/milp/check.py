@@ -1,4 +1,4 @@
-"""Branch-and-check for the every-online-unit criterion (``[uc] formulation = "check"``).
+"""Branch-and-check (``[uc] formulation = "check"``, the default), for both criteria.
 
 With the eq. (2) features (no context), the copy of unit g in hour t reads only the hour's
 commitment u and g's own output P_g.  For one integer commitment the network is piecewise
@@ -10,7 +10,7 @@ envelope ``P_g <= alpha + beta . u`` fitted above every commitment's ``b`` — s
 is a relaxation of the embedded model and its bound is a valid lower bound.  Each round:
 
 1. solve the master (MIP start: the best secure schedule so far);
-2. for every online (t, g) whose output leaves ``[a(u*), b(u*)]`` add a cut that is exact at
+2. for every online (t, g) (largest-unit: the largest unit) whose output leaves ``[a(u*), b(u*)]`` add a cut that is exact at
    the master's commitment ``u*`` and valid at every other commitment (a small LP);
 3. fix the commitment and re-solve the dispatch LP with every online output inside its
    secure interval: if that is feasible the schedule is secure by the forward pass — an
@@ -61,6 +61,7 @@ class CapTable:
         G = uc.system.units.count
         self.G = G
         self.largest = mu is not None
+        self.mu_none: dict = {}  # t -> the "nobody online" variable (largest-unit)
         need = net.bound + em.FEAS_EPS_HZ
         w1, b1 = net.layers[0].weight, net.layers[0].bias
         self.rows: dict[tuple, np.ndarray] = {}
