@@ -683,35 +683,11 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
 
 
 def fit_envelopes(problems: list) -> list:
-    """:func:`_fit_envelope` for many independent problems ``(us, ps, scale, at)`` as one
-    block-diagonal LP (the objective separates, so each block is its own optimum): one
-    solver call instead of hundreds.  Returns ``(alpha, beta)`` or None per problem."""
-    from scipy.optimize import linprog
-    from scipy.sparse import block_diag, csr_matrix
-    if not problems:
-        return []
-    cs, blocks, rhs, bounds, sizes = [], [], [], [], []
-    for us, ps, scale, at in problems:
-        n = us.shape[1]
-        c = np.r_[len(us), us.sum(axis=0)]
-        if at is not None:
-            c = 0.02 * c / len(us) + np.r_[1.0, at]
-        cs.append(c)
-        blocks.append(csr_matrix(-np.hstack([np.ones((len(us), 1)), us])))
-        rhs.append(-ps)
-        bounds += [(-20 * scale, 20 * scale)] * (n + 1)
-        sizes.append(n + 1)
-    res = linprog(np.concatenate(cs), A_ub=block_diag(blocks, format="csr"),
-                  b_ub=np.concatenate(rhs), bounds=bounds, method="highs")
-    if res.status != 0:  # one bad block spoils the batch: fit them one by one
-        return [_fit_envelope(us, ps, scale, at) for us, ps, scale, at in problems]
-    out, k = [], 0
-    for (us, ps, _, _), n1 in zip(problems, sizes):
-        coef = res.x[k:k + n1]
-        k += n1
-        slack = (coef[0] + us @ coef[1:]) - ps
-        out.append((float(coef[0] - min(0.0, slack.min()) + 1e-6), coef[1:]))
-    return out
+    """:func:`_fit_envelope` for each problem ``(us, ps, scale, at)``: ``(alpha, beta)`` or
+    None per problem.  (One block-diagonal LP for all of them was tried: 10 % faster to
+    build, but its cuts were weaker — largest-unit [8] went from optimal in 135 s to 0.96 %
+    at 300 s with CBC — so each is fitted on its own.)"""
+    return [_fit_envelope(us, ps, scale, at) for us, ps, scale, at in problems]
 
 
 def envelope_problem(u, pbar, others, g, poly):
