@@ -654,11 +654,21 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
 
 def _finish_envelope(u, pbar, others, n_units, g, poly):
     """The closest linear cut above ``pbar`` (-inf: insecure commitment) for unit g."""
-    prob = envelope_problem(u, pbar, others, g, poly)
-    if prob is None:
+    secure = np.isfinite(pbar)
+    if not secure.any():
         return None
-    us, ps, scale = prob
-    return finish_fit(_fit_envelope(us, ps, scale), us, ps, others, n_units, g, poly)
+    us, ps = u[secure], pbar[secure]
+    res = _fit_envelope(us, ps, float(poly.pmax_mw[g]))
+    if res is None:
+        return None
+    alpha, coef = res
+    beta = np.zeros(n_units)
+    beta[others] = coef
+    if (alpha + us @ coef).min() >= poly.pmax_mw[g] - 1e-6:
+        return None  # implied by P_g <= Pmax_g
+    full = np.ones((len(us), n_units))  # u_g = 1 whenever the cut is active
+    full[:, others] = us
+    return alpha, beta, (full, ps, float(poly.pmax_mw[g]))
 
 
 def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
@@ -680,36 +690,6 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
     coef = res.x
     slack = (coef[0] + us @ coef[1:]) - ps
     return float(coef[0] - min(0.0, slack.min()) + 1e-6), coef[1:]
-
-
-def fit_envelopes(problems: list) -> list:
-    """:func:`_fit_envelope` for each problem ``(us, ps, scale, at)``: ``(alpha, beta)`` or
-    None per problem.  (One block-diagonal LP for all of them was tried: 10 % faster to
-    build, but its cuts were weaker — largest-unit [8] went from optimal in 135 s to 0.96 %
-    at 300 s with CBC — so each is fitted on its own.)"""
-    return [_fit_envelope(us, ps, scale, at) for us, ps, scale, at in problems]
-
-
-def envelope_problem(u, pbar, others, g, poly):
-    """The data of :func:`_finish_envelope` before the fit (None: no secure commitment)."""
-    secure = np.isfinite(pbar)
-    if not secure.any():
-        return None
-    return u[secure], pbar[secure], float(poly.pmax_mw[g])
-
-
-def finish_fit(fit, us, ps, others, n_units, g, poly):
-    """:func:`_finish_envelope` after the fit."""
-    if fit is None:
-        return None
-    alpha, coef = fit
-    beta = np.zeros(n_units)
-    beta[others] = coef
-    if (alpha + us @ coef).min() >= poly.pmax_mw[g] - 1e-6:
-        return None  # implied by P_g <= Pmax_g
-    full = np.ones((len(us), n_units))  # u_g = 1 whenever the cut is active
-    full[:, others] = us
-    return alpha, beta, (full, ps, float(poly.pmax_mw[g]))
 
 
 def _trip_range(poly: HourPolytope, u: np.ndarray, g: int):

@@ -144,7 +144,6 @@ class CapTable:
         pmin = np.asarray(uc.system.units.pmin_mw, float)
         pmax = np.asarray(uc.system.units.pmax_mw, float)
         fixed = caps = floors = envs = 0
-        todo = []  # envelope LPs, fitted in one batch
         for t in range(uc.hours):
             for g in range(G):
                 gate = self.gate(t, g)
@@ -171,18 +170,13 @@ class CapTable:
                 if np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all():
                     continue  # secure wherever the hour admits: no envelope needed
                 others = [k for k in range(G) if k != g]
-                prob = bd.envelope_problem(self.rows[key][:, others], self._b_up(key), others,
-                                           g, self.polys[t])
-                if prob is not None:
-                    todo.append((t, g, others, prob))
-        fits = bd.fit_envelopes([(us, ps, scale, None) for *_, (us, ps, scale) in todo])
-        for (t, g, others, (us, ps, _)), fit in zip(todo, fits):
-            env = bd.finish_fit(fit, us, ps, others, G, g, self.polys[t])
-            if env is not None:
-                emb.envelopes.append(em.Envelope(uc.p[t][g], self.gate(t, g), list(uc.u[t]),
-                                                 *env[2], off_max=self._off_max(g)))
-                emb.envelopes[-1].add(m, env[0], env[1])
-                envs += 1
+                env = bd._finish_envelope(self.rows[key][:, others], self._b_up(key), others,
+                                          G, g, self.polys[t])
+                if env is not None:
+                    emb.envelopes.append(em.Envelope(uc.p[t][g], gate, list(uc.u[t]),
+                                                     *env[2], off_max=self._off_max(g)))
+                    emb.envelopes[-1].add(m, env[0], env[1])
+                    envs += 1
         return {"units_fixed_off": fixed, "caps": caps, "floors": floors, "envelopes": envs}
 
     def _a_dn(self, key):

@@ -102,12 +102,6 @@ class Envelope:
             rhs += self._big(alpha, beta) * (1 - gate_val)
         return lhs_val - rhs
 
-    def point(self) -> tuple[np.ndarray, float, float]:
-        """(u, gate, lhs) at the current LP solution."""
-        u_val = np.array([v.x for v in self.u], dtype=np.float64)
-        gate_val = 1.0 if self.gate is None else float(self.gate.x)
-        return u_val, gate_val, float(self.lhs.x)
-
     def separate(self, m: mip.Model, tol: float = 1.0) -> bool:
         """Add the cut lowest at the current LP solution if it cuts it off by > tol MW."""
         u_val = np.array([v.x for v in self.u], dtype=np.float64)
@@ -120,22 +114,6 @@ class Envelope:
             return False
         self.add(m, alpha, beta)
         return True
-
-
-def separate_all(m: mip.Model, envelopes: list, tol: float = 1.0) -> int:
-    """:meth:`Envelope.separate` for every envelope, the fits in one batched LP."""
-    points = [env.point() for env in envelopes]
-    fits = bd.fit_envelopes([(env.us, env.pbar, env.scale, p[0])
-                             for env, p in zip(envelopes, points)])
-    added = 0
-    for env, (u_val, gate_val, lhs_val), fit in zip(envelopes, points, fits):
-        if fit is None:
-            continue
-        alpha, beta = fit
-        if env.violation(alpha, beta, u_val, lhs_val, gate_val) > tol:
-            env.add(m, alpha, beta)
-            added += 1
-    return added
 
 
 @dataclass

@@ -434,7 +434,7 @@ def _separate(m: mip.Model, emb: em.Embedding, cfg: dict, budget_s: float) -> di
         bounds.append(float(m.objective_value))
         if len(bounds) > 1 and bounds[-1] - bounds[-2] < 1e-4 * abs(bounds[-1]):
             break
-        new = em.separate_all(m, emb.envelopes)
+        new = sum(env.separate(m) for env in emb.envelopes)
         added += new
         if not new:
             break
