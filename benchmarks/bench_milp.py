@@ -13,7 +13,9 @@ time to 1 % gap (HiGHS's bound log; for CBC, which gives no progress log, the wa
 the final gap is within 1 %), gap at the limit, root LP bound, objective, binaries, neurons
 folded / total (folded = stable by the per-copy bounds, or in a copy presolved away), copies
 whose unit is fixed off / mu fixed to 0 ("off"), exactness error (Hz).  ``--tenth`` adds a
-tight run at a tenth of the limit and checks it against the paper's gap at the full limit.
+run of each of our formulations (every one listed but ``paper``) at a tenth of the limit and
+checks it against the paper formulation's gap at the full limit.  ``--nets tables`` runs
+every network of the paper's Tables 2 and 3.
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ from fscuc.system.sampler import expand_contingencies, sample_operating_points
 from fscuc.types import Layer, TrainedModel
 
 LIMIT_HZ = 49.2
+#: Table 2 (single hidden layer) and Table 3 (32 neurons in 1-3 layers) of the paper
+TABLE_NETS = "2,4,8,32,128,16-16,24-8,8-24,16-8-8,8-16-8,16-12-4,12-16-4"
 
 
 def _simulator():
@@ -94,7 +98,7 @@ def train_mlp(x: np.ndarray, y: np.ndarray, hidden: list[int], seed: int = 0,
 def _row(criterion, net_name, form, bname, limit, sol, model) -> str:
     fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
     t1 = _time_to_gap(sol, 0.01)
-    return (f"{criterion:17} {net_name:7} {form:5} {bname:5} {limit:5.0f} {sol.status:24} "
+    return (f"{criterion:17} {net_name:8} {form:5} {bname:5} {limit:5.0f} {sol.status:24} "
             f"{sol.wall_s:6.1f} {fmt(sol.first_incumbent_s, '6.1f'):>6} {fmt(t1, '6.1f'):>6} "
             f"{fmt(None if sol.gap is None else 100 * sol.gap, '7.3f'):>7} "
             f"{fmt(sol.root_lp, '10.0f'):>10} {fmt(sol.objective, '10.0f'):>10} "
@@ -113,14 +117,17 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--samples", type=int, default=3000)
     ap.add_argument("--tenth", action="store_true",
-                    help="also run tight at a tenth of the limit: does it reach the paper "
-                         "formulation's final gap in 1/10 of the time?")
+                    help="also run our formulations at a tenth of the limit: do they reach "
+                         "the paper formulation's final gap in 1/10 of the time?")
     args = ap.parse_args(argv)
+    if args.nets == "tables":
+        args.nets = TABLE_NETS
+    ours = [f for f in args.formulations.split(",") if f != "paper"]
     from fscuc_mip.plugin import CbcBackend, HighsBackend
     backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
     system = load_system({"case": "ieee39-wind"}, Path("."))
     day = make_day(system, {})
-    header = (f"{'criterion':17} {'net':7} {'form':5} {'solver':5} {'limit':>5} {'status':24} "
+    header = (f"{'criterion':17} {'net':8} {'form':5} {'solver':5} {'limit':>5} {'status':24} "
               f"{'wall':>6} {'t_inc':>6} {'t1%':>6} {'gap%':>7} {'rootLP':>10} "
               f"{'objective':>10} {'bins':>5} {'folded':>11} {'off':>4} {'exact':>8} {'MAE':>6}")
     print(header)
@@ -137,8 +144,8 @@ def main(argv=None) -> int:
             for bname in args.backends.split(","):
                 gaps = {}
                 runs = [(f, args.time_limit) for f in args.formulations.split(",")]
-                if args.tenth and "tight" in args.formulations:
-                    runs.append(("tight", args.time_limit / 10))
+                if args.tenth:
+                    runs += [(f, args.time_limit / 10) for f in ours]
                 for form, limit in runs:
                     sol = solve_uc(system, day, model,
                                    {"criterion": criterion, "formulation": form,
@@ -149,17 +156,17 @@ def main(argv=None) -> int:
                     if sol.status == "error":
                         print("    " + sol.message.replace("\n", "\n    "), flush=True)
                 p = gaps.get(("paper", args.time_limit))
-                q = gaps.get(("tight", args.time_limit / 10))
-                if args.tenth and ("paper", args.time_limit) in gaps:
+                for f in ours if args.tenth and ("paper", args.time_limit) in gaps else []:
+                    q = gaps.get((f, args.time_limit / 10))
                     ok = q is not None and (p is None or q <= p + 1e-9)
-                    summary.append(f"{criterion:17} {net_name:7} {bname:5} paper gap "
+                    summary.append(f"{criterion:17} {net_name:8} {bname:5} paper gap "
                                    f"{'-' if p is None else f'{100 * p:.3f} %'} at "
-                                   f"{args.time_limit:.0f} s; tight gap "
+                                   f"{args.time_limit:.0f} s; {f} gap "
                                    f"{'-' if q is None else f'{100 * q:.3f} %'} at "
                                    f"{args.time_limit / 10:.0f} s -> "
                                    f"{'reached' if ok else 'NOT reached'}")
     if summary:
-        print("\n1/10-time check (tight at limit/10 vs paper at the limit):")
+        print("\n1/10-time check (ours at limit/10 vs paper at the limit):")
         print("\n".join(summary))
     return 0
 

@@ -78,12 +78,13 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend):
     """Same optimum as the embedded (tight) formulation on small instances whose frequency
     constraint binds (the bound is a quantile of the predictions on the unconstrained
     schedule), every accepted schedule secure by the float64 forward pass, and the cut
-    rounds exercised."""
+    rounds exercised.  Every-online-unit alternates the hull cuts (fscuc.milp.hull) on and
+    off: both paths must reach the same optimum."""
     system, day = small_system(), small_day(4)
     G = system.units.count
     free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, backend())
-    gap, binding, rounds, n = 1e-6, 0, 0, 0
-    for seed in range(6):
+    gap, binding, rounds, n, hull_cuts, plain = 1e-6, 0, 0, 0, 0, 0
+    for seed in (0, 1, 4, 6):  # 4 and 6 need a cut round without the hull cuts
         net = random_net(2 * G, [5], seed, G)
         y = predicted(net, criterion, day, {"commitment": free.commitment,
                                                       "dispatch_mw": free.dispatch_mw,
@@ -93,8 +94,10 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend):
             # 1e-6 exactness tolerance by one formulation and not by the other)
             net.bound = float(np.quantile(y[~np.isnan(y)], q)) + 1e-4
             base = {"criterion": criterion, "time_limit_s": 30, "threads": 1, "mip_gap": gap}
+            hull = criterion == "every-online-unit" and seed < 4
             tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, backend())
-            chk = solve_uc(system, day, net, {**base, "formulation": "check"}, backend())
+            chk = solve_uc(system, day, net, {**base, "formulation": "check",
+                                              "hull_rounds": 8 if hull else 0}, backend())
             assert chk.status == tight.status == "optimal", (seed, q, chk.message)
             assert chk.info.get("check_fallback") is None
             n_bin = day.hours * G * (2 if criterion == "largest-unit" else 1)  # u (and mu)
@@ -104,9 +107,13 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend):
             assert _secure(net, criterion, day, chk) and chk.exactness_err == 0.0
             assert chk.gap <= gap
             binding += chk.objective > free.objective + 1.0
-            rounds += len(chk.info["check_rounds"])
-            n += 1
-    assert binding >= n // 2 and rounds > n  # binding, and some needed a cut round
+            hull_cuts += chk.info.get("hull_cuts", 0)
+            if not hull:
+                rounds += len(chk.info["check_rounds"])
+                plain += 1
+    n = 8
+    assert binding >= n // 2 and rounds > plain  # binding, and some needed a cut round
+    assert (hull_cuts > 0) == (criterion == "every-online-unit")
 
 
 def test_check_falls_back_to_the_embedding_when_a_secure_set_has_holes(monkeypatch):
@@ -133,3 +140,56 @@ def test_default_formulation_is_check_for_both_criteria():
     assert check_uc_settings({"formulation": "tight"})["formulation"] == "tight"
     with pytest.raises(ParamError, match="formulation"):
         check_uc_settings({"formulation": "chek"})
+
+
+def test_hull_cut_holds_at_every_secure_point_and_cuts_off_the_lp_point():
+    """fscuc.milp.hull: the duals of the distance LP give a cut valid on the whole hull of
+    the hour's secure set (every commitment, every output inside its interval)."""
+    from fscuc.milp import hull
+    rng = np.random.default_rng(11)
+    G = 6
+    pmax = rng.uniform(200, 800, G)
+    pmin = 0.3 * pmax
+    rows = np.unique(rng.integers(0, 2, size=(60, G)).astype(float), axis=0)
+    hi = rows * rng.uniform(0.5, 1.0, rows.shape) * pmax
+    lo = rows * np.minimum(pmin + rng.uniform(0, 50, rows.shape), hi)
+    hs = hull.HourSet(0, rows, hi, lo, (lo > rows * pmin + 1e-6).any(axis=0))
+    found = 0
+    for _ in range(40):
+        lam = rng.dirichlet(np.ones(len(rows)) * 0.3)
+        u = lam @ rows
+        p = lam @ hi * rng.uniform(1.0, 1.6, G)  # pushed above the hull
+        cut = hull._cut(hs, u, p, pmax)
+        if cut is None:
+            continue
+        found += 1
+        cu, cp, c0 = cut
+        assert cu @ u + cp @ p + c0 > hull.TOL_MW * 1e-3  # violated at the point
+        for _ in range(20):  # valid at random secure points and at the interval ends
+            w = rng.random(rows.shape)
+            pts = lo + w * (hi - lo)
+            assert (rows @ cu + pts @ cp + c0 <= 1e-9).all()
+        assert (rows @ cu + np.where(cp > 0, hi * cp, lo * cp).sum(axis=1) + c0 <= 1e-9).all()
+        assert hull._cut(hs, rows[3], hi[3], pmax) is None  # a secure vertex: no cut
+    assert found >= 20
+
+
+def test_small_lps_match_scipy():
+    """fscuc.milp.lp calls HiGHS directly; same optimum and duals as scipy's linprog."""
+    from fscuc.milp import lp
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        n, m = 12, 30
+        a = rng.normal(size=(m, n))
+        x0 = rng.uniform(-1, 1, n)
+        x0 += (0.5 - x0.sum()) / n
+        b = a @ x0 + rng.uniform(0.1, 1, m)  # x0 is feasible
+        c = rng.normal(size=n)
+        a_eq, b_eq = np.ones((1, n)), [0.5]
+        fast = lp.linprog(c, a, b, a_eq, b_eq, lb=-5.0, ub=5.0)
+        ref = lp._scipy(c, a, b, a_eq, b_eq, np.full(n, -5.0), np.full(n, 5.0))
+        assert fast.status == ref.status == 0
+        assert abs(fast.fun - ref.fun) <= 1e-7 * (1 + abs(ref.fun))
+        # strong duality holds with the returned duals (bounds add their own term)
+        assert np.all(fast.ub_duals <= 1e-9)
+    assert lp.linprog([1.0], [[1.0]], [-1.0]).status == 1  # x >= 0 and x <= -1

@@ -677,14 +677,13 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
     function above ``ps`` (an LP); alpha lifted so every row holds in float64.  With ``at``
     (a fractional commitment, e.g. the LP optimum) the fit is lowest there: a separating
     cut."""
-    from scipy.optimize import linprog
+    from fscuc.milp import lp
     n = us.shape[1]
     c = np.r_[len(us), us.sum(axis=0)]
     if at is not None:
         c = 0.02 * c / len(us) + np.r_[1.0, at]
     a_ub = -np.hstack([np.ones((len(us), 1)), us])
-    res = linprog(c, A_ub=a_ub, b_ub=-ps, bounds=[(-20 * scale, 20 * scale)] * (n + 1),
-                  method="highs")
+    res = lp.linprog(c, a_ub, -ps, lb=-20 * scale, ub=20 * scale)
     if res.status != 0:
         return None
     coef = res.x

@@ -31,6 +31,7 @@ import numpy as np
 
 from fscuc.milp import bounds as bd
 from fscuc.milp import embed as em
+from fscuc.milp import hull
 from fscuc.milp.uc import UCModel
 from fscuc.types import TrainedModel
 
@@ -65,6 +66,7 @@ class CapTable:
         need = net.bound + em.FEAS_EPS_HZ
         w1, b1 = net.layers[0].weight, net.layers[0].bias
         self.rows: dict[tuple, np.ndarray] = {}
+        self.hour_rows: dict[int, np.ndarray] = {}  # t -> every commitment the hour allows
         self.index: dict[tuple, dict[bytes, int]] = {}
         self.a: dict[tuple, np.ndarray] = {}
         self.b: dict[tuple, np.ndarray] = {}
@@ -74,6 +76,7 @@ class CapTable:
         per_g: dict[int, list] = {g: [] for g in range(G)}
         for t, poly in enumerate(polys):
             rows = bd.commitments(poly)
+            self.hour_rows[t] = rows
             for g in range(G):
                 on = rows[rows[:, g] > 0]
                 if self.largest:  # g's output while it is the largest (others <= P_g + tie)
@@ -137,9 +140,9 @@ class CapTable:
         return idx.get(np.rint(u_t).astype(np.int8).tobytes())
 
     # -- master rows ----------------------------------------------------------------------
-    def add_static_rows(self, emb: em.Embedding) -> dict:
-        """Fix units that are never secure online, add caps and envelope cuts; returns the
-        counts (stored in the solve's info)."""
+    def add_static_rows(self, emb: em.Embedding, envelopes: bool = True) -> dict:
+        """Fix units that are never secure online, add caps and (``envelopes``) envelope
+        cuts; returns the counts (stored in the solve's info)."""
         uc, m, G = self.uc, self.uc.model, self.G
         pmin = np.asarray(uc.system.units.pmin_mw, float)
         pmax = np.asarray(uc.system.units.pmax_mw, float)
@@ -167,7 +170,7 @@ class CapTable:
                 if floor > pmin[g] + 1e-6:
                     m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
                     floors += 1
-                if np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all():
+                if not envelopes or (np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all()):
                     continue  # secure wherever the hour admits: no envelope needed
                 others = [k for k in range(G) if k != g]
                 env = bd._finish_envelope(self.rows[key][:, others], self._b_up(key), others,
@@ -262,15 +265,14 @@ class CapTable:
 def _fit_at(us: np.ndarray, vals: np.ndarray, ustar: np.ndarray, target: float):
     """``alpha + beta . u >= vals`` on every row of ``us`` with equality at ``ustar``: the
     linear function closest to ``vals`` near ``ustar`` (slack weighted by 2^-hamming)."""
-    from scipy.optimize import linprog
+    from fscuc.milp import lp
     d = us - ustar[None, :]
     w = 0.5 ** np.abs(d).sum(axis=1)
     # alpha = target - beta . ustar.  Small |beta| first: a coefficient c lets a solver's
     # integrality tolerance (1e-6 on u) leak c * 1e-6 MW past the cut.
     span = float(np.abs(vals).max(initial=1.0))
     for lim in (4.0 * span, 1e5):
-        res = linprog(w @ d, A_ub=-d, b_ub=-(vals - target),
-                      bounds=[(-lim, lim)] * us.shape[1], method="highs")
+        res = lp.linprog(w @ d, -d, -(vals - target), lb=-lim, ub=lim)
         if res.status == 0:
             break
     if res.status != 0:
@@ -334,6 +336,7 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
     status, nodes, message = "no_incumbent", 0, ""
     source = "start" if incumbent is not None else None
     seen: set = set()
+    cut_at: set = set()  # (t, g, kind, commitment) already cut
     while True:
         left = deadline - time.perf_counter()
         if left < 0.5 and rounds:
@@ -364,8 +367,13 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
         point = (np.rint(sched["commitment"]).astype(np.int8).tobytes(), repr(sorted(sel.items())))
         bad = table.violations(sched, sel)
         entry["violations"] = len(bad)
+        fresh = 0  # violations not cut before (a cut is exact at its commitment)
         for t, g, kind in bad:
-            table.add_cut(t, g, sched["commitment"][t], kind)
+            key = (t, g, kind, np.rint(sched["commitment"][t]).astype(np.int8).tobytes())
+            if key in cut_at:
+                continue
+            cut_at.add(key)
+            fresh += bool(table.add_cut(t, g, sched["commitment"][t], kind))
         pol = secure_polish(uc, table, sched, sel)
         entry["polish"] = "infeasible" if pol is None else ("secure" if secure(pol[0]) else "insecure")
         if pol is not None and secure(pol[0]):
@@ -379,8 +387,8 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             break
         if not bad and res["status"] != "optimal":
             break  # the time ran out inside a master: its bound is the best there is
-        if point in seen:  # the cuts at this commitment are in: only solver tolerance
-            entry["repeated"] = True  # lets it back, and its polish is already counted
+        if point in seen and not fresh:  # every cut at this commitment is in: only solver
+            entry["repeated"] = True  # tolerance lets it back, and its polish is counted
             break
         seen.add(point)
     if incumbent is not None and status != "optimal" and status != "infeasible":
@@ -433,10 +441,15 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     # as the tight formulation counts them: a copy per (hour, unit), here every one folded
     n_neurons = sum(net.hidden) * uc.hours * uc.system.units.count
     common = dict(neurons_total=n_neurons, neurons_folded=n_neurons)
-    if emb.envelopes and cfg["cut_rounds"] > 0:
-        # bounded by cut_rounds, not by a time budget (a faster machine must not add cuts
-        # and so change the schedule); the time cap is only a safety
-        info.update(_separate(m, emb, cfg, t0 + 0.5 * limit - time.perf_counter()))
+    # Root rounds, bounded by a count, not by a time budget (a faster machine must not add
+    # cuts and so change the schedule); the time cap is only a safety.
+    budget = t0 + 0.5 * limit - time.perf_counter()
+    sets = hull.hour_sets(table) if mu is None and cfg["hull_rounds"] > 0 else {}
+    if sets:  # every-online-unit: the hours' hull cuts subsume the envelope separation
+        m.threads = cfg["threads"]
+        info.update(hull.separate(uc, sets, cfg["hull_rounds"], budget, _relax))
+    elif emb.envelopes and cfg["cut_rounds"] > 0:
+        info.update(_separate(m, emb, cfg, budget))
     root_lp = None
     if cfg["root_lp"]:
         tr = time.perf_counter()

@@ -52,6 +52,8 @@ UC_SETTINGS: dict[str, tuple] = {
     "root_lp": (True, "bool", None),
     "polish": (True, "bool", None),
     "cut_rounds": (5, "int", (0, 100)),
+    # check, every-online-unit: root rounds of per-hour hull cuts (0: envelope cuts instead)
+    "hull_rounds": (8, "int", (0, 100)),
 }
 
 

@@ -1,0 +1,103 @@
+"""Small dense LPs, solved by HiGHS in one C call.
+
+Branch-and-check fits hundreds of tiny LPs per solve (envelope fits, hull cuts: 10-300
+columns).  ``scipy.optimize.linprog`` spends about as long checking its options as HiGHS
+spends solving them, so these go straight to ``Highs_lpCall`` through the HiGHS library that
+python-mip's HiGHS backend loads (``highsbox``); scipy is the fallback when that library is
+missing.  Same solver, same answers (a test compares them).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_MODEL_OPTIMAL = 7  # HighsModelStatus kOptimal
+
+
+@dataclass
+class LPResult:
+    status: int  # 0 optimal, 1 anything else
+    x: np.ndarray | None
+    fun: float | None
+    eq_duals: np.ndarray | None  # d fun / d b_eq
+    ub_duals: np.ndarray | None  # d fun / d b_ub (<= 0)
+
+
+def _highs():
+    try:
+        from mip.highs import ffi, highslib
+        highslib.Highs_lpCall  # noqa: B018 (the symbol must exist)
+        return ffi, highslib
+    except Exception:  # no HiGHS library: scipy does it
+        return None
+
+
+_LIB = None
+
+
+def linprog(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, lb=None, ub=None) -> LPResult:
+    """min c.x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub (dense arrays; lb default 0,
+    ub default +inf)."""
+    global _LIB
+    c = np.ascontiguousarray(c, dtype=np.float64)
+    n = len(c)
+    blocks, lo_rows, hi_rows = [], [], []
+    n_ub = 0 if A_ub is None else len(A_ub)
+    n_eq = 0 if A_eq is None else len(A_eq)
+    if n_ub:
+        blocks.append(np.asarray(A_ub, dtype=np.float64))
+        lo_rows.append(np.full(n_ub, -np.inf))
+        hi_rows.append(np.asarray(b_ub, dtype=np.float64))
+    if n_eq:
+        blocks.append(np.asarray(A_eq, dtype=np.float64))
+        beq = np.asarray(b_eq, dtype=np.float64)
+        lo_rows.append(beq)
+        hi_rows.append(beq)
+    lb = np.zeros(n) if lb is None else np.broadcast_to(np.asarray(lb, float), (n,)).copy()
+    ub = np.full(n, np.inf) if ub is None else np.broadcast_to(np.asarray(ub, float), (n,)).copy()
+    if _LIB is None:
+        _LIB = _highs() or False
+    if not _LIB:
+        return _scipy(c, A_ub, b_ub, A_eq, b_eq, lb, ub)
+    ffi, lib = _LIB
+    a = np.vstack(blocks) if blocks else np.zeros((0, n))
+    m = a.shape[0]
+    # column-wise, only the nonzeros
+    nz = a.T != 0.0
+    values = np.ascontiguousarray(a.T[nz])
+    index = np.ascontiguousarray(np.nonzero(nz)[1].astype(np.int32))
+    start = np.ascontiguousarray(np.r_[0, np.cumsum(nz.sum(axis=1))[:-1]].astype(np.int32))
+    row_lo = np.ascontiguousarray(np.concatenate(lo_rows) if lo_rows else np.zeros(0))
+    row_hi = np.ascontiguousarray(np.concatenate(hi_rows) if hi_rows else np.zeros(0))
+    # HiGHS's infinity is IEEE inf: the bounds pass as they are
+    lb, ub = np.ascontiguousarray(lb), np.ascontiguousarray(ub)
+    x, col_dual = np.zeros(n), np.zeros(n)
+    row_val, row_dual = np.zeros(m), np.zeros(m)
+    col_basis, row_basis = np.zeros(n, dtype=np.int32), np.zeros(m, dtype=np.int32)
+    status = np.zeros(1, dtype=np.int32)
+
+    def ptr(arr, kind):
+        return ffi.cast(kind, ffi.from_buffer(arr)) if arr.size else ffi.NULL
+
+    d, i = "double*", "HighsInt*"
+    rc = lib.Highs_lpCall(n, m, int(values.size), 1, 1, 0.0, ptr(c, d), ptr(lb, d), ptr(ub, d),
+                          ptr(row_lo, d), ptr(row_hi, d), ptr(start, i), ptr(index, i),
+                          ptr(values, d), ptr(x, d), ptr(col_dual, d), ptr(row_val, d),
+                          ptr(row_dual, d), ptr(col_basis, i), ptr(row_basis, i),
+                          ptr(status, i))
+    if rc < 0 or int(status[0]) != _MODEL_OPTIMAL:
+        return LPResult(1, None, None, None, None)
+    return LPResult(0, x, float(c @ x), row_dual[n_ub:].copy(), row_dual[:n_ub].copy())
+
+
+def _scipy(c, A_ub, b_ub, A_eq, b_eq, lb, ub) -> LPResult:
+    from scipy.optimize import linprog as sp
+    res = sp(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
+             bounds=list(zip(np.where(np.isinf(lb), None, lb), np.where(np.isinf(ub), None, ub))),
+             method="highs")
+    if res.status != 0:
+        return LPResult(1, None, None, None, None)
+    eq = res.eqlin.marginals if A_eq is not None else np.zeros(0)
+    ineq = res.ineqlin.marginals if A_ub is not None else np.zeros(0)
+    return LPResult(0, res.x, float(res.fun), np.asarray(eq), np.asarray(ineq))
