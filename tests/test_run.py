@@ -147,3 +147,28 @@ def test_export_writes_mps_and_lp(tiny_store, tmp_path, capsys):
     code, _, err = cli(["export", str(TINY), "b", str(tmp_path / "b.txt"), "--db",
                         str(tiny_store)], capsys)
     assert code == 2 and ".mps or .lp" in err
+
+
+def test_every_online_unit_case_runs_validates_and_reports(tmp_path, capsys):
+    """An every-online-unit case: solved, every online unit's trip re-simulated per hour,
+    and the report renders it (an offline unit's stored prediction is NULL)."""
+    study = tmp_path / "eou.toml"
+    study.write_text(TINY.read_text() + '\n[[cases]]\nname = "b-eou"\npredictor = "mlp-mae"\n'
+                     'uc = { criterion = "every-online-unit" }\n')
+    db = tmp_path / "eou.duckdb"
+    code, _, err = cli(["run", str(study), "--db", str(db), "-q", "--no-report"], capsys)
+    assert code == 0, err
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        online, checks = con.execute(
+            "SELECT (SELECT sum(commitment) FROM schedules JOIN solves USING (solve_key) "
+            "        WHERE solves.case_name = 'b-eou'), "
+            "       (SELECT count(*) FROM validation_checks JOIN validations v "
+            "        USING (validation_key) JOIN solves USING (solve_key) "
+            "        WHERE solves.case_name = 'b-eou')").fetchone()
+    finally:
+        con.close()
+    assert checks == online > 0  # one simulated trip per online (unit, hour)
+    code, out, err = cli(["report", "--db", str(db)], capsys)
+    assert code == 0, err
+    assert "b-eou" in out
