@@ -119,6 +119,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tenth", action="store_true",
                     help="also run our formulations at a tenth of the limit: do they reach "
                          "the paper formulation's final gap in 1/10 of the time?")
+    ap.add_argument("--tenth-only", action="store_true",
+                    help="with --tenth: run our formulations only at the tenth of the limit")
     args = ap.parse_args(argv)
     if args.nets == "tables":
         args.nets = TABLE_NETS
@@ -143,7 +145,8 @@ def main(argv=None) -> int:
             model = train_mlp(x, y, hidden)
             for bname in args.backends.split(","):
                 gaps = {}
-                runs = [(f, args.time_limit) for f in args.formulations.split(",")]
+                runs = [(f, args.time_limit) for f in args.formulations.split(",")
+                        if not (args.tenth and args.tenth_only and f in ours)]
                 if args.tenth:
                     runs += [(f, args.time_limit / 10) for f in ours]
                 for form, limit in runs:

@@ -403,7 +403,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     """One UC day by branch-and-check (``solve.solve_uc`` dispatches here); None when a
     secure set is not one interval (``info["check_fallback"]`` says so: the caller then
     embeds the network, which is exact for any shape)."""
-    from fscuc.milp.solve import _fail, _relax, _separate, build
+    from fscuc.milp.solve import _fail, _relax, _separate, build, solution
     from fscuc.milp.start import predicted
     limit = cfg["time_limit_s"]
     uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
@@ -489,33 +489,25 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     info["solution_from_start"] = out["source"] == "start"
     info["solver_message"] = out["message"]
     sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
-    best = out["best_bound"]
-    if root_lp is not None:
-        best = root_lp if best is None else max(best, root_lp)
     if out["incumbent"] is None:
         status = out["status"]
         if status == "no_incumbent":
             status = "time_limit_no_incumbent"
         sol = _fail(status, out["message"] or f"branch-and-check ended {status}",
                     time.perf_counter() - t0, root_lp=root_lp, info=info, **common, **sizes)
+        best = out["best_bound"]
+        if root_lp is not None:
+            best = root_lp if best is None else max(best, root_lp)
         sol.best_bound, sol.nodes = best, out["nodes"]
         return sol
     sched, objective = out["incumbent"]
-    if best is not None:
-        best = min(best, objective)
-    gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
     first = info.get("start_found_s") if start is not None else None
-    from fscuc.types import Solution
-    sol = Solution(status=out["status"], objective=objective, best_bound=best, gap=gap,
-                   wall_s=time.perf_counter() - t0, first_incumbent_s=first,
-                   nodes=out["nodes"], root_lp=root_lp, message=out["message"], info=info,
-                   **common, **sizes, **sched)
+    sol = solution(out["status"], sched, objective, out["best_bound"], t0, first,
+                   out["nodes"], out["message"], root_lp=root_lp, info=info, **common, **sizes)
     sol.predicted_nadir = predicted(net, criterion, day, sched)
     pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
     # No network is embedded: the schedule is accepted by the forward pass itself, so the
     # stored error is how far any secured trip's prediction falls short of the bound (0).
     sol.exactness_err = float(max(0.0, need - pn.min()))
     sol.info["insecure_hours"] = int(((pn.min(axis=1) if pn.ndim == 2 else pn) < need).sum())
-    if sched["shed_mw"].sum() > 1e-6:
-        sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     return sol

@@ -399,26 +399,37 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         info["polished"] = polished is not None
         if polished is not None:
             sched, y_mip, objective = polished
-    best = res["best_bound"]
-    if root_lp is not None:  # the root LP is a valid bound too (CBC's can be weaker)
-        best = root_lp if best is None else max(best, root_lp)
-    if best is not None:
-        best = min(best, objective)
-    gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
-    sol = Solution(status=status, objective=objective, best_bound=best, gap=gap,
-                   wall_s=time.perf_counter() - t0, first_incumbent_s=first,
-                   nodes=res["nodes"], message=res.get("message", ""), **common, **sched)
+    sol = solution(status, sched, objective, res["best_bound"], t0, first, res["nodes"],
+                   res.get("message", ""), **common)
     sol.info["incumbent_objective"] = res["objective"]
     if "polish_status" in uc.info:
         sol.info["polish_status"] = uc.info["polish_status"]
-    if sched["shed_mw"].sum() > 1e-6:
-        sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     if net is not None:
         sol.predicted_nadir = predicted(net, cfg["criterion"], day, sched)
         sol.exactness_err = _exactness(uc, emb, net, sched, y_mip)
         pn = sol.predicted_nadir
         sol.info["insecure_hours"] = int((np.nan_to_num(pn, nan=np.inf).min(axis=-1)
                                           if pn.ndim == 2 else pn) .__lt__(net.bound).sum())
+    return sol
+
+
+def solution(status: str, sched: dict, objective: float, bound: float | None, t0: float,
+             first: float | None, nodes, message: str, *, root_lp: float | None,
+             **common) -> Solution:
+    """The Solution of a schedule with its objective: the best bound is the solver's or the
+    root LP's, whichever is higher (both valid; CBC's can be weaker), never above the
+    objective; a shed-load total is appended to the message."""
+    best = bound
+    if root_lp is not None:
+        best = root_lp if best is None else max(best, root_lp)
+    if best is not None:
+        best = min(best, objective)
+    gap = None if best is None else max(0.0, (objective - best) / max(abs(objective), 1e-9))
+    sol = Solution(status=status, objective=objective, best_bound=best, gap=gap,
+                   wall_s=time.perf_counter() - t0, first_incumbent_s=first, nodes=nodes,
+                   message=message, root_lp=root_lp, **common, **sched)
+    if sched["shed_mw"].sum() > 1e-6:
+        sol.message = (sol.message + f" load shed: {sched['shed_mw'].sum():.1f} MWh").strip()
     return sol
 
 
