@@ -107,6 +107,9 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend):
             assert _secure(net, criterion, day, chk) and chk.exactness_err == 0.0
             assert chk.gap <= gap
             binding += chk.objective > free.objective + 1.0
+            if criterion == "largest-unit":  # the every-online-unit optimum is a start
+                assert chk.info["stricter_start_status"] == "optimal"
+                assert chk.objective <= chk.info["stricter_start_objective"] * (1 + 1e-9)
             hull_cuts += chk.info.get("hull_cuts", 0)
             if not hull:
                 rounds += len(chk.info["check_rounds"])

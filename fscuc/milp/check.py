@@ -398,6 +398,25 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             "source": source}
 
 
+def _stricter_start(system, day, net: TrainedModel, cfg: dict, backend, info: dict):
+    """Largest-unit: the every-online-unit schedule (hull cuts make it fast) secures the
+    largest unit's trip too, so it is a start — often far better than the heuristic one,
+    whose masters' commitments rarely polish into secure schedules.  A tenth of the limit."""
+    from fscuc.milp.solve import solve_uc
+    ts = time.perf_counter()
+    sub = solve_uc(system, day, net, {**cfg, "criterion": "every-online-unit",
+                                      "time_limit_s": max(1.0, 0.1 * cfg["time_limit_s"]),
+                                      "stricter_start": False}, backend)
+    info["stricter_start_s"] = time.perf_counter() - ts
+    info["stricter_start_status"] = sub.status
+    if sub.objective is None or sub.commitment is None:
+        return None
+    info["stricter_start_objective"] = sub.objective
+    sched = {"commitment": sub.commitment, "dispatch_mw": sub.dispatch_mw,
+             "wind_used_mw": sub.wind_used_mw, "shed_mw": sub.shed_mw}
+    return sched, float(sub.objective)
+
+
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
           info: dict, start: dict | None, shed_cap_mw: float | None):
     """One UC day by branch-and-check (``solve.solve_uc`` dispatches here); None when a
@@ -479,6 +498,12 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
         incumbent = pol if pol is not None and secure(pol[0]) else None
         if incumbent is None and secure(start):
             incumbent = (start, float(info.get("start_objective") or np.inf))
+    if mu is not None and cfg["stricter_start"]:
+        stricter = _stricter_start(system, day, net, cfg, backend, info)
+        if stricter is not None and secure(stricter[0]) and \
+                (incumbent is None or stricter[1] < incumbent[1] - 1e-9):
+            incumbent = stricter
+            info["incumbent_from_stricter"] = True
     info["solver_offset_s"] = time.perf_counter() - t0
     out = run(uc, emb, table, net, cfg, backend, progress, t0 + limit, incumbent, secure,
               start_values)
