@@ -74,12 +74,13 @@ def _secure(net, criterion, day, sol):
                                                ("every-online-unit", HighsBackend),
                                                ("largest-unit", CbcBackend),
                                                ("largest-unit", HighsBackend)])
-def test_check_finds_the_embedded_networks_optimum(criterion, backend):
+def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypatch):
     """Same optimum as the embedded (tight) formulation on small instances whose frequency
     constraint binds (the bound is a quantile of the predictions on the unconstrained
     schedule), every accepted schedule secure by the float64 forward pass, and the cut
     rounds exercised.  Every-online-unit alternates the hull cuts (fscuc.milp.hull) on and
     off: both paths must reach the same optimum."""
+    monkeypatch.setattr(check, "STRICTER_MIN_LIMIT_S", 10.0)  # the 30 s solves get it
     system, day = small_system(), small_day(4)
     G = system.units.count
     free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, backend())

@@ -398,6 +398,12 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             "source": source}
 
 
+#: The every-online-unit start gets a tenth of the limit, and only from this limit on: with
+#: 1 s sub-solves the bundled CBC aborted ("double free or corruption") in 2-8 of 12
+#: repeated 6 s solves; without them, none did.  It also leaves short solves their time.
+STRICTER_MIN_LIMIT_S = 100.0
+
+
 def _stricter_start(system, day, net: TrainedModel, cfg: dict, backend, info: dict):
     """Largest-unit: the every-online-unit schedule (hull cuts make it fast) secures the
     largest unit's trip too, so it is a start — often far better than the heuristic one,
@@ -498,7 +504,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
         incumbent = pol if pol is not None and secure(pol[0]) else None
         if incumbent is None and secure(start):
             incumbent = (start, float(info.get("start_objective") or np.inf))
-    if mu is not None and cfg["stricter_start"]:
+    if mu is not None and cfg["stricter_start"] and limit >= STRICTER_MIN_LIMIT_S:
         stricter = _stricter_start(system, day, net, cfg, backend, info)
         if stricter is not None and secure(stricter[0]) and \
                 (incumbent is None or stricter[1] < incumbent[1] - 1e-9):

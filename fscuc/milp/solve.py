@@ -54,7 +54,7 @@ UC_SETTINGS: dict[str, tuple] = {
     "cut_rounds": (5, "int", (0, 100)),
     # check, every-online-unit: root rounds of per-hour hull cuts (0: envelope cuts instead)
     "hull_rounds": (8, "int", (0, 100)),
-    # check, largest-unit: start from the every-online-unit schedule (secure for both)
+    # check, largest-unit, limits >= 100 s: start from the every-online-unit schedule
     "stricter_start": (True, "bool", None),
 }
 
