@@ -678,7 +678,6 @@ def _fit_envelope(us: np.ndarray, ps: np.ndarray, scale: float,
     (a fractional commitment, e.g. the LP optimum) the fit is lowest there: a separating
     cut."""
     from fscuc.milp import lp
-    n = us.shape[1]
     c = np.r_[len(us), us.sum(axis=0)]
     if at is not None:
         c = 0.02 * c / len(us) + np.r_[1.0, at]
