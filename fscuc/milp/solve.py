@@ -285,9 +285,12 @@ def _start_and_cap(system, day, net, cfg, backend, t0, info):
     if cfg["mip_start"] and net is not None:
         ts = time.perf_counter() - t0
         try:  # the start and the shed cap only help: a fault in them must not end the solve
-            # check only needs the start for the shed cap and as a fallback incumbent (its
-            # masters yield secure schedules): a short budget leaves the time to them
-            frac = cfg["start_time_frac"] * (0.4 if cfg["formulation"] == "check" else 1.0)
+            # every-online-unit check only needs the start for the shed cap and as a fallback
+            # incumbent (its masters polish into secure schedules): a short budget leaves
+            # the time to them.  Largest-unit masters often do not polish (docs/milp.md):
+            # the start keeps its full share.
+            short = cfg["formulation"] == "check" and cfg["criterion"] == "every-online-unit"
+            frac = cfg["start_time_frac"] * (0.4 if short else 1.0)
             hs = heuristic_start(system, day, net, cfg, backend, frac * cfg["time_limit_s"])
         except Exception as exc:
             hs = {"log": [], "wall_s": time.perf_counter() - t0 - ts, "schedule": None}
