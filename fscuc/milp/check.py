@@ -140,9 +140,9 @@ class CapTable:
         return idx.get(np.rint(u_t).astype(np.int8).tobytes())
 
     # -- master rows ----------------------------------------------------------------------
-    def add_static_rows(self, emb: em.Embedding, envelopes: bool = True) -> dict:
-        """Fix units that are never secure online, add caps and (``envelopes``) envelope
-        cuts; returns the counts (stored in the solve's info)."""
+    def add_static_rows(self, emb: em.Embedding) -> dict:
+        """Fix units that are never secure online, add caps and envelope cuts; returns the
+        counts (stored in the solve's info)."""
         uc, m, G = self.uc, self.uc.model, self.G
         pmin = np.asarray(uc.system.units.pmin_mw, float)
         pmax = np.asarray(uc.system.units.pmax_mw, float)
@@ -170,7 +170,7 @@ class CapTable:
                 if floor > pmin[g] + 1e-6:
                     m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
                     floors += 1
-                if not envelopes or (np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all()):
+                if np.all(b[fin] >= self.hi[key][fin] - 1e-6) and fin.all():
                     continue  # secure wherever the hour admits: no envelope needed
                 others = [k for k in range(G) if k != g]
                 env = bd._finish_envelope(self.rows[key][:, others], self._b_up(key), others,
