@@ -428,7 +428,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     """One UC day by branch-and-check (``solve.solve_uc`` dispatches here); None when a
     secure set is not one interval (``info["check_fallback"]`` says so: the caller then
     embeds the network, which is exact for any shape)."""
-    from fscuc.milp.solve import _fail, _relax, _separate, build, solution
+    from fscuc.milp.solve import _fail, _relax, _separate, build, root_rounds, solution
     from fscuc.milp.start import predicted
     limit = cfg["time_limit_s"]
     uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
@@ -472,7 +472,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     sets = hull.hour_sets(table) if mu is None and cfg["hull_rounds"] > 0 else {}
     if sets:  # every-online-unit: the hours' hull cuts subsume the envelope separation
         m.threads = cfg["threads"]
-        info.update(hull.separate(uc, sets, cfg["hull_rounds"], budget, _relax))
+        info.update(hull.separate(uc, sets, cfg["hull_rounds"], budget, root_rounds))
     elif emb.envelopes and cfg["cut_rounds"] > 0:
         info.update(_separate(m, emb, cfg, budget))
     root_lp = None

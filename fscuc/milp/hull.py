@@ -131,30 +131,23 @@ def _inside_vertex(hs: HourSet, u_val: np.ndarray, p_val: np.ndarray) -> bool:
 
 
 def separate(uc, sets: dict[int, HourSet], max_rounds: int, budget_s: float,
-             relax) -> dict:
+             rounds) -> dict:
     """Root rounds: solve the master's LP, add every hour's hull cut the LP point violates,
-    repeat while the bound rises by >= 1e-5 (relative), at most ``max_rounds``.  ``relax``
-    solves the LP (``solve._relax``)."""
+    repeat while the bound rises by >= 1e-5 (relative), at most ``max_rounds``.  ``rounds``
+    is the shared loop (``solve.root_rounds``)."""
     t0 = time.perf_counter()
     m, G = uc.model, uc.system.units.count
     pmax = np.asarray(uc.system.units.pmax_mw, float)
-    bounds: list[float] = []
-    added = lps = 0
-    for _ in range(int(max_rounds)):
-        if time.perf_counter() - t0 > budget_s:  # only a safety: rounds are counted
-            break
-        if relax(m, max(1.0, budget_s)) != mip.OptimizationStatus.OPTIMAL:
-            break
-        bounds.append(float(m.objective_value))
-        if len(bounds) > 1 and bounds[-1] - bounds[-2] < 1e-5 * abs(bounds[-1]):
-            break
+    count = {"cuts": 0, "lps": 0}
+
+    def add_cuts() -> int:
         new = 0
         for t, hs in sets.items():
             u_val = np.array([v.x for v in uc.u[t]], dtype=np.float64)
             p_val = np.array([v.x for v in uc.p[t]], dtype=np.float64)
             if _inside_vertex(hs, u_val, p_val):
                 continue
-            lps += 1
+            count["lps"] += 1
             cut = _cut(hs, u_val, p_val, pmax)
             if cut is None:
                 continue
@@ -163,10 +156,11 @@ def separate(uc, sets: dict[int, HourSet], max_rounds: int, budget_s: float,
                                   if abs(cu[g]) > 1e-12)
                          + mip.xsum(float(cp[g]) * uc.p[t][g] for g in range(G)
                                     if abs(cp[g]) > 1e-12) + float(c0) <= 0.0,
-                         name=f"hull_{t}_{added + new}")
+                         name=f"hull_{t}_{count['cuts']}")
+            count["cuts"] += 1
             new += 1
-        added += new
-        if not new:
-            break
-    return {"hull_hours": len(sets), "hull_cuts": added, "hull_lps": lps,
+        return new
+
+    bounds, added = rounds(m, max_rounds, budget_s, 1e-5, add_cuts)
+    return {"hull_hours": len(sets), "hull_cuts": added, "hull_lps": count["lps"],
             "hull_lp_bounds": bounds, "cut_s": time.perf_counter() - t0}

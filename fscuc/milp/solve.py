@@ -438,24 +438,36 @@ def solution(status: str, sched: dict, objective: float, bound: float | None, t0
     return sol
 
 
-def _separate(m: mip.Model, emb: em.Embedding, cfg: dict, budget_s: float) -> dict:
-    """Root cutting loop: solve the LP, add the envelope cut (see :class:`embed.Envelope`)
-    lowest at the LP point wherever it is violated, repeat while the LP bound rises."""
+def root_rounds(m: mip.Model, max_rounds: int, budget_s: float, stall_rel: float,
+                add_cuts) -> tuple[list[float], int]:
+    """The root cutting loop both cut families share: solve the LP, call ``add_cuts()``
+    (returns how many it added), repeat while the bound rises by >= ``stall_rel``
+    (relative) and cuts come, at most ``max_rounds``; the budget is only a safety.
+    Returns the LP bounds and the cuts added."""
     t0 = time.perf_counter()
-    m.threads = cfg["threads"]
     added, bounds = 0, []
-    for _ in range(int(cfg["cut_rounds"])):
+    for _ in range(int(max_rounds)):
         if time.perf_counter() - t0 > budget_s:
             break
         if _relax(m, max(1.0, budget_s)) != mip.OptimizationStatus.OPTIMAL:
             break
         bounds.append(float(m.objective_value))
-        if len(bounds) > 1 and bounds[-1] - bounds[-2] < 1e-4 * abs(bounds[-1]):
+        if len(bounds) > 1 and bounds[-1] - bounds[-2] < stall_rel * abs(bounds[-1]):
             break
-        new = sum(env.separate(m) for env in emb.envelopes)
+        new = add_cuts()
         added += new
         if not new:
             break
+    return bounds, added
+
+
+def _separate(m: mip.Model, emb: em.Embedding, cfg: dict, budget_s: float) -> dict:
+    """Root cutting loop: solve the LP, add the envelope cut (see :class:`embed.Envelope`)
+    lowest at the LP point wherever it is violated, repeat while the LP bound rises."""
+    t0 = time.perf_counter()
+    m.threads = cfg["threads"]
+    bounds, added = root_rounds(m, cfg["cut_rounds"], budget_s, 1e-4,
+                                lambda: sum(env.separate(m) for env in emb.envelopes))
     return {"envelope_cuts": sum(e.n_cuts for e in emb.envelopes), "separated_cuts": added,
             "cut_lp_bounds": bounds, "cut_s": time.perf_counter() - t0}
 
