@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 import fscuc
+from fscuc import isolate
 from fscuc.checks import PluginOutputError, check_labels, check_model, check_solution
 from fscuc.errors import FscucError
 from fscuc.plugins import Registry
@@ -25,7 +26,7 @@ from fscuc.store import Store
 from fscuc.store import records
 from fscuc.study import Study, content_hash
 from fscuc.system.features import features, largest_unit
-from fscuc.types import Labels, OperatingPoints, System, TrainedModel
+from fscuc.types import Labels, OperatingPoints, Solution, System, TrainedModel
 
 # -- keys ----------------------------------------------------------------------------------
 
@@ -123,14 +124,38 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
     return model, metrics
 
 
-def solve_task(task: dict):
+def _solve_here(task: dict, progress) -> Solution:
     from fscuc.milp.solve import solve_uc
 
     backend = _registry().get("backend", task["backend"])
+    return solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
+                    progress=progress)
+
+
+def solve_task(task: dict):
+    """One UC solve, in a child process when the backend can be loaded there by name (an
+    entry-point plugin): a native solver crash then becomes a stored ``error`` status and the
+    study goes on (see :mod:`fscuc.isolate`)."""
+    from fscuc.milp.solve import check_uc_settings
+
     progress = task.get("progress") or (lambda *a, **k: None)
-    sol = solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
-                   progress=progress)
-    return check_solution(sol, task["day"].hours, task["system"].units.count, task["backend"])
+    name = task["backend"]
+    origin = _registry().entry("backend", name).plugin.origin
+    if not task.get("isolate", True) or origin == "in-process" or not isolate.can_isolate():
+        sol = _solve_here(task, progress)
+    else:
+        limit = check_uc_settings(task["uc"])["time_limit_s"]
+        t0 = time.perf_counter()
+        try:
+            sol = isolate.call(_solve_here, {k: v for k, v in task.items() if k != "progress"},
+                               progress=progress, timeout_s=3.0 * limit + 300.0,
+                               what=f"the {name} solve process")
+        except isolate.ChildDied as exc:
+            sol = Solution(status="error", objective=None, best_bound=None, gap=None,
+                           wall_s=time.perf_counter() - t0, first_incumbent_s=None,
+                           nodes=None, root_lp=None, n_vars=0, n_binaries=0,
+                           n_constraints=0, message=str(exc), info={"isolated": True})
+    return check_solution(sol, task["day"].hours, task["system"].units.count, name)
 
 
 def _take(points: OperatingPoints, idx: np.ndarray) -> OperatingPoints:
