@@ -27,15 +27,18 @@ def test_secure_span_matches_brute_force(hidden):
     hi = lo + rng.uniform(0, 3, rows)
     hi[0] = lo[0]
     lo[1], hi[1] = np.inf, 1.0  # empty
-    a, b, one = bd.secure_span_1d(layers, z0, ws, lo, hi, 0.0)
-    assert a[1] == b[1] == -np.inf
     lo_d, hi_d = np.where(np.isfinite(lo), lo, 0.0), np.where(np.isfinite(lo), hi, 0.0)
     s, z = _dense(layers, z0, ws, lo_d, hi_d)
     y = z[-1][..., 0]
+    need = float(np.median(y[2:]))  # a level the outputs cross often: gaps appear
+    a, b, one = bd.secure_span_1d(layers, z0, ws, lo, hi, need)
+    intervals = bd.secure_intervals_1d(layers, z0, ws, lo, hi, need)
+    assert a[1] == b[1] == -np.inf and intervals[1] == []
+    seen_gaps = 0
     step = (hi_d - lo_d).max() / 20000
     seen_hole = seen_one = 0
     for r in range(2, rows):
-        ok = y[r] >= 0.0
+        ok = y[r] >= need
         if not ok.any():
             assert b[r] == -np.inf or b[r] - a[r] <= step + 1e-9  # at most a sliver
             continue
@@ -48,7 +51,23 @@ def test_secure_span_matches_brute_force(hidden):
             seen_hole += 1
         elif one[r]:
             seen_one += 1
+        # the exact intervals: every secure grid point in one, every insecure one at most a
+        # grid step from the secure set
+        iv = intervals[r]
+        assert iv[0][0] == pytest.approx(a[r], abs=1e-9)
+        assert iv[-1][1] == pytest.approx(b[r], abs=1e-9)
+        assert len(iv) == 1 or not one[r]
+        within = np.zeros(len(s[r]), dtype=bool)
+        for x0, x1 in iv:
+            assert x0 <= x1
+            within |= (s[r] >= x0 - 1e-9) & (s[r] <= x1 + 1e-9)
+        assert within[ok].all()
+        for x0, x1 in iv:
+            strict = (s[r] > x0 + step) & (s[r] < x1 - step)
+            assert ok[strict].all()
+        seen_gaps += len(iv) > 1
     assert seen_one > 0
+    assert seen_gaps > 0 or hidden != [4, 6]  # that net's sets have gaps at this level
 
 
 def test_fitted_cut_is_exact_at_its_commitment_and_valid_elsewhere():
@@ -120,22 +139,34 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypat
     assert (hull_cuts > 0) == (criterion == "every-online-unit")
 
 
-def test_check_falls_back_to_the_embedding_when_a_secure_set_has_holes(monkeypatch):
+@pytest.mark.parametrize("criterion", ["every-online-unit", "largest-unit"])
+def test_check_is_exact_where_secure_sets_have_gaps(criterion):
+    """Two-layer nets whose secure sets are not one interval at some commitments: check
+    adds a disjunction per gap a master's output falls into (no fallback to the embedding)
+    and reaches the embedded model's optimum."""
     system, day = small_system(), small_day(4)
     G = system.units.count
-    net = random_net(2 * G, [5], 1, G)
-    real = bd.secure_span_1d
-
-    def holes(*args, **kw):
-        a, b, one = real(*args, **kw)
-        return a, b, np.zeros_like(one)
-
-    monkeypatch.setattr(bd, "secure_span_1d", holes)
-    sol = solve_uc(system, day, net, {"criterion": "every-online-unit", "time_limit_s": 30,
-                                      "threads": 1, "formulation": "check"}, HighsBackend())
-    assert "not one interval" in sol.info["check_fallback"]
-    assert sol.info["formulation"] == "tight"
-    assert sol.status == "optimal" and sol.exactness_err <= 1e-6
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, CbcBackend())
+    seen_gaps = gap_cuts = 0
+    for seed in (8, 10, 11):  # found by a scan: secure sets with gaps for both criteria
+        net = random_net(2 * G, [4, 4], seed, G)
+        y = predicted(net, criterion, day, {"commitment": free.commitment,
+                                            "dispatch_mw": free.dispatch_mw,
+                                            "wind_used_mw": free.wind_used_mw})
+        for q in (0.3, 0.6):
+            net.bound = float(np.quantile(y[~np.isnan(y)], q)) + 1e-4
+            base = {"criterion": criterion, "time_limit_s": 30, "threads": 1, "mip_gap": 1e-6,
+                    "stricter_start": False}
+            tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+            chk = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
+            assert chk.status == tight.status == "optimal", (seed, q, chk.message)
+            assert chk.info["formulation"] == "check"
+            assert -1e-6 <= (chk.objective - tight.objective) / tight.objective <= 5e-6
+            assert _secure(net, criterion, day, chk) and chk.exactness_err == 0.0
+            seen_gaps += chk.info["secure_sets_with_gaps"] > 0
+            n_bin = day.hours * G * (2 if criterion == "largest-unit" else 1)
+            gap_cuts += chk.n_binaries - n_bin  # one binary per gap disjunction
+    assert seen_gaps >= 4 and gap_cuts > 0
 
 
 def test_default_formulation_is_check_for_both_criteria():

@@ -466,6 +466,45 @@ def secure_span_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.n
     return a, b, one
 
 
+def secure_intervals_1d(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray, need: float) -> list[list[tuple[float, float]]]:
+    """Per row r: the secure set of s in [lo_r, hi_r] as sorted disjoint closed intervals
+    (exact: ``y_r`` is linear between consecutive kink points, so each segment's secure part
+    is one piece, cut at the crossing of ``need``).  For the rows :func:`secure_span_1d`
+    finds with holes; [] where nothing is secure."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    out: list[list[tuple[float, float]]] = [[] for _ in range(len(lo))]
+    ok = np.nonzero(lo <= hi)[0]
+    if not len(ok):
+        return out
+    pts = _kink_points(layers, z0[ok], ws, lo[ok], hi[ok])
+    if len(layers) == 2:
+        y = _output_1layer(layers, z0[ok], ws, pts, lo[ok], hi[ok])
+    else:
+        y = _pts_forward(layers, z0[ok], ws, pts, len(layers) - 1)[..., 0]
+    for j, r in enumerate(ok):
+        keep = ~np.isnan(pts[j])
+        s, v = pts[j][keep], y[j][keep]
+        pieces: list[list[float]] = []
+        if len(s) == 1 and v[0] >= need:
+            pieces.append([s[0], s[0]])
+        for k in range(len(s) - 1):
+            sa, sb, ya, yb = s[k], s[k + 1], v[k], v[k + 1]
+            if ya >= need and yb >= need:
+                piece = [sa, sb]
+            elif ya >= need or yb >= need:
+                cross = sa + (need - ya) / (yb - ya) * (sb - sa)
+                piece = [sa, cross] if ya >= need else [cross, sb]
+            else:
+                continue
+            if pieces and piece[0] <= pieces[-1][1]:
+                pieces[-1][1] = max(pieces[-1][1], piece[1])
+            else:
+                pieces.append(piece)
+        out[r] = [(float(x), float(z)) for x, z in pieces]
+    return out
+
+
 def enum_bounds(layers: list[Layer], z0: np.ndarray, ws: np.ndarray, lo: np.ndarray,
                 hi: np.ndarray, pad: bool = True) -> list[tuple[np.ndarray, np.ndarray]] | None:
     """Exact bounds of every layer's pre-activation (last = output) over the union of the

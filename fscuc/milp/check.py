@@ -4,22 +4,24 @@ With the eq. (2) features (no context), the copy of unit g in hour t reads only 
 commitment u and g's own output P_g.  For one integer commitment the network is piecewise
 linear in P_g, so the constraint "tripping g is predicted secure" is exactly
 ``a(u) <= P_g <= b(u)`` when the secure set of each commitment is one interval (checked, see
-:func:`bounds.secure_span_1d`; ``a``, ``b`` exact from the kink points).  No network is
+:func:`bounds.secure_span_1d`; ``a``, ``b`` exact from the kink points), and that interval
+minus insecure gaps otherwise (:func:`bounds.secure_intervals_1d`).  No network is
 embedded.  The master problem is the UC with valid cuts only — ``P_g <= cap u_g``, the
 envelope ``P_g <= alpha + beta . u`` fitted above every commitment's ``b`` — so each master
 is a relaxation of the embedded model and its bound is a valid lower bound.  Each round:
 
 1. solve the master (MIP start: the best secure schedule so far);
 2. for every online (t, g) (largest-unit: the largest unit) whose output leaves ``[a(u*), b(u*)]`` add a cut that is exact at
-   the master's commitment ``u*`` and valid at every other commitment (a small LP);
+   the master's commitment ``u*`` and valid at every other commitment (a small LP); an
+   output inside a gap gets a disjunction on one new binary that binds at ``u*`` only;
 3. fix the commitment and re-solve the dispatch LP with every online output inside its
    secure interval: if that is feasible the schedule is secure by the forward pass — an
    incumbent.
 
 It stops when the best incumbent is within ``mip_gap`` of the best master bound (a proof of
 optimality for the embedded model, up to the 1e-6 relative rounding of ``a``, ``b``) or at the
-time limit.  Finitely many commitments exist, so the cuts cannot cycle: a commitment whose
-cut is in the master can only come back with its output inside the interval.
+time limit.  Finitely many commitments (and gaps) exist, so the cuts cannot cycle: a
+commitment whose cut is in the master can only come back with its output inside the interval.
 """
 from __future__ import annotations
 
@@ -73,6 +75,9 @@ class CapTable:
         self.lo: dict[tuple, np.ndarray] = {}  # the output range the hour admits
         self.hi: dict[tuple, np.ndarray] = {}
         self.holes = 0
+        # (t, g) -> commitment row -> [(end of a secure interval, start of the next)]: the
+        # insecure gaps inside [a, b] where a secure set is not one interval
+        self.gaps: dict[tuple, dict[int, list[tuple[float, float]]]] = {}
         per_g: dict[int, list] = {g: [] for g in range(G)}
         for t, poly in enumerate(polys):
             rows = bd.commitments(poly)
@@ -93,7 +98,10 @@ class CapTable:
             lo = np.concatenate([p[2] for p in parts])
             hi = np.concatenate([p[3] for p in parts])
             a, b, one = bd.secure_span_1d(net.layers, z0, w1[:, G + g], lo, hi, need)
-            self.holes += int((~one & np.isfinite(b)).sum())
+            holed = np.nonzero(~one & np.isfinite(b))[0]
+            self.holes += len(holed)
+            spans = bd.secure_intervals_1d(net.layers, z0[holed], w1[:, G + g], lo[holed],
+                                           hi[holed], need) if len(holed) else []
             k = 0
             for t, on, lo_t, hi_t in parts:
                 n = len(on)
@@ -102,8 +110,13 @@ class CapTable:
                 self.lo[key], self.hi[key] = lo_t, hi_t
                 self.a[key], self.b[key] = a[k:k + n], b[k:k + n]
                 self.index[key] = {r.astype(np.int8).tobytes(): i for i, r in enumerate(on)}
+                for j in np.nonzero((holed >= k) & (holed < k + n))[0]:
+                    iv = spans[j]  # the insecure gaps between consecutive secure intervals
+                    self.gaps.setdefault(key, {})[int(holed[j] - k)] = [
+                        (iv[q][1], iv[q + 1][0]) for q in range(len(iv) - 1)]
                 k += n
         self.cuts = 0
+        self.hole_cuts: list[tuple] = []  # (z, t, g, gap middle): the disjunctions added
 
     def gate(self, t: int, g: int):
         """The binary that makes (t, g) binding: u_g (every-online-unit) or mu_g."""
@@ -205,10 +218,23 @@ class CapTable:
                     out.append((t, g, "above"))
                 elif p[t, g] < self._a_dn((t, g))[i] - TOL_MW:
                     out.append((t, g, "below"))
+                else:
+                    k = self._in_gap(t, g, i, p[t, g])
+                    if k is not None:
+                        out.append((t, g, f"gap{k}"))
         return out
+
+    def _in_gap(self, t: int, g: int, i: int, p: float) -> int | None:
+        """Which insecure gap of commitment row ``i`` holds output ``p`` (None: none)."""
+        for k, (h1, h2) in enumerate(self.gaps.get((t, g), {}).get(i, ())):
+            if h1 * (1 + INWARD) + INWARD + TOL_MW < p < h2 * (1 - INWARD) - INWARD - TOL_MW:
+                return k
+        return None
 
     def add_cut(self, t: int, g: int, u_t: np.ndarray, kind: str) -> bool:
         """A cut exact at commitment ``u_t`` and valid at every other one (see module doc)."""
+        if kind.startswith("gap"):
+            return self._gap_cut(t, g, u_t, int(kind[3:]))
         uc, G = self.uc, self.G
         key = (t, g)
         others = [k for k in range(G) if k != g]
@@ -239,6 +265,40 @@ class CapTable:
         self.cuts += 1
         return True
 
+    def _gap_cut(self, t: int, g: int, u_t: np.ndarray, k: int) -> bool:
+        """Exclude gap ``k`` of (t, g) at commitment ``u*`` only: a binary z picks the side,
+        and both rows relax by the Hamming distance d(u, u*) (and the gate), so they bind
+        only at u* (a disjunction no single linear cut can express):
+        ``P <= h1 + (Pmax - h1)(z + d + 1 - gate)``, ``P >= h2 (z - d - (1 - gate))``."""
+        uc, m = self.uc, self.uc.model
+        i = self.lookup(t, g, u_t)
+        h1, h2 = self.gaps[(t, g)][i][k]
+        h1 = h1 * (1 + INWARD) + INWARD  # widened, as a and b: the master stays a relaxation
+        h2 = h2 * (1 - INWARD) - INWARD
+        ustar = np.rint(u_t)
+        d = mip.xsum((1 - uc.u[t][j]) if ustar[j] > 0.5 else uc.u[t][j]
+                     for j in range(self.G) if j != g)
+        off = 1 - self.gate(t, g)
+        pmax = float(uc.system.units.pmax_mw[g])
+        z = m.add_var(f"gap_{t}_{g}_{len(self.hole_cuts)}", var_type=mip.BINARY)
+        p = uc.p[t][g]
+        m.add_constr(p <= h1 + (pmax - h1) * (z + d + off))
+        m.add_constr(p >= h2 * (z - d - off))
+        self.hole_cuts.append((z, t, g, 0.5 * (h1 + h2)))
+        self.cuts += 1
+        return True
+
+    def gap_start(self, sched: dict) -> list:
+        """MIP start values of the gap binaries: the side the schedule's output is on."""
+        p = sched["dispatch_mw"]
+        return [(z, 1.0 if p[t, g] > mid else 0.0) for z, t, g, mid in self.hole_cuts]
+
+    def _interval(self, t: int, g: int, i: int, p: float, a: float, b: float):
+        """The secure interval of a set with gaps that holds ``p``, or the nearest one."""
+        ends = [a] + [x for h in self.gaps[(t, g)][i] for x in h] + [b]
+        spans = [(ends[q], ends[q + 1]) for q in range(0, len(ends), 2)]
+        return min(spans, key=lambda ab: max(ab[0] - p, p - ab[1], 0.0))
+
     def secure_bounds(self, sched: dict, sel: dict) -> dict | None:
         """Per selected (t, g) the output bounds inside the secure interval (moved inward),
         or None if one has no secure output at its commitment."""
@@ -250,6 +310,8 @@ class CapTable:
                 if i is None or not np.isfinite(self.b[(t, g)][i]):
                     return None
                 a, b = float(self.a[(t, g)][i]), float(self.b[(t, g)][i])
+                if i in self.gaps.get((t, g), {}):  # one interval: the output's (or nearest)
+                    a, b = self._interval(t, g, i, float(sched["dispatch_mw"][t, g]), a, b)
                 # An end of the range the hour admits needs no bound (and moving it inward
                 # could clash with a ramp or Pmin/Pmax row).
                 at_lo = a <= float(self.lo[(t, g)][i]) + 1e-9
@@ -425,9 +487,7 @@ def _stricter_start(system, day, net: TrainedModel, cfg: dict, backend, info: di
 
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
           info: dict, start: dict | None, shed_cap_mw: float | None):
-    """One UC day by branch-and-check (``solve.solve_uc`` dispatches here); None when a
-    secure set is not one interval (``info["check_fallback"]`` says so: the caller then
-    embeds the network, which is exact for any shape)."""
+    """One UC day by branch-and-check (``solve.solve_uc`` dispatches here)."""
     from fscuc.milp.solve import _fail, _relax, _separate, build, root_rounds, solution
     from fscuc.milp.start import predicted
     limit = cfg["time_limit_s"]
@@ -444,10 +504,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
         mu = emb.mu
     table = CapTable(uc, net, polys, mu=mu)
     table.mu_none = emb.mu_none
-    if table.holes:
-        info["check_fallback"] = (f"{table.holes} (hour, unit, commitment) secure sets are "
-                                  "not one interval")
-        return None
+    info["secure_sets_with_gaps"] = table.holes
     info.update(table.add_static_rows(emb))
     m = uc.model
     if mu is not None:  # the hour's largest output may trip securely (no mu: strong in LP)
@@ -495,7 +552,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
             sel = table.selection(sched)
             values += em.start_values(emb, net, {}, {t: (g[0] if g else None)
                                                      for t, g in sel.items()})
-        return values
+        return values + table.gap_start(sched)
 
     incumbent = None
     if start is not None:

@@ -322,10 +322,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         from fscuc.milp import check
         why = check.applicable(net, system.units.count)
         if why is None:
-            sol = check.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
-            if sol is not None:
-                return sol
-            why = info.get("check_fallback")
+            return check.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
         info["check_fallback"] = why
         info["formulation"] = "tight"  # exact too, just slower
         cfg = {**cfg, "formulation": "tight"}
