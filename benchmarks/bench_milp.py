@@ -121,6 +121,9 @@ def main(argv=None) -> int:
                          "the paper formulation's final gap in 1/10 of the time?")
     ap.add_argument("--tenth-only", action="store_true",
                     help="with --tenth: run our formulations only at the tenth of the limit")
+    ap.add_argument("--verbose", action="store_true",
+                    help="print where each solve's time went (start, build, cut rounds, "
+                         "and each branch-and-check round)")
     args = ap.parse_args(argv)
     if args.nets == "tables":
         args.nets = TABLE_NETS
@@ -158,6 +161,8 @@ def main(argv=None) -> int:
                     print(_row(criterion, net_name, form, bname, limit, sol, model), flush=True)
                     if sol.status == "error":
                         print("    " + sol.message.replace("\n", "\n    "), flush=True)
+                    if args.verbose:
+                        _explain(sol)
                 p = gaps.get(("paper", args.time_limit))
                 for f in ours if args.tenth and ("paper", args.time_limit) in gaps else []:
                     q = gaps.get((f, args.time_limit / 10))
@@ -172,6 +177,17 @@ def main(argv=None) -> int:
         print("\n1/10-time check (ours at limit/10 vs paper at the limit):")
         print("\n".join(summary))
     return 0
+
+
+def _explain(sol) -> None:
+    info = sol.info
+    keys = ("start_s", "shed_cap_s", "build_s", "cut_s", "hull_s", "root_lp_s",
+            "stricter_start_s", "solver_offset_s", "check_cuts", "secure_sets_with_gaps",
+            "incumbent_from", "check_fallback")
+    print("    " + ", ".join(f"{k}={info[k]:.2f}" if isinstance(info.get(k), float)
+                             else f"{k}={info[k]}" for k in keys if k in info), flush=True)
+    for r in info.get("check_rounds", []):
+        print(f"    round {r}", flush=True)
 
 
 def _time_to_gap(sol, gap: float):

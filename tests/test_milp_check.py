@@ -103,7 +103,7 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypat
     system, day = small_system(), small_day(4)
     G = system.units.count
     free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, backend())
-    gap, binding, rounds, n, hull_cuts, plain = 1e-6, 0, 0, 0, 0, 0
+    gap, binding, rounds, n, hull_cuts, plain, repairs = 1e-6, 0, 0, 0, 0, 0, 0
     for seed in (0, 1, 4, 6):  # 4 and 6 need a cut round without the hull cuts
         net = random_net(2 * G, [5], seed, G)
         y = predicted(net, criterion, day, {"commitment": free.commitment,
@@ -131,12 +131,15 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypat
                 assert chk.info["stricter_start_status"] == "optimal"
                 assert chk.objective <= chk.info["stricter_start_objective"] * (1 + 1e-9)
             hull_cuts += chk.info.get("hull_cuts", 0)
+            # largest-unit: a failed or costly polish gets the repair with mu free
+            repairs += sum(r.get("repair") == "secure" for r in chk.info["check_rounds"])
             if not hull:
                 rounds += len(chk.info["check_rounds"])
                 plain += 1
     n = 8
     assert binding >= n // 2 and rounds > plain  # binding, and some needed a cut round
     assert (hull_cuts > 0) == (criterion == "every-online-unit")
+    assert (repairs > 0) == (criterion == "largest-unit")
 
 
 @pytest.mark.parametrize("criterion", ["every-online-unit", "largest-unit"])

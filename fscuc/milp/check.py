@@ -16,7 +16,9 @@ is a relaxation of the embedded model and its bound is a valid lower bound.  Eac
    output inside a gap gets a disjunction on one new binary that binds at ``u*`` only;
 3. fix the commitment and re-solve the dispatch LP with every online output inside its
    secure interval: if that is feasible the schedule is secure by the forward pass — an
-   incumbent.
+   incumbent.  Largest-unit, when that fails or costs more than the master: keep the
+   commitment and let a small MILP choose each hour's largest unit again
+   (:func:`largest_repair`; the master leaves ``REPAIR_SHARE`` of the limit for it).
 
 It stops when the best incumbent is within ``mip_gap`` of the best master bound (a proof of
 optimality for the embedded model, up to the 1e-6 relative rounding of ``a``, ``b``) or at the
@@ -382,6 +384,52 @@ def secure_polish(uc: UCModel, table: CapTable, sched: dict, sel: dict,
             v.lb, v.ub = lb, ub
 
 
+#: Largest-unit: the share of the limit a master leaves for the repair of its commitment.
+REPAIR_SHARE = 0.1
+
+
+def largest_repair(uc: UCModel, table: CapTable, sched: dict, optimize):
+    """Largest-unit, when the polish with the master's largest units fails: keep the
+    commitment, let the MILP choose each hour's largest unit again (the mu tie rule stays in
+    the model) with every online unit's exact secure interval gated by its mu, then polish
+    that choice.  ``optimize(model)``: the backend call (its time limit).  (schedule,
+    objective), or None."""
+    m, G = uc.model, table.G
+    u = sched["commitment"]
+    pmax = np.asarray(uc.system.units.pmax_mw, float)
+    saved, rows = [], []
+    try:
+        for t in range(uc.hours):
+            for g in range(G):
+                v = uc.u[t][g]
+                saved.append((v, v.lb, v.ub))
+                v.lb = v.ub = float(np.rint(u[t, g]))
+        for t in range(uc.hours):
+            for g in np.nonzero(u[t] > 0.5)[0]:
+                mu, p = table.mu[t][g], uc.p[t][g]
+                i = table.lookup(t, int(g), u[t])
+                if i is None or not np.isfinite(table.b[(t, g)][i]):
+                    saved.append((mu, mu.lb, mu.ub))
+                    mu.ub = 0.0  # never the largest at this commitment
+                    continue
+                (lo, hi), = table.secure_bounds(sched, {t: [int(g)]}).values()
+                if np.isfinite(hi):
+                    rows.append(m.add_constr(p <= hi + (pmax[g] - hi) * (1 - mu)))
+                if np.isfinite(lo):
+                    rows.append(m.add_constr(p >= lo * mu))
+        res = optimize(m)
+        if res["objective"] is None:
+            return None
+        found = uc.schedule()
+        mu_values = table.mu_values()
+    finally:
+        if rows:
+            m.remove(rows)
+        for v, lb, ub in reversed(saved):
+            v.lb, v.ub = lb, ub
+    return secure_polish(uc, table, found, table.selection(found, mu_values))
+
+
 def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg: dict,
         backend, progress, deadline: float, incumbent: tuple | None, secure,
         start_values) -> dict[str, Any]:
@@ -399,6 +447,7 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
     source = "start" if incumbent is not None else None
     seen: set = set()
     cut_at: set = set()  # (t, g, kind, commitment) already cut
+    reserve = REPAIR_SHARE * cfg["time_limit_s"] if table.largest else 0.0
     while True:
         left = deadline - time.perf_counter()
         if left < 0.5 and rounds:
@@ -408,7 +457,9 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             m.start = start_values(incumbent[0])
         if first_run is None:
             first_run = time.perf_counter()
-        limit = left + (time.perf_counter() - first_run if cumulative else 0.0)
+        # largest-unit: a master stopped by the limit leaves time to repair its commitment
+        master_left = max(0.5, left - reserve) if left > 2 * reserve else left
+        limit = master_left + (time.perf_counter() - first_run if cumulative else 0.0)
         tr = time.perf_counter()
         res = backend.optimize(m, time_limit_s=limit, mip_gap=cfg["mip_gap"],
                                threads=cfg["threads"], progress=progress)
@@ -438,6 +489,20 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             fresh += bool(table.add_cut(t, g, sched["commitment"][t], kind))
         pol = secure_polish(uc, table, sched, sel)
         entry["polish"] = "infeasible" if pol is None else ("secure" if secure(pol[0]) else "insecure")
+        worse = pol is None or not secure(pol[0]) or \
+            pol[1] > res["objective"] + cfg["mip_gap"] * abs(res["objective"]) + 1e-6
+        if table.largest and worse and deadline - time.perf_counter() > 0.2:
+            tq = time.perf_counter()
+            rep = largest_repair(uc, table, sched, lambda mm: backend.optimize(
+                mm, time_limit_s=max(0.2, deadline - time.perf_counter()) + (
+                    time.perf_counter() - first_run if cumulative else 0.0),
+                mip_gap=cfg["mip_gap"], threads=cfg["threads"]))
+            entry["repair"] = "infeasible" if rep is None else (
+                "secure" if secure(rep[0]) else "insecure")
+            entry["repair_s"] = round(time.perf_counter() - tq, 3)
+            if rep is not None and secure(rep[0]) and (pol is None or not secure(pol[0])
+                                                      or rep[1] < pol[1]):
+                pol = rep
         if pol is not None and secure(pol[0]):
             entry["repaired"] = pol[1]
             if incumbent is None or pol[1] < incumbent[1] - 1e-9:
