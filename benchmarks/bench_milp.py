@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fscuc.milp.solve import solve_uc
+from fscuc.runner import solve_task
 from fscuc.system.case import load_system
 from fscuc.system.day import make_day
 from fscuc.system.features import features
@@ -35,6 +35,13 @@ from fscuc.types import Layer, TrainedModel
 LIMIT_HZ = 49.2
 #: Table 2 (single hidden layer) and Table 3 (32 neurons in 1-3 layers) of the paper
 TABLE_NETS = "2,4,8,32,128,16-16,24-8,8-24,16-8-8,8-16-8,16-12-4,12-16-4"
+
+
+def solve(system, day, model, settings: dict, backend: str):
+    """One solve in a child process, as a study runs it: a native solver abort becomes a
+    row with status ``error`` instead of the end of the benchmark."""
+    return solve_task({"system": system, "day": day, "uc": settings, "backend": backend,
+                       "model": model})
 
 
 def _simulator():
@@ -128,8 +135,6 @@ def main(argv=None) -> int:
     if args.nets == "tables":
         args.nets = TABLE_NETS
     ours = [f for f in args.formulations.split(",") if f != "paper"]
-    from fscuc_mip.plugin import CbcBackend, HighsBackend
-    backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
     system = load_system({"case": "ieee39-wind"}, Path("."))
     day = make_day(system, {})
     header = (f"{'criterion':17} {'net':8} {'form':5} {'solver':5} {'limit':>5} {'status':24} "
@@ -153,10 +158,9 @@ def main(argv=None) -> int:
                 if args.tenth:
                     runs += [(f, args.time_limit / 10) for f in ours]
                 for form, limit in runs:
-                    sol = solve_uc(system, day, model,
-                                   {"criterion": criterion, "formulation": form,
-                                    "time_limit_s": limit, "threads": args.threads},
-                                   backends[bname])
+                    sol = solve(system, day, model,
+                                {"criterion": criterion, "formulation": form,
+                                 "time_limit_s": limit, "threads": args.threads}, bname)
                     gaps[(form, limit)] = sol.gap
                     print(_row(criterion, net_name, form, bname, limit, sol, model), flush=True)
                     if sol.status == "error":

@@ -23,7 +23,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import bench_milp as bm  # noqa: E402
 
-from fscuc.milp.solve import solve_uc  # noqa: E402
 from fscuc.system.case import load_system  # noqa: E402
 from fscuc.system.day import make_day  # noqa: E402
 
@@ -48,8 +47,6 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--formulations", default="check,tight")
     args = ap.parse_args(argv)
-    from fscuc_mip.plugin import CbcBackend, HighsBackend
-    backends = {"cbc": CbcBackend(), "highs": HighsBackend()}
     only = {tuple(x.split(":")) for x in args.only.split(",") if x}
     system = load_system({"case": "ieee39-wind"}, Path("."))
     day = make_day(system, {})
@@ -67,9 +64,9 @@ def main(argv=None) -> int:
         lim = limit * args.scale
         forms = args.formulations.split(",")
         for form, bname in [(f, b) for f in forms for b in args.backends.split(",")]:
-            sol = solve_uc(system, day, model, {"criterion": criterion, "time_limit_s": lim,
+            sol = bm.solve(system, day, model, {"criterion": criterion, "time_limit_s": lim,
                                                 "threads": args.threads, "formulation": form},
-                           backends[bname])
+                           bname)
             gap = sol.gap
             want = "optimal" if target <= 1e-4 else f"gap<={100 * target:g}%"
             if args.scale != 1.0:
