@@ -91,3 +91,34 @@ def test_fidelity_stage_stores_and_reports(tmp_path, capsys):
     assert n == 40 and 0 <= mae < 0.01  # two step sizes of one model agree closely
     assert con.execute("SELECT count(*) FROM fidelity_points").fetchone()[0] == 40
     con.close()
+
+
+def test_report_says_when_the_asymmetric_loss_is_not_the_more_secure():
+    """Fig. 5's claim, checked between cases whose predictors differ in the loss alone."""
+    from fscuc.report.data import ReportData
+    from fscuc.report.tables import contradictions
+
+    def model(key, loss, params="{}", margin="none", hidden=(8,)):
+        return {"model_key": key, "predictor": "mlp", "loss": loss, "loss_params": params,
+                "hidden": list(hidden), "margin_kind": margin}
+
+    def case(item, key, hours):
+        return {"item": item, "model_key": key, "mean_ke_gws": 30.0,
+                "validations": [{"violation_hours": hours, "simulator": "swing"}]}
+
+    models = [model("kb", "mae"), model("kc", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}'),
+              model("ke", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}', margin="conformal"),
+              model("kw", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}', hidden=(32,))]
+
+    def notes(c_hours):
+        cases = [case("a", None, 21), case("b", "kb", 15), case("c", "kc", c_hours),
+                 case("e", "ke", 20), case("w", "kw", 20)]
+        cases[0]["mean_ke_gws"] = 27.0
+        d = ReportData(study={}, run=None, dataset=None, models=models, cases=cases,
+                       schedules={}, fidelity=[], failures=[], baseline_case="a")
+        return contradictions(d)
+
+    assert notes(15) == []  # no more hours than the symmetric case: as the paper has it
+    (msg,) = notes(16)  # e and w differ in more than the loss: not compared
+    assert "'c' (asymmetric loss, linlin C+/C-=5) has more simulated violation hours (16) " \
+           "than 'b' (mae, 15)" in msg

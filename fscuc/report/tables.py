@@ -128,6 +128,50 @@ def contradictions(d: ReportData) -> list[str]:
             continue
         if c["mean_ke_gws"] < base["mean_ke_gws"]:
             out.append(f"case {c['item']!r} commits less kinetic energy than the baseline")
+    out += _asymmetric_not_safer(d)
+    return out
+
+
+def _asymmetry(m: dict[str, Any]) -> float | None:
+    """C+/C- of a lin-lin or quad-quad loss (> 1 penalises over-predicting the nadir more),
+    1 for MSE and MAE, None for anything else."""
+    import json
+
+    if m.get("loss") in ("mse", "mae"):
+        return 1.0
+    p = json.loads(m.get("loss_params") or "{}")
+    if "c_plus" in p and "c_minus" in p and p["c_minus"]:
+        return float(p["c_plus"]) / float(p["c_minus"])
+    return None
+
+
+def _violation_hours(c: dict[str, Any]) -> int | None:
+    vals = c.get("validations") or []
+    return vals[0]["violation_hours"] if vals else None
+
+
+def _asymmetric_not_safer(d: ReportData) -> list[str]:
+    """The paper's Fig. 5: an asymmetric loss (C+/C- > 1) gives a schedule with no more
+    simulated violation hours than the symmetric one.  Compared only between cases whose
+    predictors differ in the loss alone (same plugin, layers and margin)."""
+    models = {m["model_key"]: m for m in d.models}
+    out = []
+    for a in d.cases:
+        ma = models.get(a.get("model_key"))
+        ra = _asymmetry(ma) if ma else None
+        if ra is None or ra <= 1.0 or _violation_hours(a) is None:
+            continue
+        for s in d.cases:
+            ms = models.get(s.get("model_key"))
+            if not ms or _asymmetry(ms) != 1.0 or _violation_hours(s) is None:
+                continue
+            if any(ma.get(k) != ms.get(k) for k in ("predictor", "hidden", "margin_kind")):
+                continue
+            if _violation_hours(a) > _violation_hours(s):
+                out.append(f"case {a['item']!r} (asymmetric loss, {_loss_label(ma)}) has more "
+                           f"simulated violation hours ({_violation_hours(a)}) than "
+                           f"{s['item']!r} ({_loss_label(ms)}, {_violation_hours(s)}): the "
+                           "paper's Fig. 5 has the asymmetric loss the more secure")
     return out
 
 
