@@ -1,10 +1,14 @@
 """The store: ordered named migrations, array inserts, read-only access, fidelity stage."""
 from __future__ import annotations
 
+import os
+import signal
+import time
 from pathlib import Path
 
 import duckdb
 import numpy as np
+import pytest
 
 from fscuc.cli import main
 from fscuc.store import Store, insert_columns, migrate
@@ -71,6 +75,31 @@ def test_transaction_rolls_back_on_error(tmp_path):
     with store.reader() as con:
         assert con.execute("SELECT count(*) FROM studies").fetchone()[0] == 0
     store.close()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_inside_a_transaction_waits_for_its_commit(tmp_path, signum):
+    """The CLI turns SIGTERM into KeyboardInterrupt; raised inside a DuckDB call it came back
+    as DuckDB's "Query interrupted" RuntimeError.  Held, it arrives after the commit."""
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with store.transaction() as con:
+                con.execute("INSERT INTO studies (study_hash, name) VALUES ('a', 'x')")
+                os.kill(os.getpid(), signum)
+                time.sleep(0.05)  # the handler runs here without the hold
+                con.execute("INSERT INTO studies (study_hash, name) VALUES ('b', 'y')")
+        assert signal.getsignal(signal.SIGTERM) is interrupt  # the handlers are restored
+        with store.reader() as con:
+            assert con.execute("SELECT count(*) FROM studies").fetchone()[0] == 2
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        store.close()
 
 
 def test_fidelity_stats():

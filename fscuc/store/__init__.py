@@ -25,6 +25,30 @@ DEFAULT_DB = "fscuc.duckdb"
 BUSY_WAIT_S = 5.0
 
 
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM for the duration and raise KeyboardInterrupt after it.  An
+    interrupt raised inside a DuckDB call comes back as DuckDB's own "Query interrupted"
+    RuntimeError (seen in ``con.register``), not as KeyboardInterrupt; held, it arrives
+    after the commit, where the runner expects it."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda signum, _frame: got.append(signum)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    if got:
+        raise KeyboardInterrupt
+
+
 def _classify(path: Path, exc: Exception) -> StoreError:
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     low = text.lower()
@@ -130,7 +154,14 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
-        """One short write transaction; everything in it lands or nothing does."""
+        """One short write transaction; everything in it lands or nothing does.  SIGINT and
+        SIGTERM wait until it ends (see :func:`_signals_held`)."""
+        with _signals_held():
+            with self._transaction() as con:
+                yield con
+
+    @contextmanager
+    def _transaction(self) -> Iterator[duckdb.DuckDBPyConnection]:
         con = _connect(self.path, read_only=False, wait_s=BUSY_WAIT_S)
         try:
             con.execute("BEGIN")
