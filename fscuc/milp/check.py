@@ -389,8 +389,8 @@ REPAIR_SHARE = 0.1
 
 
 def largest_repair(uc: UCModel, table: CapTable, sched: dict, optimize):
-    """Largest-unit, when the polish with the master's largest units fails: keep the
-    commitment, let the MILP choose each hour's largest unit again (the mu tie rule stays in
+    """Largest-unit, when the polish with the master's largest units fails or costs more
+    than the master: keep the commitment, let the MILP choose each hour's largest unit again (the mu tie rule stays in
     the model) with every online unit's exact secure interval gated by its mu, then polish
     that choice.  ``optimize(model)``: the backend call (its time limit).  (schedule,
     objective), or None."""
@@ -493,8 +493,10 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             pol[1] > res["objective"] + cfg["mip_gap"] * abs(res["objective"]) + 1e-6
         if table.largest and worse and deadline - time.perf_counter() > 0.2:
             tq = time.perf_counter()
+            # capped: a repair that will not finish must not eat the rounds' time
+            cap_s = min(deadline - time.perf_counter(), max(reserve, 2.0))
             rep = largest_repair(uc, table, sched, lambda mm: backend.optimize(
-                mm, time_limit_s=max(0.2, deadline - time.perf_counter()) + (
+                mm, time_limit_s=max(0.2, cap_s) + (
                     time.perf_counter() - first_run if cumulative else 0.0),
                 mip_gap=cfg["mip_gap"], threads=cfg["threads"]))
             entry["repair"] = "infeasible" if rep is None else (
