@@ -1,3 +1,3 @@
-from fscuc.cli import main
+from fscuc.cli import entry
 
-main()
+entry()

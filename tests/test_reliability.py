@@ -183,6 +183,19 @@ def test_interrupt_then_resume_matches_uninterrupted(reference, tmp_path, sig, d
     assert _content(tmp_path / "x.duckdb") == reference
 
 
+def test_a_signal_after_a_finished_run_does_not_turn_it_into_a_kill():
+    """Seen once: SIGINT at 9.0 s reached the tiny study just after it finished, during the
+    interpreter's teardown, and the finished run ended with status -2.  The console script
+    ignores both signals once main() has returned."""
+    code = ("import os, signal, sys, time\nfrom fscuc.cli import entry\n"
+            "sys.argv = ['fscuc', 'plugins', '--json']\nentry()\n"
+            "os.kill(os.getpid(), signal.SIGINT)\nos.kill(os.getpid(), signal.SIGTERM)\n"
+            "time.sleep(0.2)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+
+
 # -- concurrency -----------------------------------------------------------------------------
 
 def test_readers_and_a_second_run_while_a_study_writes(tmp_path):

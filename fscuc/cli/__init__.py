@@ -44,6 +44,17 @@ def _interrupted(message: str) -> None:
     sys.exit(130)
 
 
+def entry() -> None:
+    """The console script and ``python -m fscuc``: :func:`main`, then SIGINT/SIGTERM are
+    ignored on the way out.  Everything is stored by then; a signal arriving during the
+    interpreter's teardown would otherwise end a finished run with status -2."""
+    try:
+        main()
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: every user error is one line on stderr and exit status 2."""
     signal.signal(signal.SIGTERM, _sigterm)
