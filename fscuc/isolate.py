@@ -15,7 +15,6 @@ import signal
 import sys
 import tempfile
 import time
-import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -64,11 +63,11 @@ def _child(conn, fn, arg, err_path: str, parent_pid: int) -> None:
     try:
         out = ("result", fn(arg, progress))
     except BaseException as exc:  # everything goes back to the parent, which decides
-        out = ("raised", exc, traceback.format_exc())
+        out = ("raised", exc)
     try:
         conn.send(out)
     except Exception as exc:  # an unpicklable result or exception
-        conn.send(("raised", RuntimeError(f"{type(exc).__name__}: {exc}"), ""))
+        conn.send(("raised", RuntimeError(f"{type(exc).__name__}: {exc}")))
     conn.close()
 
 
@@ -116,7 +115,6 @@ def call(fn: Callable[[Any, Progress], Any], arg: Any, *, progress: Progress = n
                 if parent.poll(0.2):
                     msg = parent.recv()
             except (EOFError, OSError):
-                msg = None
                 proc.join(5.0)
                 raise ChildDied(f"{what} {_how(proc.exitcode)}", _tail(err_path)) from None
             if msg is not None:

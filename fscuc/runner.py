@@ -136,7 +136,7 @@ def solve_task(task: dict):
     """One UC solve, in a child process when the backend can be loaded there by name (an
     entry-point plugin): a native solver crash then becomes a stored ``error`` status and the
     study goes on (see :mod:`fscuc.isolate`)."""
-    from fscuc.milp.solve import check_uc_settings
+    from fscuc.milp.solve import _fail, check_uc_settings
 
     progress = task.get("progress") or (lambda *a, **k: None)
     name = task["backend"]
@@ -151,10 +151,7 @@ def solve_task(task: dict):
                                progress=progress, timeout_s=3.0 * limit + 300.0,
                                what=f"the {name} solve process")
         except isolate.ChildDied as exc:
-            sol = Solution(status="error", objective=None, best_bound=None, gap=None,
-                           wall_s=time.perf_counter() - t0, first_incumbent_s=None,
-                           nodes=None, root_lp=None, n_vars=0, n_binaries=0,
-                           n_constraints=0, message=str(exc), info={"isolated": True})
+            sol = _fail("error", str(exc), time.perf_counter() - t0, info={"isolated": True})
     return check_solution(sol, task["day"].hours, task["system"].units.count, name)
 
 
