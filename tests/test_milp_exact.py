@@ -59,6 +59,29 @@ def random_net(n_in: int, hidden: list[int], seed: int, g: int) -> TrainedModel:
     return TrainedModel("random", layers, "nadir_hz", 49.2)
 
 
+def embedded_uc(system, day, net, criterion: str, tighten: bool):
+    """The UC of ``day`` with every copy of ``net`` embedded (tight, no presolve), for tests
+    that fix a schedule and read the copies; returns ``(uc, embedding, backend)``."""
+    from fscuc.milp import embed as em
+
+    cfg = check_uc_settings({"criterion": criterion, "bound_tightening": tighten,
+                             "min_up_down": False, "ramps": False, "root_lp": False})
+    be = HighsBackend()
+    uc, _, _ = build(system, day, None, cfg, be)
+    return uc, em.embed(uc, net, criterion, "tight", tighten, presolve=False), be
+
+
+def solve_fixed(uc, be, u: np.ndarray, p: np.ndarray) -> None:
+    """Fix the commitment and dispatch of ``uc`` to ``u``, ``p`` and solve what is left."""
+    T, G = u.shape
+    for t in range(T):
+        for g in range(G):
+            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
+            uc.p[t][g].lb = uc.p[t][g].ub = float(p[t, g])
+    res = be.optimize(uc.model, time_limit_s=20, mip_gap=0.0, threads=1)
+    assert res["status"] == "optimal", res
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_network_with_fixed_inputs_equals_forward(seed):
     """Property: with the schedule fixed, the MILP network output is the forward pass."""
@@ -69,13 +92,7 @@ def test_network_with_fixed_inputs_equals_forward(seed):
     net = random_net(2 * G, hidden, seed, G)
     net.bound = -1e9  # keep every copy: we test the encoding, not the constraint
     criterion = ["largest-unit", "every-online-unit"][seed % 2]
-    tighten = seed % 3 != 0
-    cfg = check_uc_settings({"criterion": criterion, "bound_tightening": tighten,
-                             "min_up_down": False, "ramps": False, "root_lp": False})
-    be = HighsBackend()
-    from fscuc.milp import embed as em
-    uc, emb, _ = build(system, day, None, cfg, be)
-    emb = em.embed(uc, net, criterion, "tight", tighten, presolve=False)
+    uc, emb, be = embedded_uc(system, day, net, criterion, tighten=seed % 3 != 0)
     # A random feasible schedule: two to four units on, dispatch split within limits.
     u = np.zeros((T, G), np.int8)
     p = np.zeros((T, G))
@@ -92,12 +109,7 @@ def test_network_with_fixed_inputs_equals_forward(seed):
         p[t] = np.where(on, system.units.pmin_mw + share * (system.units.pmax_mw
                                                             - system.units.pmin_mw), 0)
         u[t] = on
-    for t in range(T):
-        for g in range(G):
-            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
-            uc.p[t][g].lb = uc.p[t][g].ub = float(p[t, g])
-    res = be.optimize(uc.model, time_limit_s=20, mip_gap=0.0, threads=1)
-    assert res["status"] == "optimal", res
+    solve_fixed(uc, be, u, p)
     active = 0
     for copy in emb.copies:
         t, g = copy.key

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fscuc.system.features import FeatureLayout
 from fscuc.types import Layer
 
 
@@ -130,16 +131,31 @@ def _split(a: np.ndarray, n_units: int, trip: int | None, load_mw: float, contex
     if slot_box is not None:
         s, lo, hi = slot_box
         box = (a[:, g + s:g + s + 1], np.array([lo]), np.array([hi]))
-    if context:
-        k = a[:, 2 * g] * load_mw
-        e_w = a[:, 2 * g + 1].copy()
-    else:
-        k = np.zeros(a.shape[0])
-        e_w = np.zeros(a.shape[0])
+    lay = _layout(context, g)
+    k = np.zeros(a.shape[0])
+    e_w = np.zeros(a.shape[0])
+    if lay.load_col is not None:
+        k = a[:, lay.load_col] * load_mw
+    if lay.wind_col is not None:
+        e_w = a[:, lay.wind_col].copy()
+    if lay.headroom_col is not None:  # w . (Pmax u - P): onto the u and P coefficients
+        a_h = a[:, lay.headroom_col:lay.headroom_col + g]
+        c_u += a_h * np.asarray(lay.pmax_mw)[None, :]
+        d_p -= a_h
     if one is not None:
         k = k + c_u[:, one]
         c_u[:, one] = 0.0
     return c_u, d_p, e_w, k, box
+
+
+def _layout(context, n_units: int) -> FeatureLayout:
+    """The feature layout behind a ``context`` argument: a :class:`FeatureLayout`, or a bool
+    (True: ``paper+context``, False: ``paper``)."""
+    if isinstance(context, FeatureLayout):
+        return context
+    if context:
+        return FeatureLayout(n_units, load_col=2 * n_units, wind_col=2 * n_units + 1)
+    return FeatureLayout(n_units)
 
 
 def _relax(lo: np.ndarray, hi: np.ndarray):
@@ -264,9 +280,17 @@ def feature_box(poly: HourPolytope, context: bool) -> tuple[np.ndarray, np.ndarr
     s_hi = np.where(on_ok, poly.pmax_mw, 0.0)
     lo = [u_lo, np.zeros(g)]
     hi = [u_hi, s_hi]
-    if context:
-        lo.append(np.array([poly.load_mw, poly.wind_lo_mw]))
-        hi.append(np.array([poly.load_mw, poly.wind_hi_mw]))
+    lay = _layout(context, g)
+    if lay.headroom_col is not None:
+        # Pmax u - P lies in [0, Pmax] for every unit, also in a copy that reads u_g as 1
+        lo.append(np.zeros(g))
+        hi.append(np.asarray(lay.pmax_mw, dtype=np.float64))
+    if lay.load_col is not None:
+        lo.append(np.array([poly.load_mw]))
+        hi.append(np.array([poly.load_mw]))
+    if lay.wind_col is not None:
+        lo.append(np.array([poly.wind_lo_mw]))
+        hi.append(np.array([poly.wind_hi_mw]))
     return np.concatenate(lo), np.concatenate(hi)
 
 
@@ -665,6 +689,8 @@ def secure_envelope(layers: list[Layer], poly: HourPolytope, g: int, context: bo
     if not context:  # the slot is the only free input: the exact largest secure output
         return _finish_envelope(u, max_secure_1d(layers, base, ws, lo_p, hi_p, need),
                                 others, n_units, g, poly)
+    if _layout(context, n_units).headroom_col is not None:
+        return None  # not yet: the others' outputs are free inputs too (no cut: still valid)
     # Work ~ commitments x pieces x weights: fewer pieces for big networks (coarser, valid).
     n_grid = min(n_grid, int(max_work / (len(u) * sum(l.weight.size for l in layers))))
     if n_grid < 4:
@@ -789,6 +815,8 @@ def largest_envelope(layers: list[Layer], poly: HourPolytope, context: bool, nee
     u = commitments(poly, max_units)  # the ones the balance rules out are never reached
     if u is None or not len(u):
         return None
+    if context and _layout(context, n_units).headroom_col is not None:
+        return None  # not yet: the others' outputs are free inputs too (no cut: still valid)
     if context:
         n_grid = min(n_grid, int(max_work / (len(u) * n_units
                                              * sum(l.weight.size for l in layers))))

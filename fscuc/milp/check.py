@@ -50,6 +50,8 @@ def applicable(net: TrainedModel, n_units: int) -> str | None:
     """Why branch-and-check cannot be used for ``net`` (None: it can)."""
     if net.feature_set == "paper+context":
         return "the predictor reads load and wind (context features): copies are not 1-D"
+    if net.feature_set == "headroom":
+        return "the predictor reads every unit's headroom: copies are not 1-D"
     if n_units > 12:
         return f"{n_units} units: too many commitments to enumerate (at most 12)"
     return None
@@ -609,7 +611,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     need = net.bound
 
     def secure(sched):
-        y = predicted(net, criterion, day, sched)
+        y = predicted(net, criterion, day, sched, system.units.pmax_mw)
         return bool((np.nan_to_num(y, nan=np.inf) >= need).all())
 
     def start_values(sched):
@@ -659,7 +661,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     first = info.get("start_found_s") if start is not None else None
     sol = solution(out["status"], sched, objective, out["best_bound"], t0, first,
                    out["nodes"], out["message"], root_lp=root_lp, info=info, **common, **sizes)
-    sol.predicted_nadir = predicted(net, criterion, day, sched)
+    sol.predicted_nadir = predicted(net, criterion, day, sched, system.units.pmax_mw)
     pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
     # No network is embedded: the schedule is accepted by the forward pass itself, so the
     # stored error is how far any secured trip's prediction falls short of the bound (0).

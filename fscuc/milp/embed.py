@@ -47,6 +47,7 @@ import numpy as np
 
 from fscuc.milp import bounds as bd
 from fscuc.milp.uc import UCModel
+from fscuc.system.features import FeatureLayout, feature_layout
 from fscuc.types import TIE_TOL_MW, TrainedModel
 
 TIE_BELOW = 0.9 * TIE_TOL_MW  # a: a higher-index unit may exceed the chosen one by this
@@ -150,11 +151,30 @@ def hour_polytopes(uc: UCModel) -> list[bd.HourPolytope]:
     return out
 
 
-def _input_exprs(uc: UCModel, t: int, slots: list, context: bool) -> list:
-    x = [uc.u[t][g] for g in range(uc.system.units.count)] + list(slots)
-    if context:
-        x += [float(uc.day.load_mw[t]), uc.wind_expr(t)]
-    return x
+def layout_of(net: TrainedModel, system) -> FeatureLayout:
+    """Where ``net``'s inputs beyond ``[u, slots]`` sit (falsy for the paper's eq. 2)."""
+    return feature_layout(net.feature_set, system.units.pmax_mw)
+
+
+def _extra_exprs(uc: UCModel, t: int, lay: FeatureLayout, one: int | None = None) -> list:
+    """The MILP expressions of the feature columns after the slots, in ``features()``'s order
+    (headroom, load, wind); ``one``: that unit's commitment reads as the constant 1 (a gated
+    copy), so its headroom is ``Pmax - P`` (= the feature whenever the copy is active)."""
+    out: list = []
+    if lay.headroom_col is not None:
+        for k, pmax_k in enumerate(lay.pmax_mw):
+            u_k = 1.0 if k == one else uc.u[t][k]
+            out.append(pmax_k * u_k - uc.p[t][k])
+    if lay.load_col is not None:
+        out.append(float(uc.day.load_mw[t]))
+    if lay.wind_col is not None:
+        out.append(uc.wind_expr(t))
+    return out
+
+
+def _input_exprs(uc: UCModel, t: int, slots: list, context: FeatureLayout) -> list:
+    return [uc.u[t][g] for g in range(uc.system.units.count)] + list(slots) + \
+        _extra_exprs(uc, t, context)
 
 
 def _lin(weights: np.ndarray, bias: float, terms: list) -> mip.LinExpr:
@@ -215,7 +235,7 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     context) or ``"lp"`` (the hour's relaxation)."""
     m, un = uc.model, uc.system.units
     T, G = uc.hours, un.count
-    context = net.feature_set == "paper+context"
+    context = layout_of(net, uc.system)
     pmax = np.asarray(un.pmax_mw, float)
     polys = hour_polytopes(uc)
     emb = Embedding()
@@ -314,11 +334,15 @@ def embed(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
     return emb
 
 
-def copy_input(x: np.ndarray, g: int, n_units: int, pmin_g: float) -> np.ndarray:
+def copy_input(x: np.ndarray, g: int, n_units: int, pmin_g: float,
+               lay: FeatureLayout | None = None) -> np.ndarray:
     """The input a gated copy for unit g sees, given the schedule's eq. (2) features with g
     in the trip slot: commitment entry g is the constant 1 and the slot is the copy's own
-    variable, max(P_g, Pmin_g) (equal to the features whenever the copy is active)."""
+    variable, max(P_g, Pmin_g) (equal to the features whenever the copy is active); g's
+    headroom reads ``Pmax_g - P_g`` (``_extra_exprs``)."""
     x = np.array(x, dtype=np.float64)
+    if lay is not None and lay.headroom_col is not None:
+        x[..., lay.headroom_col + g] = lay.pmax_mw[g] - x[..., n_units + g]
     x[..., g] = 1.0
     x[..., n_units + g] = np.maximum(x[..., n_units + g], pmin_g)
     return x
@@ -340,7 +364,7 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
     inactive region."""
     m, un = uc.model, uc.system.units
     T, G = uc.hours, un.count
-    context = net.feature_set == "paper+context"
+    context = layout_of(net, uc.system)
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     n_hidden = sum(net.hidden)
     emb.info["units"] = G
@@ -425,8 +449,7 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
             x = [uc.u[t][k] if k != g else 1.0 for k in range(G)]
             x += [0.0] * G
             x[G + g] = slot
-            if context:
-                x += [float(uc.day.load_mw[t]), uc.wind_expr(t)]
+            x += _extra_exprs(uc, t, context, one=g)
             y, neurons, folded = add_network(m, net, x, pre, fold=True, const_m=None,
                                              name=f"n{t}_{g}")
             off_lo = off[-1][0][0] if off is not None else pre[-1][0][0]

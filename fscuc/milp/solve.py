@@ -21,7 +21,7 @@ from fscuc.milp import embed as em
 from fscuc.milp.start import heuristic_start, predicted
 from fscuc.milp.uc import UCModel, build_uc
 from fscuc.protocols import Progress, no_progress
-from fscuc.system.features import features, largest_unit
+from fscuc.system.features import features, largest_unit, row_inputs
 from fscuc.types import Day, Solution, System, TrainedModel
 
 FORMULATIONS = ("tight", "paper", "check")
@@ -199,20 +199,20 @@ def export_model(system: System, day: Day, model: TrainedModel | None, settings:
 def _features_by_key(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict) -> dict:
     u, p = sched["commitment"], sched["dispatch_mw"]
     T, G = u.shape
-    ctx = {}
-    if net.feature_set == "paper+context":
-        ctx = {"load_mw": np.asarray(uc.day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
+    ctx = row_inputs(net.feature_set, uc.day.load_mw, sched["wind_used_mw"])
+    pmax = uc.system.units.pmax_mw
     out = {}
-    x = features(u, p, feature_set=net.feature_set, **ctx)
+    x = features(u, p, feature_set=net.feature_set, pmax_mw=pmax, **ctx)
     for t in range(T):
         out[(t,)] = x[t]
     if emb.copies and len(emb.copies[0].key) == 2:
         pmin = np.asarray(uc.system.units.pmin_mw, float)
         gated = any(c.trip is not None for c in emb.copies)
         for g in range(G):
-            xg = features(u, p, np.full(T, g), feature_set=net.feature_set, **ctx)
+            xg = features(u, p, np.full(T, g), feature_set=net.feature_set, pmax_mw=pmax,
+                          **ctx)
             if gated:
-                xg = em.copy_input(xg, g, G, float(pmin[g]))
+                xg = em.copy_input(xg, g, G, float(pmin[g]), em.layout_of(net, uc.system))
             for t in range(T):
                 out[(t, g)] = xg[t]
     return out
@@ -224,10 +224,9 @@ def _exactness(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict,
     schedule (a gated copy that is inactive evaluates a stand-in input and is skipped)."""
     u, p = sched["commitment"], sched["dispatch_mw"]
     T, G = u.shape
-    ctx = {}
-    if net.feature_set == "paper+context":
-        ctx = {"load_mw": np.asarray(uc.day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
-    lu = features(u, p, feature_set=net.feature_set, **ctx)  # tie rule of eq. (3)
+    ctx = row_inputs(net.feature_set, uc.day.load_mw, sched["wind_used_mw"])
+    pmax = uc.system.units.pmax_mw
+    lu = features(u, p, feature_set=net.feature_set, pmax_mw=pmax, **ctx)  # eq. (3) tie rule
     errs = []
     for c in emb.copies:
         t = c.key[0]
@@ -237,7 +236,7 @@ def _exactness(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict,
             x = lu[t]  # largest unit: the copy must evaluate features() itself
         else:
             x = features(u[t:t + 1], p[t:t + 1], np.array([c.key[1]]),
-                         feature_set=net.feature_set,
+                         feature_set=net.feature_set, pmax_mw=pmax,
                          **{k: v[t:t + 1] for k, v in ctx.items()})[0]
         errs.append(abs(y_mip[c.key] - float(net.forward(x))))
     return float(max(errs)) if errs else 0.0
@@ -407,7 +406,8 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     if "polish_status" in uc.info:
         sol.info["polish_status"] = uc.info["polish_status"]
     if net is not None:
-        sol.predicted_nadir = predicted(net, cfg["criterion"], day, sched)
+        sol.predicted_nadir = predicted(net, cfg["criterion"], day, sched,
+                                        uc.system.units.pmax_mw)
         sol.exactness_err = _exactness(uc, emb, net, sched, y_mip)
         pn = sol.predicted_nadir
         sol.info["insecure_hours"] = int((np.nan_to_num(pn, nan=np.inf).min(axis=-1)

@@ -25,44 +25,41 @@ import mip
 import numpy as np
 
 from fscuc.milp.uc import build_uc
-from fscuc.system.features import features
+from fscuc.system.features import features, row_inputs
 from fscuc.types import Day, System, TrainedModel
 
 #: Caps aim this far above the bound, so the repaired dispatch is not secure by a hair only.
 CAP_MARGIN_HZ = 1e-3
 
 
-def _context(net: TrainedModel, day: Day, sched: dict) -> dict:
-    if net.feature_set == "paper+context":
-        return {"load_mw": np.asarray(day.load_mw, float), "wind_mw": sched["wind_used_mw"]}
-    return {}
-
-
-def predicted(net: TrainedModel, criterion: str, day: Day, sched: dict[str, np.ndarray]
-              ) -> np.ndarray:
+def predicted(net: TrainedModel, criterion: str, day: Day, sched: dict[str, np.ndarray],
+              pmax_mw: np.ndarray | None = None) -> np.ndarray:
     """Predicted network output per hour [T] (largest-unit) or per hour and unit [T, G]
-    (every-online-unit; NaN where the unit is offline)."""
+    (every-online-unit; NaN where the unit is offline).  ``pmax_mw``: the units' Pmax, which
+    the ``headroom`` features need."""
     u, p = sched["commitment"], sched["dispatch_mw"]
     T, G = u.shape
-    ctx = _context(net, day, sched)
+    ctx = row_inputs(net.feature_set, day.load_mw, sched["wind_used_mw"])
     if criterion == "largest-unit":
-        return net.forward(features(u, p, feature_set=net.feature_set, **ctx))
+        return net.forward(features(u, p, feature_set=net.feature_set, pmax_mw=pmax_mw, **ctx))
     out = np.full((T, G), np.nan)
     for g in range(G):
-        y = net.forward(features(u, p, np.full(T, g), feature_set=net.feature_set, **ctx))
+        y = net.forward(features(u, p, np.full(T, g), feature_set=net.feature_set,
+                                 pmax_mw=pmax_mw, **ctx))
         out[:, g] = np.where(u[:, g] > 0, y, np.nan)
     return out
 
 
-def insecure_hours(net: TrainedModel, criterion: str, day: Day, sched: dict) -> np.ndarray:
-    y = predicted(net, criterion, day, sched)
+def insecure_hours(net: TrainedModel, criterion: str, day: Day, sched: dict,
+                   pmax_mw: np.ndarray | None = None) -> np.ndarray:
+    y = predicted(net, criterion, day, sched, pmax_mw)
     if y.ndim == 1:
         return y < net.bound
     return np.nan_to_num(y, nan=np.inf).min(axis=1) < net.bound
 
 
 def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: float,
-               hi: float, n: int = 48) -> float | None:
+               hi: float, n: int = 48, pmax_mw: np.ndarray | None = None) -> float | None:
     """Largest output of unit g in [lo, hi] (a grid of n points) at which tripping g is
     predicted secure with hour t's commitment; None if no grid point is."""
     u, p = sched["commitment"][t], sched["dispatch_mw"][t]
@@ -70,11 +67,10 @@ def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: flo
     uu = np.repeat(u[None, :], n, axis=0)
     pp = np.repeat(p[None, :], n, axis=0)
     pp[:, g] = grid
-    ctx = {}
-    if net.feature_set == "paper+context":
-        ctx = {"load_mw": np.full(n, float(day.load_mw[t])),
-               "wind_mw": np.repeat(sched["wind_used_mw"][t:t + 1], n, axis=0)}
-    y = net.forward(features(uu, pp, np.full(n, g), feature_set=net.feature_set, **ctx))
+    ctx = row_inputs(net.feature_set, np.full(n, float(day.load_mw[t])),
+                     np.repeat(sched["wind_used_mw"][t:t + 1], n, axis=0))
+    y = net.forward(features(uu, pp, np.full(n, g), feature_set=net.feature_set,
+                             pmax_mw=pmax_mw, **ctx))
     ok = np.flatnonzero(y >= net.bound + CAP_MARGIN_HZ)
     return None if not len(ok) else float(grid[ok[-1]])
 
@@ -99,7 +95,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
     def repair(sched: dict, bad: np.ndarray) -> bool:
         """Lower caps / raise unit counts for the insecure hours; False if nothing changes."""
         u, p = sched["commitment"], sched["dispatch_mw"]
-        y = predicted(net, criterion, day, sched)
+        y = predicted(net, criterion, day, sched, pmax)
         changed = False
         for t in np.flatnonzero(bad):
             if criterion == "largest-unit":
@@ -108,7 +104,8 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
                 trips = [g for g in range(G) if u[t, g] and y[t, g] < net.bound]
             more = False
             for g in trips:
-                cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]))
+                cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]),
+                                 pmax_mw=pmax)
                 if cap is None:  # no output helps with this commitment: add a unit
                     more = True
                     continue
@@ -127,7 +124,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
         return changed
 
     def accept(sched: dict, obj: float, tag: str) -> bool:
-        bad = insecure_hours(net, criterion, day, sched)
+        bad = insecure_hours(net, criterion, day, sched, pmax)
         out["log"].append(f"{tag}: objective {obj:.6g}, {int(bad.sum())} insecure hours")
         if not bad.any() and (out["objective"] is None or obj < out["objective"]):
             if out["schedule"] is None:
@@ -162,7 +159,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
             out["base"] = sched
         if accept(sched, res["objective"], f"round {rnd}"):
             break
-        if not repair(sched, insecure_hours(net, criterion, day, sched)):
+        if not repair(sched, insecure_hours(net, criterion, day, sched, pmax)):
             break
         # Keep what is online (the next round only adds units): a much smaller MILP.
         for t in range(T):
@@ -193,7 +190,7 @@ def _all_online(system, day, net, settings, backend, caps, out, repair, accept, 
         sched = uc.schedule()
         if accept(sched, res["objective"], f"all-online {rnd}"):
             return
-        if not repair(sched, np.ones(T, dtype=bool) & _bad(net, settings, day, sched)):
+        if not repair(sched, np.ones(T, dtype=bool) & _bad(net, settings, day, sched, pmax)):
             return
 
 
@@ -211,5 +208,5 @@ def _tighten(m, uc, caps, n_on, added) -> None:
             added["n_on"][t] = n_on[t]
 
 
-def _bad(net, settings, day, sched):
-    return insecure_hours(net, settings["criterion"], day, sched)
+def _bad(net, settings, day, sched, pmax_mw):
+    return insecure_hours(net, settings["criterion"], day, sched, pmax_mw)

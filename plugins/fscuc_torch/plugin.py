@@ -67,15 +67,20 @@ def check_hidden(value: Any) -> list[int]:
 
 
 def feature_ranges(system: System, n_cols: int) -> np.ndarray:
-    """Physical size of each eq. (2) feature: 1 per commitment, Pmax per trip slot, and total
-    unit and wind capacity for the context load and wind columns."""
+    """Physical size of each feature: 1 per commitment, Pmax per trip slot and per headroom,
+    and total unit and wind capacity for the load and wind columns."""
     u = system.units
     pmax = np.asarray(u.pmax_mw, dtype=np.float64)
-    scale = np.concatenate([np.ones(u.count), np.where(pmax > 0, pmax, 1.0)])
-    if n_cols > scale.size:  # paper+context
-        wind = float(np.sum(system.wind.capacity_mw))
-        scale = np.concatenate([scale, [max(float(pmax.sum()) + wind, 1.0), max(wind, 1.0)]])
-    return scale
+    slot = np.where(pmax > 0, pmax, 1.0)
+    wind = float(np.sum(system.wind.capacity_mw))
+    load = max(float(pmax.sum()) + wind, 1.0)
+    fs = feature_set_of(n_cols, system)
+    parts = [np.ones(u.count), slot]
+    if fs == "paper+context":
+        parts.append([load, max(wind, 1.0)])
+    elif fs == "headroom":
+        parts += [slot, [load]]
+    return np.concatenate(parts)
 
 
 def check_samples(x_train, y_train, x_val, y_val, system: System) -> tuple[np.ndarray, ...]:
