@@ -1,11 +1,14 @@
 """Reports from the store: rich terminal tables, Markdown, and PNG figures."""
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
+from rich.console import Console
 
 from fscuc.report.data import collect, plugin_versions, resolve_study
+from fscuc.report.layout import Spec, make_console, print_panels, print_table
 from fscuc.report.tables import (CASE_COLUMNS, FIDELITY_COLUMNS, PREDICTOR_COLUMNS, SECURITY_COLUMNS, case_rows,
                                  contradictions, fidelity_rows, header_lines, predictor_rows,
                                  security_rows,
@@ -14,20 +17,40 @@ from fscuc.report.tables import (CASE_COLUMNS, FIDELITY_COLUMNS, PREDICTOR_COLUM
 __all__ = ["render_terminal", "render_markdown", "render_pngs", "resolve_study"]
 
 
-def _grid_text(u: np.ndarray, p: np.ndarray, pmax: np.ndarray) -> list[str]:
+GRID_TITLE = ("Commitment (rows: hour, 0-based as the store's `hour`; columns: unit, 1-based = "
+              "store `unit` + 1; ○ off, ◔◑◕● on, shade = P/Pmax)")
+
+
+def _grid_text(u: np.ndarray, p: np.ndarray, pmax: np.ndarray,
+               units: range | None = None) -> list[str]:
     """Fig. 5 in text: one row per hour, ○ = off, ●/◕/◑/◔ = on with shade = P/Pmax."""
     glyphs = "◔◑◕●"
-    lines = ["hour " + " ".join(f"{g + 1:>2}" for g in range(u.shape[1]))]
+    units = units if units is not None else range(u.shape[1])
+    lines = ["hour " + " ".join(f"{g + 1:>2}" for g in units)]
     for t in range(u.shape[0]):
         cells = []
-        for g in range(u.shape[1]):
+        for g in units:
             if u[t, g] < 0.5:
                 cells.append(" ○")
             else:
                 share = p[t, g] / pmax[g] if pmax[g] else 0
                 cells.append(" " + glyphs[min(3, int(share * 4 - 1e-9))])
-        lines.append(f"{t + 1:>4} " + " ".join(cells))
+        lines.append(f"{t:>4} " + " ".join(cells))
     return lines
+
+
+def _grid_panels(schedules: dict, pmax: np.ndarray, width: int) -> list[tuple[str, list[str]]]:
+    """Each case's grid as a panel no wider than the console: with more units than fit, the
+    units are split into ranges, each range shown for every case side by side."""
+    n_units = len(pmax)
+    per_panel = max(1, (width - 8) // 3)  # "hour" and 3 characters a unit, in a bordered cell
+    panels = []
+    for lo in range(0, n_units, per_panel):
+        units = range(lo, min(n_units, lo + per_panel))
+        suffix = "" if len(units) == n_units else f" (units {lo + 1}-{units[-1] + 1})"
+        panels += [(name + suffix, _grid_text(s["u"], s["p"], pmax, units))
+                   for name, s in schedules.items()]
+    return panels
 
 
 def _pmax(d) -> np.ndarray | None:
@@ -42,51 +65,55 @@ def _pmax(d) -> np.ndarray | None:
         return None
 
 
-def render_terminal(db_path: str, study_hash: str) -> None:
-    from rich.console import Console
-    from rich.table import Table
+# Which columns each table keeps at a narrow width, by name (see layout.Spec): the columns
+# themselves come from fscuc.report.tables, which may grow new ones.
+PREDICTOR_SPEC = Spec(
+    essential=("predictor", "loss", "false-secure %"),
+    optional=("MAE Hz", "margin Hz", "conservative %", "R²", "false-alarm %", "max over Hz",
+              "type", "hidden", "train s", "params"))
+CASE_SPEC = Spec(
+    essential=("case", "status", "UC cost $"),
+    optional=("vs base", "predictor", "solve s", "gap %", "criterion", "formulation",
+              "binaries", "1st inc s", "exact err", "folded"))
+SECURITY_SPEC = Spec(
+    essential=("case", "viol. hours (sim)"),
+    optional=("violations (sim)", "min nadir Hz (sim)", "mean KE GW·s", "false-secure %",
+              "min pred", "shed MWh"))
+TRADEOFF_SPEC = Spec(
+    essential=("case", "UC cost $", "simulated violations"),
+    optional=("Pareto", "false-secure %", "solve s"))
+FIDELITY_SPEC = Spec(
+    essential=("points", "simulator", "vs reference", "MAE Hz"),
+    optional=("bias Hz", "max |err| Hz", "corr", "n", "both converged"))
 
-    import sys
 
+def render_terminal(db_path: str, study_hash: str, *, wide: bool = False,
+                    console: Console | None = None) -> None:
+    """The report on the terminal.  Tables fit the console's width (COLUMNS, else the
+    terminal, else 180 columns); ``wide`` shows every column, stacking rows that do not fit.
+    """
     d = collect(db_path, study_hash)
-    # Wide tables: do not squeeze them to 80 columns when the output is a file or a pipe.
-    con = Console(width=None if sys.stdout.isatty() else 180)
+    con = console or make_console(wide)
     for line in header_lines(d):
         con.print(line, highlight=False)
     con.print(f"[dim]plugins: {plugin_versions(d.run)}[/]", highlight=False)
+    show = partial(print_table, con, wide=wide)
     if d.models:
-        t = Table(*PREDICTOR_COLUMNS, title="Predictors (test split; cf. paper Tables 1-3)")
-        for row in predictor_rows(d):
-            t.add_row(*row)
-        con.print(t)
+        show("Predictors (test split; cf. paper Tables 1-3)", PREDICTOR_COLUMNS,
+             predictor_rows(d), PREDICTOR_SPEC)
     if d.cases:
-        t = Table(*CASE_COLUMNS, title=f"UC cases: cost and computation (baseline "
-                                       f"{d.baseline_case!r})")
-        for row in case_rows(d):
-            t.add_row(*row)
-        con.print(t)
-        t = Table(*SECURITY_COLUMNS, title="UC cases: security (predicted, and re-simulated "
-                                           "closed loop)")
-        for row in security_rows(d):
-            t.add_row(*row)
-        con.print(t)
+        show(f"UC cases: cost and computation (baseline {d.baseline_case!r})", CASE_COLUMNS,
+             case_rows(d), CASE_SPEC)
+        show("UC cases: security (predicted, and re-simulated closed loop)", SECURITY_COLUMNS,
+             security_rows(d), SECURITY_SPEC)
         cols, rows = tradeoff_rows(d)
-        t = Table(*cols, title="Conservativeness vs cost (★ = Pareto front)")
-        for row in rows:
-            t.add_row(*row)
-        con.print(t)
+        show("Conservativeness vs cost (★ = Pareto front)", cols, rows, TRADEOFF_SPEC)
     if d.fidelity:
-        t = Table(*FIDELITY_COLUMNS, title="Simulator fidelity (same operating points)")
-        for row in fidelity_rows(d):
-            t.add_row(*row)
-        con.print(t)
+        show("Simulator fidelity (same operating points)", FIDELITY_COLUMNS, fidelity_rows(d),
+             FIDELITY_SPEC)
     pmax = _pmax(d)
     if d.schedules and pmax is not None:
-        grids = [(name, _grid_text(s["u"], s["p"], pmax)) for name, s in d.schedules.items()]
-        t = Table(*[name for name, _ in grids], title="Commitment (○ off; ◔◑◕● on, shade = "
-                                                      "P/Pmax)")
-        t.add_row(*["\n".join(g) for _, g in grids])
-        con.print(t)
+        print_panels(con, GRID_TITLE, _grid_panels(d.schedules, pmax, con.width))
     for line in contradictions(d):
         con.print(f"[yellow]note:[/] {line}", highlight=False)
     for f in d.failures:
@@ -122,7 +149,7 @@ def render_markdown(db_path: str, study_hash: str) -> str:
                   _md_table(FIDELITY_COLUMNS, fidelity_rows(d)), ""]
     pmax = _pmax(d)
     if d.schedules and pmax is not None:
-        parts += ["## Commitment (○ off; ◔◑◕● on, shade = P/Pmax)", ""]
+        parts += [f"## {GRID_TITLE}", ""]
         for name, s in d.schedules.items():
             parts += [f"### {name}", "", "```", *_grid_text(s["u"], s["p"], pmax), "```", ""]
     parts += [f"- note: {x}" for x in contradictions(d)]
