@@ -139,8 +139,10 @@ def choose(cols: Sequence[_Col], spec: Spec, width: int, wide: bool
            ) -> tuple[list[_Col], list[int]] | None:
     """The columns to show and their widths, or None for the stacked layout."""
     widths = fit(cols, width)
-    if widths is not None or wide:
-        return (list(cols), widths) if widths is not None else None
+    if widths is not None:
+        return list(cols), widths
+    if wide:
+        return None
     named = set(spec.essential) | set(spec.optional)
     by_name = {c.header: c for c in cols}
     kept = [by_name[h] for h in spec.essential if h in by_name]
