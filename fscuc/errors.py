@@ -1,4 +1,4 @@
-"""User-facing errors: one line, exit status 2, never a traceback."""
+"""User-facing errors: one line, exit status 2, no traceback (a plugin error's with --debug)."""
 from __future__ import annotations
 
 import difflib
@@ -34,14 +34,29 @@ class StoreError(FscucError):
     """The store cannot be opened or is not ours (corrupt, locked, too new)."""
 
 
+class PluginError(FscucError):
+    """Plugin code failed (not bad input, not fscuc): the message names the plugin, its file
+    and line (see :mod:`fscuc.blame`); ``original`` is the exception, for ``--debug``."""
+
+    def __init__(self, message: str, original: BaseException | None = None):
+        super().__init__(message)
+        self.original = original
+
+
 def closest(word: str, choices: Iterable[str]) -> str:
     """'did you mean X?' or the list of allowed names, for error messages."""
     choices = sorted(choices)
-    near = difflib.get_close_matches(word, choices, n=1, cutoff=0.6)
+    best = nearest(word, choices)
     allowed = ", ".join(choices) if choices else "(none)"
-    if near:
-        return f"did you mean {near[0]!r}? (allowed: {allowed})"
+    if best:
+        return f"did you mean {best!r}? (allowed: {allowed})"
     return f"allowed: {allowed}"
+
+
+def nearest(word: str, choices: Iterable[str]) -> str | None:
+    """The closest of ``choices`` to ``word``, if any is close."""
+    near = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return near[0] if near else None
 
 
 def check_keys(params: dict, allowed: Iterable[str]) -> None:

@@ -11,6 +11,15 @@ component.  A component is an object satisfying the matching Protocol in
 :mod:`fscuc.protocols`.  All hooks are called for every plugin; none is ``firstresult`` because
 every plugin may contribute components.  Two components of one kind with the same name are an
 error naming both plugins.
+
+What the host checks when it loads a plugin (``fscuc plugins`` shows the result): every
+``fscuc_*`` hookimpl whose name is not a hook below is reported, each with its file and line
+and the closest hook name; a plugin with no hookimpl at all (say, a hook function without
+``@fscuc.hookimpl``) is listed as registering nothing, with the reason; each registered
+component must have the Protocol's attributes and methods, with signatures that accept the
+host's calls (positional parameters by position, keyword-only ones by keyword, ``**kwargs``
+absorbing keywords); an exception raised by a hook or by the plugin's import is shown with
+the plugin file and line it came from (:mod:`fscuc.blame`).
 """
 from __future__ import annotations
 

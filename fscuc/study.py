@@ -17,8 +17,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fscuc.errors import FscucError, ParamError, StudyError, closest
-from fscuc.plugins import Registry
+from fscuc import blame
+from fscuc.errors import FscucError, ParamError, PluginError, StudyError, closest
+from fscuc.plugins import Entry, Registry
 from fscuc.types import System
 
 SECTIONS = ("study", "system", "dataset", "predictors", "sweeps", "uc", "cases", "validation",
@@ -178,6 +179,11 @@ class _Ctx:
     def fail(self, key: str | None, message: str) -> StudyError:
         return StudyError(str(self.path), key, message, _line_of(self.text, key) if key else None)
 
+    def plugin_bug(self, key: str, exc: Exception, entry: Entry, method: str) -> PluginError:
+        """A plugin's own code raised (not a ParamError): blame it, at its file and line."""
+        where = self.fail(key, blame.describe(exc, entry, during=method))
+        return PluginError(str(where), original=exc)
+
     def param(self, prefix: str, exc: ParamError) -> StudyError:
         key = f"{prefix}.{exc.key}" if prefix else exc.key
         return self.fail(key, exc.message)
@@ -206,13 +212,17 @@ def _ref(ctx: _Ctx, value: Any, key: str, registry: Registry, kind: str) -> Comp
     else:
         raise ctx.fail(key, f"expected a {kind} name or table, got {value!r}")
     try:
-        comp = registry.get(kind, name)
+        entry = registry.entry(kind, name)
     except FscucError as exc:
         raise ctx.fail(key, str(exc)) from None
     try:
-        params = comp.check_params(params)
+        params = entry.component.check_params(params)
     except ParamError as exc:
         raise ctx.param(key, exc) from None
+    except FscucError as exc:  # a plugin's own one-line error: add where in the study
+        raise ctx.fail(key, str(exc)) from None
+    except Exception as exc:  # a bug in the plugin, not in the study or in fscuc
+        raise ctx.plugin_bug(key, exc, entry, "check_params") from exc
     return ComponentRef(name, params)
 
 
@@ -259,6 +269,12 @@ def _expand_sweeps(ctx: _Ctx, sweeps: Any) -> list[tuple[str, dict]]:
     return out
 
 
+def _sets_anything(table: dict) -> bool:
+    """Whether parsed TOML holds any value other than (nested) empty tables: a study that
+    sets nothing would silently run all the defaults, which is never what was meant."""
+    return any(_sets_anything(v) if isinstance(v, dict) else True for v in table.values())
+
+
 def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | None = None
                ) -> Study:
     """Read and validate a study; raise :class:`StudyError` on the first problem."""
@@ -284,6 +300,10 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
         m = re.search(r"line (\d+)", msg)
         raise StudyError(str(path), None, f"TOML syntax error: {msg}",
                          int(m.group(1)) if m else None) from None
+    if not _sets_anything(raw):
+        raise StudyError(str(path), None, "empty study: no settings, only comments or empty "
+                                          "tables (a study needs at least one key, e.g. "
+                                          "[study] name = \"my-study\"; the rest has defaults)")
     ctx.keys(raw, SECTIONS, "")
 
     # [study]

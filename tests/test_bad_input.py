@@ -210,3 +210,23 @@ def test_store_from_newer_version(store_file, tmp_path, capsys):
     code, err = _run(["run", str(study), "--db", str(store_file)], capsys)
     assert code == 2 and "newer fscuc" in err, err
     assert _digest(store_file) == before
+
+
+EMPTY = ("empty study: no settings, only comments or empty tables (a study needs at least one "
+         'key, e.g. [study] name = "my-study"; the rest has defaults)')
+
+
+@pytest.mark.parametrize("text", ["", "# only a comment\n\n", "[study]\n[dataset]\n[uc.day]\n"],
+                         ids=["empty", "comments", "empty-tables"])
+def test_empty_study_is_an_error(text, tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(text)
+    code, err = _run(["validate", str(study)], capsys)
+    assert code == 2 and err == f"fscuc: error: {study}: {EMPTY}\n"
+
+
+def test_one_key_is_a_study_of_defaults(tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text('[study]\nname = "x"\n')
+    main(["validate", str(study)])
+    assert "ok — study 'x'" in capsys.readouterr().out

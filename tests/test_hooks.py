@@ -126,7 +126,7 @@ def test_fscuc_register_executors():
                 def check_params(self, params):
                     return dict(params)
 
-                def map(self, fn, tasks, *, jobs=1, progress=None):
+                def map(self, fn, tasks, *, jobs=1, params=None, progress=None):
                     tasks = list(tasks)
                     for i in reversed(range(len(tasks))):
                         yield i, fn(tasks[i])

@@ -55,7 +55,7 @@ class NotAComponent:
 
 class MisspelledHook:
     @fscuc.hookimpl
-    def fscuc_register_simulator(self, register):  # no such hook: caught by check_pending
+    def fscuc_register_simulator(self, register):  # no such hook: reported with the closest
         pass
 
 
@@ -104,7 +104,7 @@ def test_failing_plugins_are_reported_not_fatal():
                                "typo": MisspelledHook()})
     errors = {p.name: p.error for p in reg.plugins}
     assert "boom in registration" in errors["raiser"]
-    assert "not a backend" in errors["junk"]
+    assert errors["junk"].startswith("backend (object) lacks name, version, check_params(params)")
     assert "unknown hook" in errors["typo"]
     assert "swing" in reg.names("simulator")  # the rest still works
     failed = [r for r in reg.rows() if r["status"] != "ok"]

@@ -8,11 +8,14 @@ import sys
 import click
 
 import fscuc
-from fscuc.errors import FscucError
+from fscuc import blame
+from fscuc.errors import FscucError, PluginError
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(fscuc.__version__, prog_name="fscuc")
+@click.option("--debug", is_flag=True, expose_value=False,
+              help="After a plugin or internal error, print its traceback (or set FSCUC_DEBUG=1).")
 def cli() -> None:
     """Frequency-security-constrained unit commitment with neural-network constraints.
 
@@ -55,13 +58,30 @@ def entry() -> None:
             signal.signal(sig, signal.SIG_IGN)
 
 
+def _debug_requested(argv: list[str] | None) -> bool:
+    """``--debug`` anywhere before ``--``: the group's option or ``run --debug`` (whose own
+    flag also makes the runner print tracebacks of failing components)."""
+    args = sys.argv[1:] if argv is None else argv
+    return "--debug" in args[:args.index("--")] if "--" in args else "--debug" in args
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: every user error is one line on stderr and exit status 2."""
     signal.signal(signal.SIGTERM, _sigterm)
+    blame.set_debug(_debug_requested(argv))
+    try:
+        _main(argv)
+    finally:  # main() is also called in-process (tests): leave no debug state behind
+        blame.set_debug(False)
+
+
+def _main(argv: list[str] | None) -> None:
     try:
         cli.main(args=argv, prog_name="fscuc", standalone_mode=False)
     except FscucError as exc:
         click.echo(f"fscuc: error: {exc}", err=True)
+        if isinstance(exc, PluginError) and exc.original is not None and blame.debug_enabled():
+            click.echo(blame.traceback_text(exc.original), err=True, nl=False)
         sys.exit(exc.exit_code)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
@@ -76,9 +96,11 @@ def main(argv: list[str] | None = None) -> None:
         _interrupted("fscuc: interrupted; stored results are complete, rerun to resume")
     except BrokenPipeError:
         os._exit(0)
-    except Exception as exc:  # a bug, not bad input: still one line unless debugging
-        if os.environ.get("FSCUC_DEBUG"):
-            raise
-        click.echo(f"fscuc: internal error: {type(exc).__name__}: {exc} (set FSCUC_DEBUG=1 "
-                   f"for the traceback)", err=True)
+    except Exception as exc:  # a bug, not bad input: one line, the traceback only if asked
+        if blame.debug_enabled():
+            click.echo(f"fscuc: internal error: {blame.exc_text(exc)}", err=True)
+            click.echo(blame.traceback_text(exc), err=True, nl=False)
+        else:
+            click.echo(f"fscuc: internal error: {blame.exc_text(exc)} (run with --debug or "
+                       f"set FSCUC_DEBUG=1 for the traceback)", err=True)
         sys.exit(1)
