@@ -147,8 +147,9 @@ def test_check_params_bug_blames_the_plugin(author_site, tmp_path):
 
 
 @pytest.mark.parametrize("args,env", [(["--debug", "validate"], {}),
+                                      (["run", "--debug"], {}),
                                       (["validate"], {"FSCUC_DEBUG": "1"})],
-                         ids=["--debug", "FSCUC_DEBUG"])
+                         ids=["--debug", "run --debug", "FSCUC_DEBUG"])
 def test_debug_prints_the_plugin_traceback(author_site, tmp_path, args, env):
     study = tmp_path / "study.toml"
     study.write_text(SFR_STUDY)
