@@ -78,8 +78,9 @@ def fscuc_training_data(fscuc_system, fscuc_points, fscuc_labels) -> TrainingDat
     commitment of the 10 units, then the tripped unit's output in its slot; [n, 20]) and
     their ``swing`` nadirs in Hz, unconverged samples dropped -- the arrays a predictor's
     ``fit`` receives (rows in sample order; split them as you need).  Both secure and
-    insecure points at 49.2 Hz are present.  For ``paper+context`` call
-    ``fscuc.api.features(..., feature_set="paper+context", load_mw=..., wind_mw=...)``.
+    insecure points at 49.2 Hz are present.  For another feature set call
+    ``fscuc.api.features`` yourself: ``paper+context`` needs ``load_mw`` and ``wind_mw``,
+    ``headroom`` needs ``load_mw`` and ``pmax_mw`` (``fscuc_system.units.pmax_mw``).
     """
     from fscuc.system.features import features
 

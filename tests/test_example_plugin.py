@@ -7,6 +7,7 @@ import ast
 import inspect
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -77,10 +78,16 @@ simulators = [{ name = "sfr", method = "ode", headroom = "limit" }]
 
 @pytest.fixture(scope="session")
 def example_site(tmp_path_factory) -> Path:
-    """plugins/example installed with pip into a private directory (no deps, no isolation)."""
+    """plugins/example installed with pip into a private directory (no deps, no isolation).
+
+    pip builds from a copy, so no build/ or egg-info is left in the source tree (a stale
+    build/lib could otherwise install a module that no longer exists)."""
+    src = tmp_path_factory.mktemp("example-src") / "example"
+    shutil.copytree(EXAMPLE, src, ignore=shutil.ignore_patterns(
+        "build", "*.egg-info", "__pycache__", ".pytest_cache"))
     site = tmp_path_factory.mktemp("example-site")
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--target", str(site), str(EXAMPLE)], check=True,
+                    "--no-build-isolation", "--target", str(site), str(src)], check=True,
                    timeout=300)
     return site
 

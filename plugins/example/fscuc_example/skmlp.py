@@ -2,7 +2,8 @@
 
 The estimator is ``TransformedTargetRegressor(Pipeline([divide by the physical range,
 centre, MLPRegressor]), transformer=StandardScaler)``.  Features are divided by their physical
-size (1 for a commitment, the unit's Pmax for its trip slot, capacities for load and wind) and
+size (1 for a commitment, the unit's Pmax for its trip slot, capacities for load, wind and
+headroom) and
 centred on the training mean -- not divided by their standard deviation, which for a trip slot
 seen a few times in training would blow a new point up to tens of deviations -- and the nadir
 is standardised.  The fitted estimator is then exported as a :class:`fscuc.api.TrainedModel`
@@ -38,15 +39,19 @@ def check_hidden(value: Any) -> list[int]:
     return [int(w) for w in value]
 
 
-def feature_ranges(system: fa.System, n_cols: int) -> np.ndarray:
-    """Physical size of each eq. (2) feature: 1 per commitment, Pmax per trip slot, and total
-    unit plus wind capacity and wind capacity for the ``paper+context`` load and wind."""
+def feature_ranges(system: fa.System, feature_set: str) -> np.ndarray:
+    """Physical size of each feature of ``feature_set``: 1 per commitment, Pmax per trip slot
+    (and per headroom column), total unit plus wind capacity for the load, wind capacity for
+    the wind (see :func:`fscuc.api.features`)."""
     pmax = np.asarray(system.units.pmax_mw, dtype=np.float64)
-    ranges = np.concatenate([np.ones(pmax.size), np.where(pmax > 0, pmax, 1.0)])
-    if n_cols == fa.n_features(pmax.size, "paper+context"):
-        wind = float(np.sum(system.wind.capacity_mw))
-        ranges = np.concatenate([ranges, [max(pmax.sum() + wind, 1.0), max(wind, 1.0)]])
-    return ranges
+    pmax = np.where(pmax > 0, pmax, 1.0)
+    wind = float(np.sum(system.wind.capacity_mw))
+    total = max(float(pmax.sum()) + wind, 1.0)
+    extra = {"paper": [], "paper+context": [[total, max(wind, 1.0)]],
+             "headroom": [pmax, [total]]}
+    if feature_set not in extra:
+        raise fa.ParamError("feature_set", f"sk-mlp does not know feature set {feature_set!r}")
+    return np.concatenate([np.ones(pmax.size), pmax, *extra[feature_set]])
 
 
 def scale_columns(x: np.ndarray, factor: np.ndarray) -> np.ndarray:
@@ -134,7 +139,7 @@ class SkMlp:
         x, y, feature_set = fa.check_training_data(x_train, y_train, system)
         xv = np.asarray(x_val, dtype=np.float64).reshape(-1, x.shape[1])
         xv, yv, _ = fa.check_training_data(xv, y_val, system, what="validation", min_samples=0)
-        estimator = make_estimator(p, seed, feature_ranges(system, x.shape[1]))
+        estimator = make_estimator(p, seed, feature_ranges(system, feature_set))
         t0 = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)

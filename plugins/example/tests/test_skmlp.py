@@ -24,7 +24,7 @@ def test_forward_pass_equals_sklearn_predict(fscuc_system, fscuc_training_data):
     x, y, feature_set = fscuc_training_data
     params = PRED.check_params({"hidden": [8, 4], "max_iter": 300})
     model = _fit(fscuc_system, fscuc_training_data, hidden=[8, 4], max_iter=300)
-    ranges = feature_ranges(fscuc_system, x.shape[1])
+    ranges = feature_ranges(fscuc_system, feature_set)
     est = make_estimator(params, 7, ranges).fit(x[:48], y[:48])  # same seed: the same network
     np.testing.assert_allclose(model.forward(x), est.predict(x), rtol=0, atol=1e-9)
     # ... and on points the training never saw, far from the data (the fold is exact).
@@ -56,16 +56,21 @@ def test_same_seed_same_model(fscuc_system, fscuc_training_data):
         assert np.array_equal(la.weight, lb.weight) and np.array_equal(la.bias, lb.bias)
 
 
-def test_feature_ranges_and_context_features(fscuc_system, fscuc_points, fscuc_labels):
+@pytest.mark.parametrize("feature_set, width", [("paper+context", 22), ("headroom", 31)])
+def test_every_feature_set(fscuc_system, fscuc_points, fscuc_labels, feature_set, width):
     un = fscuc_system.units
-    assert np.array_equal(feature_ranges(fscuc_system, 20), np.r_[np.ones(10), un.pmax_mw])
+    assert np.array_equal(feature_ranges(fscuc_system, "paper"), np.r_[np.ones(10), un.pmax_mw])
+    assert feature_ranges(fscuc_system, feature_set).shape == (width,)
     x = fa.features(fscuc_points.commitment, fscuc_points.dispatch_mw, fscuc_points.tripped,
-                    feature_set="paper+context", load_mw=fscuc_points.load_mw,
-                    wind_mw=fscuc_points.wind_mw)
-    model = PRED.fit(x, fscuc_labels.nadir_hz, x[:0], fscuc_labels.nadir_hz[:0],
-                     params=PRED.check_params({"hidden": [4], "max_iter": 50}), loss=None,
-                     limit_hz=LIMIT, system=fscuc_system, seed=0)
-    assert model.feature_set == "paper+context" and model.layers[0].weight.shape == (4, 22)
+                    feature_set=feature_set, load_mw=fscuc_points.load_mw,
+                    wind_mw=fscuc_points.wind_mw, pmax_mw=un.pmax_mw)
+    y = fscuc_labels.nadir_hz
+    model = PRED.fit(x, y, x[:0], y[:0], params=PRED.check_params({"hidden": [4],
+                                                                     "max_iter": 50}),
+                     loss=None, limit_hz=LIMIT, system=fscuc_system, seed=0)
+    assert model.feature_set == feature_set and model.layers[0].weight.shape == (4, width)
+    est = make_estimator(model.params, 0, feature_ranges(fscuc_system, feature_set)).fit(x, y)
+    np.testing.assert_allclose(model.forward(x), est.predict(x), rtol=0, atol=1e-9)
 
 
 def test_export_folds_constant_columns(fscuc_system, fscuc_training_data):
@@ -74,7 +79,7 @@ def test_export_folds_constant_columns(fscuc_system, fscuc_training_data):
     x = x.copy()
     x[:, 0] = 1.0
     est = make_estimator(PRED.check_params({"hidden": [4]}), 0,
-                         feature_ranges(fscuc_system, x.shape[1])).fit(x, y)
+                         feature_ranges(fscuc_system, "paper")).fit(x, y)
     layers = export_layers(est)
     model = fa.TrainedModel("sk-mlp", layers, "nadir_hz", LIMIT)
     assert all(np.all(np.isfinite(layer.weight)) for layer in layers)
