@@ -218,3 +218,22 @@ def test_main_run_does_not_collect_the_example_tests():
     own = tomllib.loads((EXAMPLE / "pyproject.toml").read_text())
     assert own["tool"]["pytest"]["ini_options"]["testpaths"] == ["tests"]
     assert own["project"]["version"] == "1.0.0"
+
+
+def test_guide_shows_the_example_as_it_is():
+    """docs/plugins.md: its >>> examples run, and every TOML line it shows is in the example's
+    pyproject.toml or in the STUDY above."""
+    import doctest
+
+    guide = ROOT / "docs" / "plugins.md"
+    result = doctest.testfile(str(guide), module_relative=False, verbose=False)
+    assert result.attempted >= 1 and result.failed == 0
+    text = guide.read_text()
+    sources = (EXAMPLE / "pyproject.toml").read_text() + STUDY
+    blocks = [b.split("```", 1)[0] for b in text.split("```toml\n")[1:]]
+    assert len(blocks) >= 3
+    for block in blocks:
+        for line in block.splitlines():
+            code = line.split(" #")[0].rstrip()
+            if code and not code.lstrip().startswith("#"):
+                assert code in sources, f"docs/plugins.md shows {code!r}, not in the example"
