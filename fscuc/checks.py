@@ -23,7 +23,9 @@ class PluginOutputError(FscucError):
 
 
 def check_labels(labels: object, n: int, plugin: str) -> Labels:
-    """Shapes right; non-finite nadirs are marked unconverged rather than trusted."""
+    """Shapes right, and every sample marked converged has a finite nadir.  A NaN nadir
+    with ``converged=True`` is a bug in the plugin, reported as one: quietly marking it
+    unconverged would hide the bug (an unconverged sample is allowed any nadir)."""
     if not isinstance(labels, Labels):
         raise PluginOutputError(f"simulator {plugin!r} returned {type(labels).__name__}, "
                                 f"expected fscuc.types.Labels")
@@ -32,7 +34,13 @@ def check_labels(labels: object, n: int, plugin: str) -> Labels:
         if arr.shape != (n,):
             raise PluginOutputError(f"simulator {plugin!r}: Labels.{name} has shape "
                                     f"{arr.shape}, expected ({n},)")
-    labels.converged = np.asarray(labels.converged, dtype=bool) & np.isfinite(labels.nadir_hz)
+    labels.converged = np.asarray(labels.converged, dtype=bool)
+    bad = np.flatnonzero(labels.converged & ~np.isfinite(np.asarray(labels.nadir_hz, float)))
+    if len(bad):
+        shown = ", ".join(str(i) for i in bad[:10]) + (", …" if len(bad) > 10 else "")
+        raise PluginOutputError(f"simulator {plugin!r} returned converged=True with a "
+                                f"non-finite nadir_hz at {len(bad)} of {n} samples "
+                                f"(indices {shown})")
     return labels
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 import traceback
 import uuid
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -19,7 +20,7 @@ import numpy as np
 import fscuc
 from fscuc import isolate
 from fscuc.checks import PluginOutputError, check_labels, check_model, check_solution
-from fscuc.errors import FscucError
+from fscuc.errors import FscucError, closest
 from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
@@ -78,6 +79,91 @@ def fidelity_key(registry: Registry, ds_key: str, sim, n_points: int, seed: int)
 def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz: float) -> str:
     return content_hash({"stage": "validation", "solve": s_key, "criterion": criterion,
                          "simulator": _ref(registry, "simulator", sim), "limit_hz": limit_hz})
+
+
+# -- the study's slots ----------------------------------------------------------------------
+
+Slot = tuple[str, str]  # (stage, item) of ``study_items``
+
+#: ``--recompute`` stage names (the runner's) and the ``study_items`` stage of each.
+RECOMPUTE_STAGES = {"dataset": "dataset", "train": "model", "solve": "solve",
+                    "validate": "validation"}
+
+
+@dataclass
+class Plan:
+    """Every slot of a study with the key it expects, and which slots take another's result
+    as input: computable up front, since keys are hashes of inputs, not of results."""
+    keys: dict[Slot, str]
+    downstream: dict[Slot, list[Slot]]
+
+    def closure(self, slots: Iterable[Slot]) -> set[Slot]:
+        """The slots and everything computed from them."""
+        out: set[Slot] = set()
+        todo = list(slots)
+        while todo:
+            slot = todo.pop()
+            if slot not in out:
+                out.add(slot)
+                todo += self.downstream.get(slot, [])
+        return out
+
+    def add(self, slot: Slot, key: str, upstream: Slot | None) -> None:
+        self.keys[slot] = key
+        if upstream is not None:
+            self.downstream.setdefault(upstream, []).append(slot)
+
+
+def _fidelity_simulators(s: Study) -> list[tuple[Any, str]]:
+    """Validation simulators other than the dataset's: their fidelity items."""
+    if not s.validation_enabled or s.fidelity_points <= 0:
+        return []
+    return [(v, label) for v, label in zip(s.validation_simulators, s.validation_labels)
+            if (v.name, v.params) != (s.simulator.name, s.simulator.params)]
+
+
+def plan(s: Study, registry: Registry) -> Plan:
+    """The slots of ``s`` in study order (the report's order), each with its key."""
+    p = Plan({}, {})
+    ds = ("dataset", "dataset")
+    ds_key = dataset_key(s, registry)
+    p.add(ds, ds_key, None)
+    m_keys = {spec.name: model_key(s, registry, ds_key, spec) for spec in s.predictors}
+    for name, key in m_keys.items():
+        p.add(("model", name), key, ds)
+    sims = list(zip(s.validation_simulators, s.validation_labels)) if s.validation_enabled \
+        else []
+    for case in s.cases:
+        s_key = solve_key(s, registry, case, m_keys.get(case.predictor))
+        p.add(("solve", case.name), s_key, ("model", case.predictor) if case.predictor else None)
+        for sim, label in sims:
+            p.add(("validation", f"{case.name}@{label}"),
+                  validation_key(registry, s_key, sim, case.uc.get("criterion", "largest-unit"),
+                                 s.limit_hz), ("solve", case.name))
+    for sim, label in _fidelity_simulators(s):
+        p.add(("fidelity", f"dataset@{label}"),
+              fidelity_key(registry, ds_key, sim, s.fidelity_points, s.seed), ds)
+    return p
+
+
+def recompute_slots(p: Plan, specs: Iterable[str]) -> set[Slot]:
+    """The slots ``--recompute STAGE[:ITEM]`` names (not yet what depends on them), or a
+    one-line FscucError naming the allowed stages or items."""
+    out: set[Slot] = set()
+    for spec in specs:
+        stage, sep, item = spec.partition(":")
+        if stage not in RECOMPUTE_STAGES:
+            where = f" in {spec!r}" if sep else ""
+            raise FscucError(f"unknown stage {stage!r}{where}; "
+                             f"{closest(stage, RECOMPUTE_STAGES)}")
+        names = [it for st, it in p.keys if st == RECOMPUTE_STAGES[stage]]
+        if not names:
+            raise FscucError(f"{spec!r}: the study has no {stage} items")
+        if sep and item not in names:
+            raise FscucError(f"{spec!r}: no {stage} item {item!r} in the study; "
+                             f"{closest(item, names)}")
+        out |= {(RECOMPUTE_STAGES[stage], it) for it in names if not sep or it == item}
+    return out
 
 
 # -- worker-side task functions (picklable; they never touch the store) ---------------------
@@ -181,6 +267,8 @@ class RunOptions:
     jobs: int = 1
     executor: str = "local"
     executor_params: dict[str, Any] = field(default_factory=dict)
+    #: ``STAGE[:ITEM]`` specs to recompute even though stored (see :func:`recompute_slots`)
+    recompute: tuple[str, ...] = ()
 
 
 @dataclass
@@ -199,6 +287,10 @@ class Runner:
         self.options = options
         self.executor = registry.get("executor", options.executor)
         self.summary = RunSummary(run_id=uuid.uuid4().hex[:12], study_hash=study.hash)
+        self.plan = plan(study, registry)
+        # What --recompute names and everything computed from it: their inputs are new even
+        # where their keys are not.
+        self.force = self.plan.closure(recompute_slots(self.plan, options.recompute))
         self._datasets: dict[str, tuple[OperatingPoints, Labels]] = {}
         self._models: dict[str, TrainedModel] = {}
 
@@ -221,18 +313,9 @@ class Runner:
                         "fscuc_version, plugin_versions, argv) VALUES (?,?,now(),'running',?,"
                         "MAP(?, ?),?)", [self.summary.run_id, s.hash, fscuc.__version__,
                                          list(pv), list(pv.values()), argv])
-            # Every item the study expects, so a report can say what is still missing.
-            expected = [("dataset", "dataset")] + [("model", p.name) for p in s.predictors] + \
-                [("solve", c.name) for c in s.cases] + \
-                [("validation", f"{c.name}@{label}") for c in s.cases
-                 for label in (s.validation_labels if s.validation_enabled else [])] + \
-                [("fidelity", f"dataset@{label}") for v, label in
-                 zip(s.validation_simulators, s.validation_labels)
-                 if s.validation_enabled and s.fidelity_points > 0 and
-                 (v.name, v.params) != (s.simulator.name, s.simulator.params)]
-            for stage, item in expected:
-                con.execute("INSERT OR IGNORE INTO study_items VALUES (?, ?, ?, NULL)",
-                            [s.hash, stage, item])
+            # Every item the study expects, so a report can say what is still missing; a slot
+            # holding an older key is cleared now, not when (or if) this run reaches it.
+            records.start_slots(con, s.hash, self.plan.keys, self.summary.run_id)
 
     def finish(self, status: str) -> None:
         sm = self.summary
@@ -244,17 +327,32 @@ class Runner:
     def _fail(self, stage: str, item: str, key: str, plugin: str, exc: BaseException) -> None:
         text = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
         self.summary.failed.append(f"{stage}:{item}")
+        slot = (records.SLOT_STAGE[stage], item)
         records.write_failure(self.store, run_id=self.summary.run_id,
                               study_hash=self.study.hash, stage=stage, item=item, key=key,
-                              plugin=plugin, error=text)
+                              plugin=plugin, error=text,
+                              below=self.plan.closure([slot]) - {slot})
         self.ui.warn(f"{stage} {item!r} failed in plugin {plugin!r}: {text}")
         if self.ui.debug:
             traceback.print_exception(exc)
 
+    def _skip(self, slot: Slot, reason: str) -> None:
+        """The slot and what is computed from it hold no result (an input is missing), even
+        where their keys did not change: what they hold was computed from another input."""
+        with self.store.transaction() as con:
+            records.mark_skipped(con, self.study.hash, self.plan.closure([slot]),
+                                 self.summary.run_id, reason)
+
+    def _replace(self, stage: str, item: str) -> bool:
+        """Whether ``--recompute`` asked for this slot: its stored rows are replaced."""
+        return (stage, item) in self.force
+
     def _have(self, table: str, key: str, stage: str, item: str) -> bool:
+        if self._replace(stage, item):
+            return False
         with self.store.transaction() as con:
             if records.exists(con, table, key):
-                records.link(con, self.study.hash, stage, item, key)
+                records.link(con, self.study.hash, stage, item, key, self.summary.run_id)
                 self.summary.reused.append(f"{stage}:{item}")
                 return True
         return False
@@ -332,7 +430,8 @@ class Runner:
                 "contingencies": s.contingencies, "seed": s.seed,
                 "wall_s": time.perf_counter() - t0, "unit_names": s.system.units.name}
         records.write_dataset(self.store, key=key, meta=meta, points=points, labels=labels,
-                              study_hash=s.hash, item="dataset")
+                              study_hash=s.hash, item="dataset",
+                              replace=self._replace("dataset", "dataset"))
         self._datasets[key] = (points, labels)
         self.summary.computed.append("dataset:dataset")
         return key
@@ -395,7 +494,7 @@ class Runner:
         for spec, key in todo:
             x = features(points.commitment, points.dispatch_mw, points.tripped,
                          feature_set=spec.feature_set, load_mw=points.load_mw,
-                         wind_mw=points.wind_mw)
+                         wind_mw=points.wind_mw, pmax_mw=s.system.units.pmax_mw)
             tasks.append({"predictor": spec.predictor, "loss": spec.loss, "x": x,
                           "y": labels.nadir_hz, "splits": splits, "limit_hz": s.limit_hz,
                           "system": s.system, "seed": derive_seed(key),
@@ -416,7 +515,8 @@ class Runner:
                     "limit_hz": s.limit_hz, "margin_kind": spec.margin.get("kind", "none"),
                     "seed": derive_seed(key)}
             records.write_model(self.store, key=key, meta=meta, model=model, metrics=metrics,
-                                study_hash=s.hash, item=spec.name)
+                                study_hash=s.hash, item=spec.name,
+                                replace=self._replace("model", spec.name))
             self._models[key] = model
             self.summary.computed.append(f"model:{spec.name}")
         return out
@@ -437,6 +537,8 @@ class Runner:
         for case in s.cases:
             if case.predictor is not None and case.predictor not in models:
                 self.summary.failed.append(f"solve:{case.name}")
+                self._skip(("solve", case.name), f"predictor {case.predictor!r} has no "
+                                                 f"trained model")
                 self.ui.warn(f"case {case.name!r} skipped: predictor {case.predictor!r} has no "
                              f"trained model (see failures)")
                 continue
@@ -465,7 +567,8 @@ class Runner:
                     "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed}
             records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
                                 unit_names=s.system.units.name, kinetic_energy=ke,
-                                study_hash=s.hash, item=case.name)
+                                study_hash=s.hash, item=case.name,
+                                replace=self._replace("solve", case.name))
             self.summary.computed.append(f"solve:{case.name}")
             if sol.commitment is None:
                 msg = sol.message if len(sol.message) < 200 else sol.message[:200] + " …"
@@ -489,8 +592,9 @@ class Runner:
                     continue
                 with self.store.transaction() as con:
                     sched = records.read_schedule(con, s_key)
-                if sched is None:
-                    continue  # no schedule to check (solver fault, recorded with the solve)
+                if sched is None:  # the solve's status says why (stored with it)
+                    self._skip(("validation", item), f"solve {case_name!r} stored no schedule")
+                    continue
                 t0 = time.perf_counter()
                 try:
                     hour, points = schedule_points(s.system, day, *sched, criterion=criterion)
@@ -506,19 +610,16 @@ class Runner:
                         "seed": s.seed}
                 records.write_validation(self.store, key=key, meta=meta, hour=hour,
                                          points=points, labels=labels, limit_hz=s.limit_hz,
-                                         study_hash=s.hash, item=item)
+                                         study_hash=s.hash, item=item,
+                                         replace=self._replace("validation", item))
                 self.summary.computed.append(f"validation:{item}")
 
     def stage_fidelity(self, ds_key: str) -> None:
         """Re-simulate dataset points with the other validation simulators (issue: how far
         apart are the fast and the full-order simulator on the same points?)."""
         s, reg = self.study, self.registry
-        if not s.validation_enabled or s.fidelity_points <= 0:
-            return
-        others = [(v, label) for v, label in zip(s.validation_simulators, s.validation_labels)
-                  if (v.name, v.params) != (s.simulator.name, s.simulator.params)]
         todo = []
-        for sim, label in others:
+        for sim, label in _fidelity_simulators(s):
             key = fidelity_key(reg, ds_key, sim, s.fidelity_points, s.seed)
             item = f"dataset@{label}"
             if not self._have("fidelity", key, "fidelity", item):
@@ -543,7 +644,8 @@ class Runner:
                     "simulator_version": reg.entry("simulator", sim.name).version,
                     "wall_s": time.perf_counter() - t0, "seed": s.seed}
             records.write_fidelity(self.store, key=key, meta=meta, sample_idx=idx, labels=lab,
-                                   reference=ref, study_hash=s.hash, item=item)
+                                   reference=ref, study_hash=s.hash, item=item,
+                                   replace=self._replace("fidelity", item))
             self.summary.computed.append(f"fidelity:{item}")
 
 
@@ -555,9 +657,10 @@ def run_study(study: Study, registry: Registry, db_path, *, options: RunOptions 
     from fscuc.ui import UI
 
     store = Store(db_path)
+    # Built before the store is opened: a bad --recompute name leaves it untouched.
+    runner = Runner(study, registry, store, ui or UI(quiet=True), options or RunOptions())
     store.open_for_run()
     try:
-        runner = Runner(study, registry, store, ui or UI(quiet=True), options or RunOptions())
         try:
             summary = runner.run(argv=argv)
         except KeyboardInterrupt:
@@ -579,4 +682,5 @@ def _take_labels(labels: Labels, idx: np.ndarray) -> Labels:
                   simulator=labels.simulator, simulator_version=labels.simulator_version)
 
 
-__all__ = ["Runner", "RunOptions", "RunSummary", "run_study", "derive_seed", "largest_unit", "Progress"]
+__all__ = ["Runner", "RunOptions", "RunSummary", "run_study", "derive_seed", "largest_unit",
+           "Progress", "Plan", "plan", "recompute_slots"]

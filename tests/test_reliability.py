@@ -34,7 +34,8 @@ class FaultyPlugin:
             def simulate(self, system, points, params, progress=None):
                 swing = load_registry().get("simulator", "swing")
                 labels = swing.simulate(system, points, swing.check_params({}))
-                labels.nadir_hz[::3] = np.nan  # every third sample blows up
+                labels.nadir_hz[::3] = np.nan  # every third sample blows up ...
+                labels.converged[::3] = False  # ... and says so (else: a plugin error)
                 return labels
 
         class Raising:
@@ -89,7 +90,7 @@ def _run_with(tmp_path, text: str):
     return summary, con
 
 
-def test_nan_labels_become_unconverged_and_training_goes_on(tmp_path):
+def test_unconverged_nan_labels_are_kept_and_training_goes_on(tmp_path):
     summary, con = _run_with(tmp_path, TINY.read_text().replace('"swing"', '"nan-swing"', 1))
     n, conv = con.execute("SELECT count(*), sum(converged::INT) FROM samples").fetchone()
     assert n == 160 and conv == 160 - 54

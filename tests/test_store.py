@@ -131,16 +131,17 @@ def test_report_says_when_the_asymmetric_loss_is_not_the_more_secure():
         return {"model_key": key, "predictor": "mlp", "loss": loss, "loss_params": params,
                 "hidden": list(hidden), "margin_kind": margin}
 
-    def case(item, key, hours):
+    def case(item, key, hours, unchecked=0):
         return {"item": item, "model_key": key, "mean_ke_gws": 30.0,
-                "validations": [{"violation_hours": hours, "simulator": "swing"}]}
+                "validations": [{"violation_hours": hours, "unchecked_hours": unchecked,
+                                 "n_hours": 24, "simulator": "swing"}]}
 
     models = [model("kb", "mae"), model("kc", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}'),
               model("ke", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}', margin="conformal"),
               model("kw", "linlin", '{"c_plus": 5.0, "c_minus": 1.0}', hidden=(32,))]
 
-    def notes(c_hours):
-        cases = [case("a", None, 21), case("b", "kb", 15), case("c", "kc", c_hours),
+    def notes(c_hours, b_unchecked=0):
+        cases = [case("a", None, 21), case("b", "kb", 15, b_unchecked), case("c", "kc", c_hours),
                  case("e", "ke", 20), case("w", "kw", 20)]
         cases[0]["mean_ke_gws"] = 27.0
         d = ReportData(study={}, run=None, dataset=None, models=models, cases=cases,
@@ -151,3 +152,5 @@ def test_report_says_when_the_asymmetric_loss_is_not_the_more_secure():
     (msg,) = notes(16)  # e and w differ in more than the loss: not compared
     assert "'c' (asymmetric loss, linlin C+/C-=5) has more simulated violation hours (16) " \
            "than 'b' (mae, 15)" in msg
+    # b's unchecked hour may be a violation: 16 > 15 is no longer sure, so nothing is claimed
+    assert [n for n in notes(16, b_unchecked=1) if "more simulated violation" in n] == []

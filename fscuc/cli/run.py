@@ -23,41 +23,62 @@ from fscuc.cli.common import db_option, registry
               help="Workers for a local cluster executor.")
 @click.option("--time-limit", "time_limit_s", type=click.FloatRange(min=0, min_open=True),
               default=None, help="Override every case's UC time limit (seconds).")
+@click.option("--recompute", "recompute", multiple=True, metavar="STAGE[:ITEM]",
+              help="Recompute a stage (dataset, train, solve, validate), or one item of it "
+                   "(a predictor, case or CASE@SIMULATOR), and what depends on it, even if "
+                   "stored: its rows are replaced.  Repeatable.  For plugin development.")
 @click.option("--no-report", is_flag=True, help="Do not print the report at the end.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @click.option("--debug", is_flag=True, help="Print tracebacks of failing components.")
-def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, no_report,
-            quiet, debug):
-    """Run STUDY.toml: dataset → train → solve → validate, reusing stored results."""
-    from fscuc.runner import RunOptions, run_study
+def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, recompute,
+            no_report, quiet, debug):
+    """Run STUDY.toml: dataset → train → solve → validate, reusing stored results.
+
+    Exit status 0 when every item was computed or reused, 1 when any failed (the rest still
+    runs; the last line names them), 2 for bad input, 130 when interrupted."""
+    from fscuc.errors import FscucError, ParamError
+    from fscuc.runner import RunOptions, plan, recompute_slots, run_study
     from fscuc.study import load_study
     from fscuc.ui import UI
 
     reg = registry()
     study = load_study(study_path, reg, time_limit_s=time_limit_s)
-    from fscuc.errors import ParamError
 
     raw = {k: v for k, v in (("address", address), ("n_workers", n_workers)) if v is not None}
     try:  # unknown executor or bad options: one line before anything runs
         executor_params = reg.get("executor", executor).check_params(raw)
     except ParamError as exc:
         raise click.BadParameter(str(exc), param_hint="--executor") from None
+    try:  # before the store is opened: a bad name leaves it untouched
+        recompute_slots(plan(study, reg), recompute)
+    except FscucError as exc:
+        raise click.BadParameter(str(exc), param_hint="--recompute") from None
     if jobs is None:
         jobs = 1 if executor == "local" else (executor_params.get("n_workers") or 2)
     ui = UI(quiet=quiet, debug=debug)
     summary = run_study(study, reg, db_path, ui=ui, argv=shlex.join(sys.argv),
                         options=RunOptions(jobs=jobs, executor=executor,
-                                           executor_params=executor_params))
+                                           executor_params=executor_params,
+                                           recompute=tuple(recompute)))
     if summary.computed:
         ui.info(f"computed {len(summary.computed)} item(s), reused {len(summary.reused)} "
                 f"from {db_path} in {summary.wall_s:.1f} s")
     else:
         ui.info(f"nothing to recompute: all {len(summary.reused)} item(s) reused from {db_path} "
                 f"({summary.wall_s:.1f} s)")
-    if summary.failed:
-        ui.warn(f"{len(summary.failed)} item(s) failed: {', '.join(summary.failed)} "
-                f"(see `fscuc report` or the failures table)")
     if not no_report:
         from fscuc.report import render_terminal
 
         render_terminal(db_path, study.hash)
+    if summary.failed:
+        sys.stdout.flush()  # the report first: this stays the last line
+        click.echo(f"fscuc: {failed_line(summary.failed)}; exit status 1", err=True)
+        # SystemExit, not click's Exit: main() runs click with standalone_mode=False, where
+        # an Exit's status is returned and lost.
+        sys.exit(1)
+
+
+def failed_line(failed: list[str]) -> str:
+    """``2 item(s) failed: validate 'c@sfr', solve 'b'`` from the runner's ``stage:item``."""
+    names = [f"{stage} {item!r}" for stage, _, item in (f.partition(":") for f in failed)]
+    return f"{len(failed)} item(s) failed: {', '.join(names)}"

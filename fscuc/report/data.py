@@ -22,6 +22,8 @@ class ReportData:
     failures: list[dict[str, Any]]
     missing: list[str] = field(default_factory=list)
     baseline_case: str | None = None
+    #: whether the study re-simulates its schedules (else risk is the false-secure rate)
+    validated: bool = False
 
 
 def _rows(con, sql: str, params: list) -> list[dict[str, Any]]:
@@ -50,10 +52,13 @@ def collect(db_path: str, study_hash: str) -> ReportData:
         study = _rows(con, "SELECT * FROM studies WHERE study_hash = ?", [study_hash])[0]
         run = (_rows(con, "SELECT * FROM runs WHERE study_hash = ? ORDER BY started_at DESC "
                           "LIMIT 1", [study_hash]) or [None])[0]
-        items = _rows(con, "SELECT stage, item, key FROM study_items WHERE study_hash = ?",
+        # A slot's key is its current result; a failed, skipped or pending slot has none, so
+        # nothing below reads a result an earlier run (or plugin version) stored.
+        items = _rows(con, "SELECT * FROM study_items WHERE study_hash = ? ORDER BY rowid",
                       [study_hash])
         keys = {(r["stage"], r["item"]): r["key"] for r in items}
-        missing = [f"{stage} {item!r}" for (stage, item), k in sorted(keys.items()) if k is None]
+        missing = [_missing(r) for r in sorted(items, key=lambda r: (r["stage"], r["item"]))
+                   if r["key"] is None and r.get("status") != "failed"]
         limit = study["limit_hz"]
 
         dataset = None
@@ -93,9 +98,8 @@ def collect(db_path: str, study_hash: str) -> ReportData:
             c["false_secure_rate"] = m["false_secure_rate"] if m else None
             vals = []
             for (stage, vitem), vkey in keys.items():
-                if stage == "validation" and vitem.split("@")[0] == item and vkey:
-                    vals += _rows(con, "SELECT * FROM validations WHERE validation_key = ?",
-                                  [vkey])
+                if stage == "validation" and vitem.rsplit("@", 1)[0] == item and vkey:
+                    vals += _validation(con, vkey)
             c["validations"] = sorted(vals, key=lambda v: v["simulator"])
             ke = c.get("kinetic_energy_mws")
             c["mean_ke_gws"] = float(np.mean(ke)) / 1e3 if ke else None
@@ -124,9 +128,7 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                                        "WHERE fidelity_key = ?", [key])
         # Schedules checked with two simulators: the same hours and trips, compared.
         fidelity += _schedule_fidelity(con, [c for c in cases if len(c["validations"]) > 1])
-        failures = _rows(con, "SELECT stage, item, plugin, error, failed_at FROM failures WHERE "
-                              "study_hash = ? AND run_id = ?",
-                         [study_hash, run["run_id"] if run else ""])
+        failures = _failures(con, items, study_hash, run)
     try:
         rep = tomllib.loads(study["toml"]).get("report", {})
     except Exception:
@@ -136,7 +138,45 @@ def collect(db_path: str, study_hash: str) -> ReportData:
         baseline = next((c["item"] for c in cases if c["model_key"] is None), None)
     return ReportData(study=study, run=run, dataset=dataset, models=models, cases=cases,
                       schedules=schedules, fidelity=fidelity, failures=failures,
-                      missing=missing, baseline_case=baseline)
+                      missing=missing, baseline_case=baseline,
+                      validated=any(r["stage"] == "validation" for r in items))
+
+
+def _missing(slot: dict[str, Any]) -> str:
+    """A slot without a result, and why when the runner said (skipped: which input)."""
+    text = f"{slot['stage']} {slot['item']!r}"
+    if slot.get("status") == "skipped" and slot.get("error"):
+        text += f" (skipped: {slot['error']})"
+    return text
+
+
+def _failures(con, items: list[dict[str, Any]], study_hash: str, run: dict[str, Any] | None
+              ) -> list[dict[str, Any]]:
+    """The failed slots: each item's latest attempt, with the plugin and its error (the
+    ``failures`` table keeps every attempt).  A store from before slots had a status: the
+    latest run's failures."""
+    if items and "status" not in items[0]:
+        return _rows(con, "SELECT stage, item, plugin, error, failed_at FROM failures WHERE "
+                          "study_hash = ? AND run_id = ?",
+                     [study_hash, run["run_id"] if run else ""])
+    from fscuc.store.records import RUN_STAGE
+
+    return [{"stage": RUN_STAGE.get(r["stage"], r["stage"]), "item": r["item"],
+             "plugin": r["plugin"], "error": r["error"], "run_id": r["run_id"]}
+            for r in items if r["status"] == "failed"]
+
+
+def _validation(con, key: str) -> list[dict[str, Any]]:
+    """A validation with its hours: ``n_hours`` simulated, ``unchecked_hours`` with a trip
+    the simulator did not converge on (neither secure nor a violation)."""
+    rows = _rows(con, "SELECT v.*, (SELECT count(DISTINCT hour) FROM validation_checks c "
+                      "WHERE c.validation_key = v.validation_key) AS n_hours, "
+                      "(SELECT count(DISTINCT hour) FROM validation_checks c WHERE "
+                      "c.validation_key = v.validation_key AND NOT coalesce(c.converged, false))"
+                      " AS unchecked_hours FROM validations v WHERE validation_key = ?", [key])
+    for v in rows:
+        v["n_unconverged"] = v["n_unconverged"] or 0
+    return rows
 
 
 def _schedule_fidelity(con, cases: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -163,14 +203,32 @@ def _schedule_fidelity(con, cases: list[dict[str, Any]]) -> list[dict[str, Any]]
     return out
 
 
-def pareto(points: list[tuple[float, float]]) -> list[bool]:
-    """Non-dominated flags for (cost, risk) pairs, both minimised."""
+def pareto(points: list[tuple[float, float | None]]) -> list[bool]:
+    """Non-dominated flags for (cost, risk) pairs, both minimised.  A point of unknown risk
+    (None) is on no front and dominates nothing: unknown is not safe."""
+    known = [(c, r) for c, r in points if r is not None]
     flags = []
-    for i, (c, r) in enumerate(points):
-        dominated = any((c2 <= c and r2 <= r) and (c2 < c or r2 < r)
-                        for j, (c2, r2) in enumerate(points) if j != i)
+    for c, r in points:
+        dominated = r is None or any((c2 <= c and r2 <= r) and (c2 < c or r2 < r)
+                                     for c2, r2 in known)
         flags.append(not dominated)
     return flags
+
+
+def risk(d: ReportData, c: dict[str, Any]) -> tuple[float | None, str]:
+    """A case's risk for the trade-off and how to show it.  Re-simulated: its violations
+    with every unchecked trip counted as one (an upper bound: unchecked is never secure);
+    not re-simulated although the study validates: unknown (None).  A study without
+    validation: the predictor's false-secure rate (0 without a predictor)."""
+    fs = c["false_secure_rate"]
+    if not d.validated:
+        return float(fs or 0.0), "-"
+    if not c["validations"]:
+        return None, "unchecked (no validation)"
+    v = c["validations"][0]
+    n_un = v["n_unconverged"]
+    text = str(v["violations"]) + (f" + {n_un} unchecked" if n_un else "")
+    return float(v["violations"] + n_un), text
 
 
 def plugin_versions(run: dict[str, Any] | None) -> str:

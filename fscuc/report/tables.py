@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fscuc.report.data import ReportData, fmt, pareto
+from fscuc.report.data import ReportData, fmt, pareto, risk
 
 
 def header_lines(d: ReportData) -> list[str]:
@@ -82,6 +82,21 @@ def case_rows(d: ReportData) -> list[list[str]]:
     return rows
 
 
+def _unchecked(n: int) -> str:
+    return f", {n} unchecked" if n else ""
+
+
+def _hours_cell(v: dict[str, Any]) -> str:
+    """Violation hours of the simulated hours, e.g. ``9/24, 3 unchecked (sfr)``: an
+    unchecked hour is counted neither way."""
+    return (f"{v['violation_hours']}/{v['n_hours']}{_unchecked(v['unchecked_hours'])} "
+            f"({v['simulator']})")
+
+
+def _checks_cell(v: dict[str, Any]) -> str:
+    return f"{v['violations']}/{v['n_checks']}{_unchecked(v['n_unconverged'])}"
+
+
 def security_rows(d: ReportData) -> list[list[str]]:
     rows = []
     for c in d.cases:
@@ -90,23 +105,21 @@ def security_rows(d: ReportData) -> list[list[str]]:
         fs = c["false_secure_rate"]
         rows.append([c["item"], fmt(c["mean_ke_gws"], ".1f"), fmt(c["shed_mwh"], ".0f"),
                      fmt(c["min_predicted"], ".3f"), fmt(None if fs is None else 100 * fs, ".2f"),
-                     join(lambda v: f"{v['violation_hours']} ({v['simulator']})"),
-                     join(lambda v: f"{v['violations']}/{v['n_checks']}"),
+                     join(_hours_cell), join(_checks_cell),
                      join(lambda v: fmt(v["min_nadir_hz"], ".3f"))])
     return rows
 
 
 def tradeoff_rows(d: ReportData) -> tuple[list[str], list[list[str]]]:
-    """Each case as a point: risk (simulated violation hours) against cost and solve time."""
+    """Each case as a point: risk (simulated violations, unchecked counted as violations)
+    against cost and solve time; a case of unknown risk is on no Pareto front."""
     pts, rows = [], []
     for c in d.cases:
         if c["objective"] is None:
             continue
-        v = c["validations"][0] if c["validations"] else None
-        risk = v["violations"] if v else (c["false_secure_rate"] or 0.0)
-        pts.append((c["objective"], float(risk)))
-        rows.append([c["item"], fmt(c["objective"], ",.0f"), fmt(c["wall_s"], ".1f"),
-                     str(v["violations"]) if v else "-",
+        value, text = risk(d, c)
+        pts.append((c["objective"], value))
+        rows.append([c["item"], fmt(c["objective"], ",.0f"), fmt(c["wall_s"], ".1f"), text,
                      fmt(None if c["false_secure_rate"] is None else 100 * c["false_secure_rate"],
                          ".2f")])
     for row, front in zip(rows, pareto(pts)):
@@ -120,9 +133,11 @@ def contradictions(d: ReportData) -> list[str]:
     out = []
     base = _baseline(d)
     if base and base["validations"]:
-        if base["validations"][0]["violation_hours"] == 0:
+        v = base["validations"][0]
+        if v["violation_hours"] == 0 and not v["unchecked_hours"]:
             out.append(f"baseline {base['item']!r} has no simulated violation hour: the "
                        "frequency constraint is not binding on this day")
+    out += _unchecked_notes(d)
     for c in d.cases:
         if base is None or c is base or c["mean_ke_gws"] is None or base["mean_ke_gws"] is None:
             continue
@@ -145,9 +160,22 @@ def _asymmetry(m: dict[str, Any]) -> float | None:
     return None
 
 
+def _unchecked_notes(d: ReportData) -> list[str]:
+    """Every case with hours the simulator did not check: not shown as secure anywhere."""
+    return [f"case {c['item']!r}: {v['unchecked_hours']} of {v['n_hours']} hour(s) unchecked "
+            f"by {v['simulator']} (unconverged): counted neither secure nor violated; its "
+            f"violations are a lower bound" for c in d.cases for v in c["validations"]
+            if v["unchecked_hours"]]
+
+
 def _violation_hours(c: dict[str, Any]) -> int | None:
     vals = c.get("validations") or []
     return vals[0]["violation_hours"] if vals else None
+
+
+def _unchecked_hours(c: dict[str, Any]) -> int:
+    vals = c.get("validations") or []
+    return vals[0]["unchecked_hours"] if vals else 0
 
 
 def _asymmetric_not_safer(d: ReportData) -> list[str]:
@@ -167,7 +195,8 @@ def _asymmetric_not_safer(d: ReportData) -> list[str]:
                 continue
             if any(ma.get(k) != ms.get(k) for k in ("predictor", "hidden", "margin_kind")):
                 continue
-            if _violation_hours(a) > _violation_hours(s):
+            # s's unchecked hours may be violations: only a sure excess is stated
+            if _violation_hours(a) > _violation_hours(s) + _unchecked_hours(s):
                 out.append(f"case {a['item']!r} (asymmetric loss, {_loss_label(ma)}) has more "
                            f"simulated violation hours ({_violation_hours(a)}) than "
                            f"{s['item']!r} ({_loss_label(ms)}, {_violation_hours(s)}): the "

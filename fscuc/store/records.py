@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from contextlib import contextmanager
 from typing import Any
 
@@ -13,6 +14,14 @@ from fscuc.types import Labels, Layer, OperatingPoints, Solution, TrainedModel
 
 KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve_key",
               "validations": "validation_key", "fidelity": "fidelity_key"}
+#: The rows stored under an item's key besides its own row (same key column).
+CHILD_TABLES = {"datasets": ("samples",), "models": ("model_layers", "metrics"),
+                "solves": ("schedules", "solve_hours"), "validations": ("validation_checks",),
+                "fidelity": ("fidelity_points",)}
+#: The ``study_items`` stage of each runner stage (``failures`` uses the runner's names).
+SLOT_STAGE = {"dataset": "dataset", "train": "model", "solve": "solve", "validate": "validation",
+              "fidelity": "fidelity"}
+RUN_STAGE = {v: k for k, v in SLOT_STAGE.items()}
 
 
 def _json(obj: Any) -> str:
@@ -26,33 +35,74 @@ def exists(con: duckdb.DuckDBPyConnection, table: str, key: str) -> bool:
     return con.execute(f"SELECT count(*) FROM {table} WHERE {col} = ?", [key]).fetchone()[0] > 0
 
 
-def link(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str, key: str):
-    con.execute("INSERT OR REPLACE INTO study_items VALUES (?, ?, ?, ?)",
-                [study_hash, stage, item, key])
+def _set_slot(con, study_hash: str, stage: str, item: str, key: str | None, status: str,
+              run_id: str | None, plugin: str | None = None, error: str | None = None) -> None:
+    con.execute("INSERT OR REPLACE INTO study_items (study_hash, stage, item, key, status, "
+                "plugin, error, run_id) VALUES (?,?,?,?,?,?,?,?)",
+                [study_hash, stage, item, key, status, plugin, error, run_id])
+
+
+def link(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str, key: str,
+         run_id: str | None = None) -> None:
+    """The slot now holds ``key``: this study's current result of it."""
+    _set_slot(con, study_hash, stage, item, key, "done", run_id)
+
+
+def mark(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str, status: str,
+         run_id: str, *, plugin: str | None = None, error: str | None = None) -> None:
+    """The slot holds no result (``failed``, ``skipped`` or ``pending``): its key is cleared,
+    so no report shows what an earlier run stored there."""
+    _set_slot(con, study_hash, stage, item, None, status, run_id, plugin, error)
+
+
+def start_slots(con: duckdb.DuckDBPyConnection, study_hash: str, expected: dict, run_id: str
+                ) -> None:
+    """Every slot the study expects, ``{(stage, item): key}``.  A slot holding another key
+    than the one expected now (a plugin version changed) is cleared to ``pending``: its
+    result is not this study's any more, even if this run never reaches it."""
+    held = dict(((r[0], r[1]), r[2]) for r in con.execute(
+        "SELECT stage, item, key FROM study_items WHERE study_hash = ?", [study_hash]).fetchall())
+    for (stage, item), key in expected.items():
+        if (stage, item) not in held:
+            mark(con, study_hash, stage, item, "pending", run_id)
+        elif held[(stage, item)] not in (None, key):
+            mark(con, study_hash, stage, item, "pending", run_id)
+
+
+def _delete_item(con: duckdb.DuckDBPyConnection, table: str, key: str) -> None:
+    col = KEY_COLUMN[table]
+    for t in (table, *CHILD_TABLES[table]):
+        con.execute(f"DELETE FROM {t} WHERE {col} = ?", [key])
 
 
 @contextmanager
-def _new_item(store: Store, table: str, stage: str, key: str, study_hash: str, item: str):
+def _new_item(store: Store, table: str, stage: str, key: str, study_hash: str, item: str,
+              run_id: str, replace: bool = False):
     """One transaction that writes an item once: yields a connection to insert it with
     (and links it to the study after), or None when the key is stored already (then it is
-    only linked).  Every ``write_*`` goes through here."""
+    only linked).  ``replace`` (``--recompute``) deletes the rows stored under the key first,
+    in the same transaction: a reader sees the old rows or the new ones, never neither.
+    Every ``write_*`` goes through here."""
     with store.transaction() as con:
-        if exists(con, table, key):
-            link(con, study_hash, stage, item, key)
+        if replace:
+            _delete_item(con, table, key)
+        elif exists(con, table, key):
+            link(con, study_hash, stage, item, key, run_id)
             yield None
             return
         yield con
-        link(con, study_hash, stage, item, key)
+        link(con, study_hash, stage, item, key, run_id)
 
 
 # -- datasets ------------------------------------------------------------------------------
 
 def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: OperatingPoints,
-                  labels: Labels, study_hash: str, item: str) -> None:
+                  labels: Labels, study_hash: str, item: str, replace: bool = False) -> None:
     n = len(points)
     group = points.group if points.group is not None else np.arange(n)
     lost = points.dispatch_mw[np.arange(n), points.tripped]
-    with _new_item(store, "datasets", "dataset", key, study_hash, item) as con:
+    with _new_item(store, "datasets", "dataset", key, study_hash, item, meta["run_id"],
+                   replace) as con:
         if con is None:  # stored already (another study): just linked
             return
         con.execute(
@@ -106,8 +156,10 @@ def read_dataset(con: duckdb.DuckDBPyConnection, key: str) -> tuple[OperatingPoi
 # -- models --------------------------------------------------------------------------------
 
 def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedModel,
-                metrics: dict[str, dict[str, float]], study_hash: str, item: str) -> None:
-    with _new_item(store, "models", "model", key, study_hash, item) as con:
+                metrics: dict[str, dict[str, float]], study_hash: str, item: str,
+                replace: bool = False) -> None:
+    with _new_item(store, "models", "model", key, study_hash, item, meta["run_id"],
+                   replace) as con:
         if con is None:  # stored already (another study): just linked
             return
         con.execute(
@@ -152,11 +204,13 @@ def read_model(con: duckdb.DuckDBPyConnection, key: str) -> TrainedModel:
 # -- solves --------------------------------------------------------------------------------
 
 def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, day,
-                unit_names, kinetic_energy, study_hash: str, item: str) -> None:
+                unit_names, kinetic_energy, study_hash: str, item: str,
+                replace: bool = False) -> None:
     def num(v):
         return None if v is None or (isinstance(v, float) and not np.isfinite(v)) else float(v)
 
-    with _new_item(store, "solves", "solve", key, study_hash, item) as con:
+    with _new_item(store, "solves", "solve", key, study_hash, item, meta["run_id"],
+                   replace) as con:
         if con is None:  # stored already (another study): just linked
             return
         con.execute(
@@ -212,12 +266,14 @@ def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
 
 def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.ndarray,
                      points: OperatingPoints, labels: Labels, limit_hz: float,
-                     study_hash: str, item: str) -> None:
+                     study_hash: str, item: str, replace: bool = False) -> None:
     n = len(points)
     lost = points.dispatch_mw[np.arange(n), points.tripped]
     margin = labels.nadir_hz - limit_hz
+    # An unconverged check is unchecked, not secure: stored with violation NULL below.
     violation = labels.converged & (labels.nadir_hz < limit_hz)
-    with _new_item(store, "validations", "validation", key, study_hash, item) as con:
+    with _new_item(store, "validations", "validation", key, study_hash, item, meta["run_id"],
+                   replace) as con:
         if con is None:  # stored already (another study): just linked
             return
         conv = labels.converged
@@ -236,14 +292,29 @@ def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
             "tripped": points.tripped.astype(np.int64), "lost_mw": lost,
             "nadir_hz": labels.nadir_hz, "margin_hz": margin, "violation": violation,
             "converged": conv.astype(bool)})
+        con.execute("UPDATE validation_checks SET violation = NULL WHERE validation_key = ? "
+                    "AND NOT converged", [key])
 
 
 def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, item: str,
-                  key: str, plugin: str, error: str) -> None:
+                  key: str, plugin: str, error: str, below: Iterable[tuple[str, str]] = ()
+                  ) -> None:
+    """The failure row, the failed slot and the slots computed from it (``below``: skipped)
+    in one transaction, keys cleared: no report ever shows an older result for an item
+    whose latest attempt failed, nor one computed from its older result."""
     with store.transaction() as con:
         con.execute("INSERT INTO failures (run_id, study_hash, stage, item, key, plugin, error) "
                     "VALUES (?,?,?,?,?,?,?)", [run_id, study_hash, stage, item, key, plugin,
                                                 error])
+        mark(con, study_hash, SLOT_STAGE[stage], item, "failed", run_id, plugin=plugin,
+             error=error)
+        mark_skipped(con, study_hash, below, run_id, f"{stage} {item!r} failed")
+
+
+def mark_skipped(con: duckdb.DuckDBPyConnection, study_hash: str,
+                 slots: Iterable[tuple[str, str]], run_id: str, reason: str) -> None:
+    for stage, item in sorted(slots):
+        mark(con, study_hash, stage, item, "skipped", run_id, error=reason)
 
 
 # -- simulator fidelity --------------------------------------------------------------------
@@ -261,10 +332,12 @@ def fidelity_stats(nadir_hz: np.ndarray, reference_hz: np.ndarray, ok: np.ndarra
 
 
 def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: np.ndarray,
-                   labels: Labels, reference: Labels, study_hash: str, item: str) -> None:
+                   labels: Labels, reference: Labels, study_hash: str, item: str,
+                   replace: bool = False) -> None:
     ok = labels.converged & reference.converged
     stats = fidelity_stats(labels.nadir_hz, reference.nadir_hz, ok)
-    with _new_item(store, "fidelity", "fidelity", key, study_hash, item) as con:
+    with _new_item(store, "fidelity", "fidelity", key, study_hash, item, meta["run_id"],
+                   replace) as con:
         if con is None:  # stored already (another study): just linked
             return
         con.execute(

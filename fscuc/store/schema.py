@@ -90,6 +90,25 @@ MIGRATIONS: list[tuple[str, str]] = [
         fidelity_key VARCHAR, sample_idx INTEGER, nadir_hz DOUBLE, reference_nadir_hz DOUBLE,
         converged BOOLEAN, PRIMARY KEY (fidelity_key, sample_idx));
     """),
+    ("0003_item_status", """
+    -- What a study's slot holds.  status: 'done' (key holds this study's current result),
+    -- 'failed' (its plugin raised in run run_id: plugin, error), 'skipped' (an input of it
+    -- failed or is missing: error says which), 'pending' (the key the study now expects
+    -- differs, e.g. after a plugin version bump: not computed yet).  key is NULL unless
+    -- 'done', so nothing reads an older result through a slot.
+    ALTER TABLE study_items ADD COLUMN status VARCHAR;
+    ALTER TABLE study_items ADD COLUMN plugin VARCHAR;
+    ALTER TABLE study_items ADD COLUMN error VARCHAR;
+    ALTER TABLE study_items ADD COLUMN run_id VARCHAR;
+    UPDATE study_items SET status = CASE WHEN key IS NULL THEN 'pending' ELSE 'done' END;
+    -- Each study's current results (what `fscuc report` shows), for `fscuc sql`.
+    """ + "".join(f"""
+    CREATE VIEW current_{table} AS SELECT s.name AS study, i.study_hash, i.item, t.*
+        EXCLUDE (study_hash) FROM study_items i JOIN studies s USING (study_hash)
+        JOIN {table} t ON t.{stage}_key = i.key WHERE i.stage = '{stage}';"""
+                  for stage, table in (("dataset", "datasets"), ("model", "models"),
+                                       ("solve", "solves"), ("validation", "validations"))) + """
+    """),
 ]
 
 LATEST = len(MIGRATIONS)
