@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 import fscuc
-from fscuc import isolate
+from fscuc import blame, isolate
 from fscuc.checks import PluginOutputError, check_labels, check_model, check_solution
-from fscuc.errors import FscucError, closest
+from fscuc.errors import FscucError, PluginError, closest
 from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
@@ -76,9 +76,12 @@ def fidelity_key(registry: Registry, ds_key: str, sim, n_points: int, seed: int)
                          "simulator": _ref(registry, "simulator", sim), "seed": seed})
 
 
-def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz: float) -> str:
+def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz: float,
+                   tie_mw: float) -> str:
+    # near-tie trips (largest-unit only): the trips simulated depend on tie_mw
     return content_hash({"stage": "validation", "solve": s_key, "criterion": criterion,
-                         "simulator": _ref(registry, "simulator", sim), "limit_hz": limit_hz})
+                         "simulator": _ref(registry, "simulator", sim), "limit_hz": limit_hz,
+                         "tie_mw": tie_mw if criterion == "largest-unit" else None})
 
 
 # -- the study's slots ----------------------------------------------------------------------
@@ -139,7 +142,7 @@ def plan(s: Study, registry: Registry) -> Plan:
         for sim, label in sims:
             p.add(("validation", f"{case.name}@{label}"),
                   validation_key(registry, s_key, sim, case.uc.get("criterion", "largest-unit"),
-                                 s.limit_hz), ("solve", case.name))
+                                 s.limit_hz, s.tie_mw), ("solve", case.name))
     for sim, label in _fidelity_simulators(s):
         p.add(("fidelity", f"dataset@{label}"),
               fidelity_key(registry, ds_key, sim, s.fidelity_points, s.seed), ds)
@@ -180,10 +183,46 @@ def _registry() -> Registry:
     return _WORKER_REGISTRY
 
 
+def call_plugin(kind: str, name: str, during: str, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` of component ``name`` of the worker's registry: an exception
+    from the plugin's code becomes a PluginError naming the plugin, its file and line.  Made
+    here, in the worker: a traceback does not cross a process boundary, its message does."""
+    return _blamed(_registry(), kind, name, during, fn, *args, **kwargs)
+
+
+def _blamed(registry: Registry, kind: str, name: str, during: str, fn, *args, **kwargs):
+    try:
+        return fn(*args, **kwargs)
+    except (KeyboardInterrupt, SystemExit, StopIteration, FscucError):
+        raise
+    except Exception as exc:
+        raise PluginError(blame.describe(exc, registry.entry(kind, name), during=during),
+                          original=exc) from exc
+
+
+class _BlamedBackend:
+    """A backend whose own methods blame it for their exceptions (the MILP code around them
+    is fscuc's, its errors stay fscuc's)."""
+
+    def __init__(self, backend):
+        self._backend = backend
+
+    def __getattr__(self, attr):
+        value = getattr(self._backend, attr)
+        if attr.startswith("_") or not callable(value):
+            return value
+        name = self._backend.name
+
+        def blamed(*args, **kwargs):
+            return call_plugin("backend", name, attr, value, *args, **kwargs)
+        return blamed
+
+
 def simulate_task(task: tuple) -> Labels:
     name, params, system, points = task
     sim = _registry().get("simulator", name)
-    return check_labels(sim.simulate(system, points, params), len(points), name)
+    labels = call_plugin("simulator", name, "simulate", sim.simulate, system, points, params)
+    return check_labels(labels, len(points), name)
 
 
 def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
@@ -194,13 +233,16 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
     reg = _registry()
     x, y, splits = task["x"], task["y"], task["splits"]
     loss = task["loss"]
-    loss_fn = reg.get("loss", loss.name).make(loss.params) if loss else None
+    loss_fn = call_plugin("loss", loss.name, "make", reg.get("loss", loss.name).make,
+                          loss.params) if loss else None
     progress = task.get("progress") or (lambda *a, **k: None)
     tr, va, cal = splits["train"], splits["val"], splits["calibration"]
     t0 = time.perf_counter()
-    model = reg.get("predictor", task["predictor"].name).fit(
-        x[tr], y[tr], x[va], y[va], params=task["predictor"].params, loss=loss_fn,
-        limit_hz=task["limit_hz"], system=task["system"], seed=task["seed"], progress=progress)
+    pname = task["predictor"].name
+    model = call_plugin("predictor", pname, "fit", reg.get("predictor", pname).fit,
+                        x[tr], y[tr], x[va], y[va], params=task["predictor"].params,
+                        loss=loss_fn, limit_hz=task["limit_hz"], system=task["system"],
+                        seed=task["seed"], progress=progress)
     check_model(model, x.shape[1], task["predictor"].name)
     model.info.setdefault("train_s", time.perf_counter() - t0)
     model.feature_set = task["feature_set"]
@@ -213,7 +255,7 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
 def _solve_here(task: dict, progress) -> Solution:
     from fscuc.milp.solve import solve_uc
 
-    backend = _registry().get("backend", task["backend"])
+    backend = _BlamedBackend(_registry().get("backend", task["backend"]))
     return solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
                     progress=progress)
 
@@ -325,7 +367,9 @@ class Runner:
                         [status, sm.computed, sm.reused, sm.failed, sm.run_id])
 
     def _fail(self, stage: str, item: str, key: str, plugin: str, exc: BaseException) -> None:
-        text = f"{type(exc).__name__}: {exc}".splitlines()[0][:500]
+        # A PluginError's message names the plugin and its file and line already.
+        text = str(exc) if isinstance(exc, PluginError) else f"{type(exc).__name__}: {exc}"
+        text = text.splitlines()[0][:500]
         self.summary.failed.append(f"{stage}:{item}")
         slot = (records.SLOT_STAGE[stage], item)
         records.write_failure(self.store, run_id=self.summary.run_id,
@@ -333,8 +377,8 @@ class Runner:
                               plugin=plugin, error=text,
                               below=self.plan.closure([slot]) - {slot})
         self.ui.warn(f"{stage} {item!r} failed in plugin {plugin!r}: {text}")
-        if self.ui.debug:
-            traceback.print_exception(exc)
+        if self.ui.debug or blame.debug_enabled():
+            traceback.print_exception(getattr(exc, "original", None) or exc)
 
     def _skip(self, slot: Slot, reason: str) -> None:
         """The slot and what is computed from it hold no result (an input is missing), even
@@ -385,16 +429,29 @@ class Runner:
             return
         with self.ui.task(f"{labels[0].split()[0]} {len(tasks)} item(s) on "
                           f"{self.options.executor}", total=len(tasks)) as advance:
-            for i, res in self.executor.map(fn, tasks, jobs=self.options.jobs,
-                                            params=self.options.executor_params):
+            for i, res in self._map(fn, tasks, self.options.jobs):
                 advance(1)
                 yield i, res
+
+    def _map(self, fn, tasks: list, jobs: int):
+        """The executor's ``map``; an exception of the executor itself (not of a task) is
+        the executor plugin's error."""
+        name, reg = self.options.executor, self.registry
+        it = _blamed(reg, "executor", name, "map", self.executor.map, fn, tasks, jobs=jobs,
+                     params=self.options.executor_params)
+        while True:
+            try:
+                item = _blamed(reg, "executor", name, "map", next, it)
+            except StopIteration:
+                return
+            yield item
 
     # -- stages --------------------------------------------------------------------------
     def run(self, argv: str = "") -> RunSummary:
         t0 = time.perf_counter()
         self._start(argv)
         ds = self.stage_dataset()
+        self._ds_key = ds
         models = self.stage_train(ds) if ds else {}
         solves = self.stage_solve(models)
         self.stage_validate(solves)
@@ -419,7 +476,8 @@ class Runner:
             labels = self._simulate(s.simulator, points, "dataset", f"simulating {len(points)} "
                                     f"samples ({s.simulator.name})")
         except Exception as exc:
-            if isinstance(exc, FscucError) and not isinstance(exc, PluginOutputError):
+            if isinstance(exc, FscucError) and \
+                    not isinstance(exc, (PluginOutputError, PluginError)):
                 raise  # a configuration problem (missing extra, unreachable cluster): stop
             self._fail("dataset", "dataset", key, s.simulator.name, exc)
             return None
@@ -447,8 +505,7 @@ class Runner:
             _WORKER_REGISTRY = self.registry
         parts: list[Labels | None] = [None] * len(tasks)
         with self.ui.task(label, total=n) as advance:
-            for i, res in self.executor.map(simulate_task, tasks, jobs=jobs,
-                                            params=self.options.executor_params):
+            for i, res in self._map(simulate_task, tasks, jobs):
                 if isinstance(res, BaseException):
                     raise res
                 parts[i] = res
@@ -564,7 +621,8 @@ class Runner:
                     # what ran: "check" falls back to "tight" where it cannot be exact
                     "formulation": (sol.info or {}).get("formulation",
                                                         case.uc.get("formulation")),
-                    "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed}
+                    "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed,
+                    "coverage": self._coverage(m_key, case, sol, day)}
             records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
                                 unit_names=s.system.units.name, kinetic_energy=ke,
                                 study_hash=s.hash, item=case.name,
@@ -574,6 +632,27 @@ class Runner:
                 msg = sol.message if len(sol.message) < 200 else sol.message[:200] + " …"
                 self.ui.warn(f"case {case.name!r}: {sol.status} ({msg})")
         return out
+
+    def _coverage(self, m_key: str | None, case, sol: Solution, day) -> float | None:
+        """Share of the schedule's secured trips inside the model's training support
+        (:mod:`fscuc.coverage`); None without a model or schedule."""
+        from fscuc.coverage import schedule_features, support_share
+
+        if m_key is None or sol.commitment is None or getattr(self, "_ds_key", None) is None:
+            return None
+        points, labels = self._dataset(self._ds_key)
+        ok = labels.converged & np.isfinite(labels.nadir_hz)
+        train = self.split_indices(self._ds_key, points, ok)["train"]
+        fs = self._model(m_key).feature_set
+        s = self.study
+        x = features(points.commitment[train], points.dispatch_mw[train], points.tripped[train],
+                     feature_set=fs, load_mw=points.load_mw[train],
+                     wind_mw=points.wind_mw[train], pmax_mw=s.system.units.pmax_mw)
+        wind = sol.wind_used_mw if sol.wind_used_mw is not None else day.wind_mw
+        # the features the MILP secured (the hour's load, as the constraint reads it)
+        q = schedule_features(fs, case.uc.get("criterion", "largest-unit"), sol.commitment,
+                              sol.dispatch_mw, day.load_mw, wind, s.system.units.pmax_mw)
+        return support_share(x, q)
 
     def stage_validate(self, solves: dict[str, tuple[str, Any]]) -> None:
         s, reg = self.study, self.registry
@@ -587,7 +666,7 @@ class Runner:
             criterion = case.uc.get("criterion", "largest-unit")
             for sim, label in zip(s.validation_simulators, s.validation_labels):
                 item = f"{case_name}@{label}"
-                key = validation_key(reg, s_key, sim, criterion, s.limit_hz)
+                key = validation_key(reg, s_key, sim, criterion, s.limit_hz, s.tie_mw)
                 if self._have("validations", key, "validation", item):
                     continue
                 with self.store.transaction() as con:
@@ -597,7 +676,8 @@ class Runner:
                     continue
                 t0 = time.perf_counter()
                 try:
-                    hour, points = schedule_points(s.system, day, *sched, criterion=criterion)
+                    hour, points = schedule_points(s.system, day, *sched, criterion=criterion,
+                                                   tie_mw=s.tie_mw)
                     labels = self._simulate(sim, points, "validate",
                                             f"re-simulating {case_name} ({sim.name})")
                 except Exception as exc:

@@ -30,7 +30,7 @@ PREDICTOR_HOST_KEYS = ("name", "predictor", "loss", "feature_set", "margin")
 SWEEP_KEYS = ("over",)
 UC_HOST_KEYS = ("backend", "day")
 CASE_KEYS = ("name", "predictor", "uc", "backend", "description")
-VALIDATION_KEYS = ("enabled", "simulators", "dataset_points")
+VALIDATION_KEYS = ("enabled", "simulators", "dataset_points", "tie_mw")
 REPORT_KEYS = ("title", "baseline_case", "pareto_x")
 CONTINGENCIES = ("largest", "every-online-unit")
 DEFAULT_SPLIT = {"train": 0.6, "val": 0.15, "calibration": 0.1, "test": 0.15}
@@ -85,6 +85,8 @@ class Study:
     report: dict[str, Any] = field(default_factory=dict)
     #: dataset points re-simulated by every other validation simulator (fidelity), 0 = none
     fidelity_points: int = 0
+    #: largest-unit validation also trips every online unit within this of the largest (MW)
+    tie_mw: float = 1.0
 
     def normalised(self) -> dict[str, Any]:
         """Everything that decides results, in canonical form (the study hash covers it)."""
@@ -98,6 +100,7 @@ class Study:
             "validation": [asdict(s) for s in self.validation_simulators]
             if self.validation_enabled else [],
             "fidelity_points": self.fidelity_points,
+            "tie_mw": self.tie_mw,
         }
         return d
 
@@ -458,6 +461,8 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
 
     fidelity_points = _number(ctx, va, "dataset_points", "validation", 0, lo=0, hi=samples,
                               integer=True)
+    from fscuc.closedloop import TIE_MW
+    tie_mw = _number(ctx, va, "tie_mw", "validation", TIE_MW, lo=0.0, hi=1e4)
 
     rep = ctx.table(raw.get("report", {}), "report")
     ctx.keys(rep, REPORT_KEYS, "report")
@@ -471,4 +476,4 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
                  samples=samples, contingencies=contingencies, simulator=simulator,
                  sampler=sampler, split=split, predictors=predictors, day=day, cases=cases,
                  validation_enabled=enabled, validation_simulators=vsims, report=rep,
-                 fidelity_points=fidelity_points)
+                 fidelity_points=fidelity_points, tie_mw=tie_mw)

@@ -20,7 +20,7 @@ from fscuc.cli import main
 from fscuc.plugins import load_registry
 from fscuc.report.data import collect
 from fscuc.report.figures import tradeoff_points
-from fscuc.report.tables import contradictions, security_rows, tradeoff_rows
+from fscuc.report.tables import SECURITY_COLUMNS, contradictions, security_rows, tradeoff_rows
 from fscuc.runner import RunOptions, run_study
 from fscuc.study import load_study
 from fscuc.types import Labels
@@ -234,11 +234,13 @@ def test_a_failing_release_shows_no_older_result_and_exits_1(site, work):
     assert "(sfr)" not in report.stdout and "(swing)" in report.stdout
     failed = [line for line in report.stdout.splitlines() if line.startswith("failed:")]
     assert failed == [
-        "failed: train 'p-flaky' in plugin 'flaky': ValueError: flaky 1.1: training blew up",
-        "failed: validate 'a@sfr' in plugin 'sfr': RuntimeError: sfr 1.1: re-simulation "
-        "diverged",
-        "failed: validate 'b@sfr' in plugin 'sfr': RuntimeError: sfr 1.1: re-simulation "
-        "diverged"]
+        # the component, then the plugin module and line that raised (fscuc.blame)
+        "failed: train 'p-flaky' in plugin 'flaky': plugin 'faults' raised inside fit "
+        "(fscuc_faults_demo.py:87): ValueError: flaky 1.1: training blew up",
+        "failed: validate 'a@sfr' in plugin 'sfr': plugin 'faults' raised inside simulate "
+        "(fscuc_faults_demo.py:41): RuntimeError: sfr 1.1: re-simulation diverged",
+        "failed: validate 'b@sfr' in plugin 'sfr': plugin 'faults' raised inside simulate "
+        "(fscuc_faults_demo.py:41): RuntimeError: sfr 1.1: re-simulation diverged"]
     assert "missing: solve 'c' (skipped: predictor 'p-flaky' has no trained model)" \
         in report.stdout
     assert sorted(p.name for p in (work / "png").glob("*.png")) == [
@@ -332,8 +334,9 @@ def test_unconverged_hours_are_unchecked_and_never_counted_secure(site, work):
                     "validation_checks JOIN current_validations USING (validation_key) WHERE "
                     "study = 'hide' AND item = 'a@hide'") == [(hidden, hidden, 0)]
     d = collect(str(db), summary.study_hash)
-    rows = {r[0]: r for r in security_rows(d)}
-    assert rows["a"][5:7] == [f"0/6, {hidden} unchecked (hide)", f"0/6, {hidden} unchecked"]
+    rows = {r[0]: dict(zip(SECURITY_COLUMNS, r)) for r in security_rows(d)}
+    assert [rows["a"]["viol. hours (sim)"], rows["a"]["violations (sim)"]] == \
+        [f"0/6, {hidden} unchecked (hide)", f"0/6, {hidden} unchecked"]
     notes = contradictions(d)
     assert not [n for n in notes if "not binding" in n]
     assert (f"case 'a': {hidden} of 6 hour(s) unchecked by hide (unconverged): counted "

@@ -120,3 +120,27 @@ def test_headroom_solve_is_exact_and_secure(criterion):
     pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
     assert (pn >= net.bound - 1e-9).all()
     assert sol.objective >= free.objective - 1e-6
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+@pytest.mark.parametrize("seed", [3, 7])
+def test_lazy_branch_and_check_reaches_the_embedded_optimum(criterion, seed):
+    """``formulation = "check"`` with headroom features runs the lazy branch-and-check
+    (copies at the commitments the master visits) and proves the tight model's optimum."""
+    system, day = small_system(), small_day(6)
+    G = system.units.count
+    net = headroom_net(G, [6], seed)
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "criterion": criterion},
+                    CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.6))
+    tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                        "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
+    lazy = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                       "formulation": "check", "mip_gap": 0.0}, CbcBackend())
+    assert tight.status == lazy.status == "optimal", (tight.message, lazy.message)
+    assert lazy.info["formulation"] == "check-lazy" and len(lazy.info["lazy_rounds"]) > 1
+    assert lazy.objective == pytest.approx(tight.objective, rel=1e-6)
+    assert lazy.exactness_err == 0.0
+    assert (np.nan_to_num(lazy.predicted_nadir, nan=np.inf) >= net.bound).all()

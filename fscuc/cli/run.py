@@ -28,10 +28,11 @@ from fscuc.cli.common import db_option, registry
                    "(a predictor, case or CASE@SIMULATOR), and what depends on it, even if "
                    "stored: its rows are replaced.  Repeatable.  For plugin development.")
 @click.option("--no-report", is_flag=True, help="Do not print the report at the end.")
+@click.option("--wide", is_flag=True, help="The report with every column of every table.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @click.option("--debug", is_flag=True, help="Print tracebacks of failing components.")
 def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, recompute,
-            no_report, quiet, debug):
+            no_report, wide, quiet, debug):
     """Run STUDY.toml: dataset → train → solve → validate, reusing stored results.
 
     Exit status 0 when every item was computed or reused, 1 when any failed (the rest still
@@ -49,6 +50,14 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
         executor_params = reg.get("executor", executor).check_params(raw)
     except ParamError as exc:
         raise click.BadParameter(str(exc), param_hint="--executor") from None
+    except FscucError:
+        raise
+    except Exception as exc:  # a bug in the executor plugin's check_params
+        from fscuc import blame
+        from fscuc.errors import PluginError
+
+        raise PluginError(blame.describe(exc, reg.entry("executor", executor),
+                                         during="check_params"), original=exc) from exc
     try:  # before the store is opened: a bad name leaves it untouched
         recompute_slots(plan(study, reg), recompute)
     except FscucError as exc:
@@ -69,7 +78,7 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
     if not no_report:
         from fscuc.report import render_terminal
 
-        render_terminal(db_path, study.hash)
+        render_terminal(db_path, study.hash, wide=wide)
     if summary.failed:
         sys.stdout.flush()  # the report first: this stays the last line
         click.echo(f"fscuc: {failed_line(summary.failed)}; exit status 1", err=True)

@@ -36,6 +36,7 @@ import numpy as np
 from fscuc.milp import bounds as bd
 from fscuc.milp import embed as em
 from fscuc.milp import hull
+from fscuc.milp.master import proven, take_round
 from fscuc.milp.uc import UCModel
 from fscuc.types import TrainedModel
 
@@ -467,15 +468,9 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
                                threads=cfg["threads"], progress=progress)
         nodes += int(res["nodes"] or 0)
         message = res.get("message", "")
-        entry = {"solve_s": round(res["wall_s"], 3), "status": res["status"],
-                 "objective": res["objective"], "bound": res["best_bound"]}
-        rounds.append(entry)
-        if res["status"] == "infeasible":  # a relaxation is infeasible: so is the model
-            status = "infeasible"
-            break
-        if res["best_bound"] is not None:
-            lb = max(lb, res["best_bound"])
-        if res["objective"] is None:
+        entry, lb, stop = take_round(res, rounds, lb)
+        if stop is not None:
+            status = "infeasible" if stop == "infeasible" else status
             break
         sched = uc.schedule()
         sel = table.selection(sched, table.mu_values() if table.largest else None)
@@ -512,8 +507,7 @@ def run(uc: UCModel, emb: em.Embedding, table: CapTable, net: TrainedModel, cfg:
             if incumbent is None or pol[1] < incumbent[1] - 1e-9:
                 incumbent, source = pol, f"round {len(rounds)}"
         entry["wall_s"] = round(time.perf_counter() - tr, 3)
-        if incumbent is not None and lb > -np.inf and \
-                incumbent[1] - lb <= cfg["mip_gap"] * max(abs(incumbent[1]), 1e-9) + 1e-6:
+        if proven(incumbent, lb, cfg["mip_gap"]):
             status = "optimal"
             break
         if not bad and res["status"] != "optimal":
@@ -557,20 +551,14 @@ def _stricter_start(system, day, net: TrainedModel, cfg: dict, backend, info: di
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
           info: dict, start: dict | None, shed_cap_mw: float | None):
     """One UC day by branch-and-check (``solve.solve_uc`` dispatches here)."""
-    from fscuc.milp.solve import _fail, _relax, _separate, build, root_rounds, solution
+    from fscuc.milp.master import build_master
+    from fscuc.milp.solve import _fail, _relax, _separate, root_rounds, solution
     from fscuc.milp.start import predicted
     limit = cfg["time_limit_s"]
-    uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
-                         shed_cap_mw=shed_cap_mw)
+    ms = build_master(system, day, cfg, backend, shed_cap_mw)
     tb = time.perf_counter()
     criterion = cfg["criterion"]
-    polys = em.hour_polytopes(uc)
-    emb = em.Embedding()
-    mu = None
-    if criterion == "largest-unit":  # mu_g = 1 iff g is the largest by eq. (3)'s tie rule
-        for t in range(uc.hours):
-            em._mu_tie_rule(uc, emb, t, polys[t])
-        mu = emb.mu
+    uc, polys, emb, mu = ms.uc, ms.polys, ms.emb, ms.mu
     table = CapTable(uc, net, polys, mu=mu)
     table.mu_none = emb.mu_none
     info["secure_sets_with_gaps"] = table.holes
@@ -587,7 +575,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
                 m.add_constr(top >= uc.p[t][g])
             emb.envelopes.append(em.Envelope(top, None, list(uc.u[t]), *env[2]))
             emb.envelopes[-1].add(m, env[0], env[1])
-    info["build_s"] = binfo["build_s"] + time.perf_counter() - tb
+    info["build_s"] = ms.build_s + time.perf_counter() - tb
     info["commitments"] = int(sum(len(r) for r in table.rows.values()))
     # as the tight formulation counts them: a copy per (hour, unit), here every one folded
     n_neurons = sum(net.hidden) * uc.hours * uc.system.units.count

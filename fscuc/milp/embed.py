@@ -384,7 +384,7 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
         poly = polys[t]
         mu = None
         if lu:
-            mu = _mu_tie_rule(uc, emb, t, poly)
+            mu = mu_tie_rule(uc, emb, t, poly)
         top_cut = None
         if lu and tighten and cuts_ok():  # the largest output this commitment can trip securely
             env = bd.largest_envelope(net.layers, poly, context, need, TIE_BELOW)
@@ -529,7 +529,7 @@ def _hull(a, b):
     return [(np.minimum(x[0], y[0]), np.maximum(x[1], y[1])) for x, y in zip(a, b)]
 
 
-def _mu_tie_rule(uc: UCModel, emb: Embedding, t: int, poly) -> list:
+def mu_tie_rule(uc: UCModel, emb: Embedding, t: int, poly) -> list:
     """mu_g = 1 iff g is the largest unit by the tie rule of ``features.largest_unit``."""
     m, un = uc.model, uc.system.units
     G = un.count

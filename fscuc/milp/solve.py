@@ -107,6 +107,14 @@ def _relax(m: mip.Model, max_seconds: float) -> mip.OptimizationStatus:
         return m.optimize(relax=True, max_seconds=max_seconds)
 
 
+def no_secure_message(bad: dict, bound: float) -> str:
+    """The infeasibility proven before solving: per hour, the largest prediction any
+    commitment can reach is below the bound."""
+    return "; ".join(f"hour {t}: no commitment is predicted secure (the largest possible "
+                     f"prediction, {hi:.6f}, is below the bound {bound:.6f} + "
+                     f"{em.FEAS_EPS_HZ:g})" for t, hi in sorted(bad.items()))
+
+
 def _fail(status: str, message: str, wall: float, **kw) -> Solution:
     return Solution(status=status, objective=None, best_bound=None, gap=None, wall_s=wall,
                     first_incumbent_s=None, nodes=None, root_lp=kw.pop("root_lp", None),
@@ -322,6 +330,10 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         why = check.applicable(net, system.units.count)
         if why is None:
             return check.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
+        from fscuc.milp import lazy
+        if lazy.applicable(net) is None:  # multi-input features: copies at visited commitments
+            info["formulation"] = "check-lazy"
+            return lazy.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
         info["check_fallback"] = why
         info["formulation"] = "tight"  # exact too, just slower
         cfg = {**cfg, "formulation": "tight"}
@@ -337,11 +349,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
                      "envelopes_skipped": emb.info.get("envelopes_skipped", 0)})
         bad = emb.info.get("hours_no_secure") or {}
         if bad:  # proven before any solve: the bounds say no commitment there is secure
-            msg = "; ".join(f"hour {t}: no commitment is predicted secure (the largest "
-                            f"possible prediction, {hi:.6f}, is below the bound "
-                            f"{net.bound:.6f} + {em.FEAS_EPS_HZ:g})"
-                            for t, hi in sorted(bad.items()))
-            return _fail("infeasible", msg, time.perf_counter() - t0, info=info,
+            return _fail("infeasible", no_secure_message(bad, net.bound), time.perf_counter() - t0, info=info,
                          neurons_total=emb.neurons_total, neurons_folded=emb.neurons_folded,
                          **sizes)
     if emb is not None and emb.envelopes and cfg["cut_rounds"] > 0:

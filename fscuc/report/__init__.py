@@ -77,8 +77,8 @@ CASE_SPEC = Spec(
               "binaries", "1st inc s", "exact err", "folded"))
 SECURITY_SPEC = Spec(
     essential=("case", "viol. hours (sim)"),
-    optional=("violations (sim)", "min nadir Hz (sim)", "mean KE GW·s", "false-secure %",
-              "min pred", "shed MWh"))
+    optional=("violations (sim)", "coverage %", "near ties", "min nadir Hz (sim)",
+              "mean KE GW·s", "false-secure %", "min pred", "shed MWh"))
 TRADEOFF_SPEC = Spec(
     essential=("case", "UC cost $", "simulated violations"),
     optional=("Pareto", "false-secure %", "solve s"))

@@ -168,12 +168,16 @@ def _failures(con, items: list[dict[str, Any]], study_hash: str, run: dict[str, 
 
 def _validation(con, key: str) -> list[dict[str, Any]]:
     """A validation with its hours: ``n_hours`` simulated, ``unchecked_hours`` with a trip
-    the simulator did not converge on (neither secure nor a violation)."""
+    the simulator did not converge on (neither secure nor a violation), ``near_tie_trips``
+    (largest-unit): trips of units within ``tie_mw`` of the hour's largest, beyond it."""
     rows = _rows(con, "SELECT v.*, (SELECT count(DISTINCT hour) FROM validation_checks c "
                       "WHERE c.validation_key = v.validation_key) AS n_hours, "
                       "(SELECT count(DISTINCT hour) FROM validation_checks c WHERE "
                       "c.validation_key = v.validation_key AND NOT coalesce(c.converged, false))"
-                      " AS unchecked_hours FROM validations v WHERE validation_key = ?", [key])
+                      " AS unchecked_hours, (SELECT count(*) - count(DISTINCT hour) FROM "
+                      "validation_checks c WHERE c.validation_key = v.validation_key AND "
+                      "v.criterion = 'largest-unit') AS near_tie_trips "
+                      "FROM validations v WHERE validation_key = ?", [key])
     for v in rows:
         v["n_unconverged"] = v["n_unconverged"] or 0
     return rows

@@ -58,7 +58,8 @@ def predictor_rows(d: ReportData) -> list[list[str]]:
 CASE_COLUMNS = ["case", "predictor", "criterion", "formulation", "status", "UC cost $", "vs base", "gap %", "solve s",
                 "1st inc s", "binaries", "folded", "exact err"]
 SECURITY_COLUMNS = ["case", "mean KE GW·s", "shed MWh", "min pred", "false-secure %",
-                    "viol. hours (sim)", "violations (sim)", "min nadir Hz (sim)"]
+                    "coverage %", "viol. hours (sim)", "violations (sim)", "near ties",
+                    "min nadir Hz (sim)"]
 
 
 def _baseline(d: ReportData):
@@ -105,7 +106,10 @@ def security_rows(d: ReportData) -> list[list[str]]:
         fs = c["false_secure_rate"]
         rows.append([c["item"], fmt(c["mean_ke_gws"], ".1f"), fmt(c["shed_mwh"], ".0f"),
                      fmt(c["min_predicted"], ".3f"), fmt(None if fs is None else 100 * fs, ".2f"),
+                     fmt(None if c.get("coverage") is None else 100 * c["coverage"], ".0f"),
                      join(_hours_cell), join(_checks_cell),
+                     join(lambda v: str(v.get("near_tie_trips") or 0)
+                          if v.get("criterion") == "largest-unit" else "-"),
                      join(lambda v: fmt(v["min_nadir_hz"], ".3f"))])
     return rows
 

@@ -245,21 +245,31 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
                     "shed_mw": sol.shed_mw if sol.shed_mw is not None else np.zeros(t_n)}
             if pred is not None:
                 cols["predicted"] = np.asarray(pred, dtype=float).reshape(t_n, -1)
+            if sol.wind_used_mw is not None:
+                cols["wind_farm_mw"] = np.asarray(sol.wind_used_mw, dtype=float).reshape(t_n, -1)
             insert_columns(con, "solve_hours", cols)
+            if meta.get("coverage") is not None:
+                con.execute("UPDATE solves SET coverage = ? WHERE solve_key = ?",
+                            [float(meta["coverage"]), key])
 
 
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
-    """(commitment [T,G], dispatch_mw [T,G], shed_mw [T], wind_used_mw [T]) of a solve."""
+    """(commitment [T,G], dispatch_mw [T,G], shed_mw [T], wind_used_mw) of a solve; the wind
+    per farm [T,W] as dispatched, or per hour [T] for solves stored before it was kept."""
     r = con.execute("SELECT hour, unit, commitment, dispatch_mw FROM schedules WHERE "
                     "solve_key = ? ORDER BY hour, unit", [key]).fetchnumpy()
     if len(r["hour"]) == 0:
         return None
     t_n, g_n = int(r["hour"].max()) + 1, int(r["unit"].max()) + 1
-    h = con.execute("SELECT shed_mw, wind_used_mw FROM solve_hours WHERE solve_key = ? "
-                    "ORDER BY hour", [key]).fetchnumpy()
+    h = con.execute("SELECT shed_mw, wind_used_mw, wind_farm_mw FROM solve_hours WHERE "
+                    "solve_key = ? ORDER BY hour", [key]).fetchnumpy()
+    farms = h["wind_farm_mw"]  # NULL (masked) in solves stored before migration 0004
+    wind = np.asarray(h["wind_used_mw"], dtype=float)
+    if len(farms) and not np.ma.is_masked(farms) and all(f is not None for f in farms):
+        wind = _stack(np.asarray(farms, dtype=object), float)
     return (np.asarray(r["commitment"]).reshape(t_n, g_n),
             np.asarray(r["dispatch_mw"], dtype=float).reshape(t_n, g_n),
-            np.asarray(h["shed_mw"], dtype=float), np.asarray(h["wind_used_mw"], dtype=float))
+            np.asarray(h["shed_mw"], dtype=float), wind)
 
 
 # -- validations ---------------------------------------------------------------------------

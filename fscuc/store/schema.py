@@ -109,6 +109,12 @@ MIGRATIONS: list[tuple[str, str]] = [
                   for stage, table in (("dataset", "datasets"), ("model", "models"),
                                        ("solve", "solves"), ("validation", "validations"))) + """
     """),
+    ("0004_farm_wind_coverage", """
+    -- The wind the MILP dispatched per farm (the validation re-simulates exactly it), and the
+    -- share of a learned case's secured trips inside its training data's support.
+    ALTER TABLE solve_hours ADD COLUMN wind_farm_mw DOUBLE[];
+    ALTER TABLE solves ADD COLUMN coverage DOUBLE;
+    """),
 ]
 
 LATEST = len(MIGRATIONS)

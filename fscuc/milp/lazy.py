@@ -1,0 +1,389 @@
+"""Branch-and-check for predictors that read more than the trip slot (``headroom`` and
+``paper+context`` features): the exact network, embedded lazily at the commitments the
+master visits.
+
+:mod:`fscuc.milp.check` relies on the network reading only the commitment and the tripped
+unit's output, so that a commitment's secure set is an interval of one output.  Once the
+network also reads every unit's headroom (or the load and wind), a commitment's secure set is
+a region of the whole dispatch, not an interval.  Here the master is the UC (with the
+eq. 3 ``mu`` tie rule for largest-unit) and, per round:
+
+1. the master is solved; every trip the criterion asks for is evaluated on its schedule by
+   the float64 forward pass of ``features()``;
+2. each insecure trip ``(t, g)`` at the hour's commitment ``u*`` gets a *commitment copy*:
+   the network with the commitment entries fixed to ``u*``, reading a shadow dispatch
+   ``P~`` that lies in the hour's polytope for ``u*`` and equals the real dispatch when the
+   hour's commitment is ``u*`` (and, largest-unit, ``mu_g = 1``)::
+
+       |P~_k - P_k| <= Pmax_k d,   y >= bound - M d,
+       d = sum_{u*_k = 1} (1 - u_tk) + sum_{u*_k = 0} u_tk  [+ 1 - mu_tg]
+
+   At ``d = 0`` the copy is the network at the schedule's own features (exact: eqs. 8a-8g
+   with neuron bounds from LPs over the polytope of ``u*``, so most neurons are stable and
+   folded); at ``d >= 1`` it is relaxed (``M`` = bound minus the copy's lower bound);
+3. the round's commitment is *polished*: with ``u`` (and ``mu``) fixed and a copy for every
+   trip of it, the master gives the cheapest secure dispatch for that commitment.
+
+A copy is exact at its commitment, so no trip is cut twice at one commitment; the master
+without copies elsewhere is a relaxation of the constrained UC, so its bound is valid and the
+loop stops when an incumbent is within ``mip_gap`` of it (or at the deadline).  Every
+accepted schedule is checked by the forward pass.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import mip
+import numpy as np
+
+from fscuc.milp import bounds as bd
+from fscuc.milp import embed as em
+from fscuc.milp.master import proven, take_round
+from fscuc.milp.uc import UCModel
+from fscuc.system.features import FeatureLayout, features, largest_unit, row_inputs
+from fscuc.types import TrainedModel
+
+
+def applicable(net: TrainedModel) -> str | None:
+    """Why the lazy formulation cannot be used for ``net`` (None: it can)."""
+    if net.feature_set not in ("headroom", "paper+context"):
+        return f"feature set {net.feature_set!r}: branch-and-check's 1-D intervals apply"
+    return None
+
+
+@dataclass
+class CopyTable:
+    """The commitment copies added so far, by ``(hour, tripped unit, commitment bytes)``."""
+
+    uc: UCModel
+    net: TrainedModel
+    layout: FeatureLayout
+    polys: list
+    mu: dict | None
+    copies: dict = field(default_factory=dict)  # key -> (y var, d expr)
+    binaries: int = 0
+    folded: int = 0
+    neurons: int = 0
+
+    @property
+    def need(self) -> float:
+        return self.net.bound + em.FEAS_EPS_HZ
+
+    def has(self, t: int, g: int, u_t: np.ndarray) -> bool:
+        return (t, g, _key(u_t)) in self.copies
+
+    def add(self, t: int, g: int, u_t: np.ndarray) -> bool:
+        """Add the copy for trip g at hour t with commitment ``u_t``; False if present or the
+        commitment cannot be secure (then a no-good row on ``d`` says so)."""
+        key = (t, g, _key(u_t))
+        if key in self.copies:
+            return False
+        uc, m = self.uc, self.uc.model
+        un = uc.system.units
+        G = un.count
+        on = np.rint(u_t).astype(bool)
+        pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+        poly = self.polys[t]
+        for k in range(G):
+            poly = poly.with_status(k, bool(on[k]))
+        d = mip.xsum((1 - uc.u[t][k]) if on[k] else uc.u[t][k] for k in range(G))
+        if self.mu is not None and on.any():  # nobody online: mu_none selects the hour
+            d = d + (1 - self.mu[t][g])
+        pre = self.bounds(poly, g if on.any() else None)
+        if pre is None or pre[-1][1][0] < self.need:  # never secure at this commitment
+            m.add_constr(d >= 1, name=f"nogood_{t}_{g}_{len(self.copies)}")
+            self.copies[key] = (None, d)
+            return True
+        shadow = self._shadow(t, on, poly, d)
+        x: list = [float(v) for v in on] + [0.0] * G
+        x[G + g] = shadow["p"][g]
+        x += self._extra(t, on, shadow)
+        name = f"lz{t}_{g}_{len(self.copies)}"
+        y, neurons, folded = em.add_network(m, self.net, x, pre, fold=True, const_m=None,
+                                            name=name)
+        big = max(0.0, self.need - float(pre[-1][0][0]))
+        m.add_constr(y >= self.need - big * d, name=f"{name}_freq")
+        self.neurons += sum(self.net.hidden)
+        self.folded += folded
+        self.binaries += sum(1 for layer in neurons for kind, _, _ in layer if kind == "relu")
+        self.copies[key] = (y, d)
+        return True
+
+    def bounds(self, poly, g: int | None):
+        """Every layer's bounds over ``poly`` with g tripped (None: nobody online, every
+        slot 0); None if the region is empty."""
+        G = self.uc.system.units.count
+        un = self.uc.system.units
+        lo, hi = bd.feature_box(poly, self.layout)
+        lo[G:2 * G], hi[G:2 * G] = 0.0, 0.0
+        if g is not None:
+            lo[G + g], hi[G + g] = float(un.pmin_mw[g]), float(un.pmax_mw[g])
+        return bd.region_bounds(self.net.layers, poly, self.layout,
+                                bd.interval_forward(self.net.layers, lo, hi), trip=g)
+
+    def never_secure(self) -> dict:
+        """Presolve from the bounds: per hour, trips that are never secure get their gate
+        fixed to 0 (mu_g, or u_g for every-online-unit); returns ``{hour: best upper bound}``
+        for hours where no commitment can be secure."""
+        uc, G = self.uc, self.uc.system.units.count
+        hopeless = {}
+        for t, poly in enumerate(self.polys):
+            best = -np.inf
+            for g in range(G):
+                pre = self.bounds(poly.with_status(g, True), g)
+                hi = -np.inf if pre is None else float(pre[-1][1][0])
+                best = max(best, hi)
+                if hi < self.need and pre is not None:  # g may not trip (be online)
+                    gate = self.mu[t][g] if self.mu is not None else uc.u[t][g]
+                    gate.ub = 0.0
+            off = poly.all_off()
+            if self.mu is not None and off.feasible():  # nobody online: zero slots
+                pre = self.bounds(off, None)
+                if pre is not None:
+                    best = max(best, float(pre[-1][1][0]))
+            # (every-online-unit counts an hour no unit can trip securely as hopeless even
+            # if all of its load could be shed, as the tight formulation does)
+            if best < self.need:
+                hopeless[t] = best
+        return hopeless
+
+    def _shadow(self, t: int, on: np.ndarray, poly, d) -> dict:
+        """Shadow dispatch (and wind) in the hour's polytope for commitment ``on``, tied to
+        the real one when ``d = 0``."""
+        uc, m = self.uc, self.uc.model
+        un = uc.system.units
+        p = []
+        for k in range(un.count):
+            if not on[k]:
+                p.append(0.0)
+                continue
+            v = m.add_var(lb=float(un.pmin_mw[k]), ub=float(un.pmax_mw[k]))
+            big = float(un.pmax_mw[k])
+            m.add_constr(v - uc.p[t][k] <= big * d)
+            m.add_constr(uc.p[t][k] - v <= big * d)
+            p.append(v)
+        wind = m.add_var(lb=poly.wind_lo_mw, ub=poly.wind_hi_mw)
+        shed = m.add_var(lb=0.0, ub=poly.shed_max_mw)
+        m.add_constr(mip.xsum(v for v in p if not isinstance(v, float)) + wind + shed
+                     == poly.load_mw)
+        if self.layout.wind_col is not None:  # the network reads the injected wind
+            big = max(poly.wind_hi_mw, 1.0)
+            m.add_constr(wind - uc.wind_expr(t) <= big * d)
+            m.add_constr(uc.wind_expr(t) - wind <= big * d)
+        return {"p": p, "wind": wind}
+
+    def _extra(self, t: int, on: np.ndarray, shadow: dict) -> list:
+        """The feature columns after the slots (headroom, load, wind), as ``features()``."""
+        lay, out = self.layout, []
+        if lay.headroom_col is not None:
+            for k, pmax_k in enumerate(lay.pmax_mw):
+                pk = shadow["p"][k]
+                out.append(0.0 if not on[k] else pmax_k - pk)
+        if lay.load_col is not None:
+            out.append(float(self.uc.day.load_mw[t]))
+        if lay.wind_col is not None:
+            out.append(shadow["wind"])
+        return out
+
+
+def _key(u_t: np.ndarray) -> bytes:
+    return np.rint(np.asarray(u_t)).astype(np.int8).tobytes()
+
+
+# -- the forward-pass check ----------------------------------------------------------------
+
+def trips(sched: dict, criterion: str) -> list[tuple[int, int]]:
+    """Every (hour, unit) trip the criterion secures on a schedule: the eq. (3) largest unit
+    per hour (an hour with nobody online: unit 0's zero slot, as ``features()`` evaluates
+    it), or every online unit."""
+    u = np.rint(sched["commitment"]).astype(np.int8)
+    if criterion == "largest-unit":
+        top = largest_unit(u, sched["dispatch_mw"])
+        return [(t, int(top[t])) for t in range(u.shape[0])]
+    return [(int(t), int(g)) for t, g in zip(*np.nonzero(u))]
+
+
+def trip_outputs(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarray:
+    """The forward pass of ``features()`` for each (hour, tripped unit) of ``pairs``."""
+    if not pairs:
+        return np.zeros(0)
+    t = np.array([a for a, _ in pairs])
+    g = np.array([b for _, b in pairs])
+    u, p = sched["commitment"][t], sched["dispatch_mw"][t]
+    ctx = row_inputs(net.feature_set, np.asarray(day.load_mw)[t],
+                     np.asarray(sched["wind_used_mw"])[t])
+    return net.forward(features(u, p, g, feature_set=net.feature_set,
+                                pmax_mw=system.units.pmax_mw, **ctx))
+
+
+def insecure(net, system, day, sched, criterion) -> list[tuple[int, int]]:
+    pairs = trips(sched, criterion)
+    y = trip_outputs(net, system, day, sched, pairs)
+    return [pq for pq, v in zip(pairs, y) if v < net.bound]
+
+
+# -- rounds --------------------------------------------------------------------------------
+
+def _fix(uc: UCModel, sched: dict) -> list:
+    """Fix u to the schedule's commitment; returns what to restore.  ``mu`` stays free: the
+    polish may move which unit is the largest (each online unit's copy is gated by its mu)."""
+    saved = []
+    u = np.rint(sched["commitment"])
+    for t in range(uc.hours):
+        for g in range(uc.system.units.count):
+            var = uc.u[t][g]
+            saved.append((var, var.lb, var.ub))
+            var.lb = var.ub = float(u[t, g])
+    return saved
+
+
+def _restore(saved: list) -> None:
+    for var, lb, ub in saved:
+        var.lb, var.ub = lb, ub
+
+
+def polish(uc: UCModel, table: CopyTable, sched: dict, optimize) -> tuple[dict, float] | None:
+    """The cheapest dispatch at ``sched``'s commitment with every trip of it secured: a copy
+    per online unit and hour at this commitment (largest-unit: each gated by its mu, so
+    whichever unit the dispatch makes the largest is secured), u fixed, the master solved;
+    None if there is none (or no time)."""
+    for t, g in trips(sched, "every-online-unit"):
+        table.add(t, g, sched["commitment"][t])
+    saved = _fix(uc, sched)
+    try:
+        res = optimize(uc.model)
+        if res["objective"] is None:
+            return None
+        return uc.schedule(), float(res["objective"])
+    finally:
+        _restore(saved)
+
+
+def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, secure,
+        incumbent: tuple | None, start_values) -> dict[str, Any]:
+    """The rounds of the module doc until an incumbent is within ``mip_gap`` of the
+    master's bound, no trip is insecure, or ``deadline``.  ``optimize(model, limit_s)``
+    solves the master; ``secure(sched)`` is the forward-pass check."""
+    criterion = cfg["criterion"]
+    lb, rounds, nodes, message = -np.inf, [], 0, ""
+    status = "no_incumbent"
+    source = "start" if incumbent is not None else None
+    m = uc.model
+    while True:
+        left = deadline - time.perf_counter()
+        if left < 0.5 and rounds:
+            break
+        if incumbent is not None:
+            m.start = start_values(incumbent[0])
+        res = optimize(m, max(left, 0.5))
+        nodes += int(res["nodes"] or 0)
+        message = res.get("message", "")
+        entry, lb, stop = take_round(res, rounds, lb)
+        entry["copies"] = len(table.copies)
+        if stop is not None:
+            status = "infeasible" if stop == "infeasible" else status
+            break
+        sched = uc.schedule()
+        bad = insecure(table.net, uc.system, uc.day, sched, criterion)
+        entry["violations"] = len(bad)
+        fresh = sum(table.add(t, g, sched["commitment"][t]) for t, g in bad)
+        entry["fresh"] = fresh
+        if not bad:  # the master's own schedule is secure: optimal for the master's gap
+            cand = (sched, float(res["objective"]))
+        else:
+            left = deadline - time.perf_counter()
+            cand = polish(uc, table, sched, lambda mm: optimize(mm, max(0.3, min(
+                left, 0.25 * cfg["time_limit_s"])))) if left > 0.3 else None
+            entry["polish"] = None if cand is None else cand[1]
+        if cand is not None and secure(cand[0]) and \
+                (incumbent is None or cand[1] < incumbent[1] - 1e-9):
+            incumbent, source = cand, f"round {len(rounds)}"
+        if proven(incumbent, lb, cfg["mip_gap"]):
+            status = "optimal"
+            break
+        if not bad and res["status"] != "optimal":
+            break  # the time ran out inside a master: its bound is the best there is
+        if bad and not fresh:  # every copy at this point is in: solver tolerance only
+            entry["repeated"] = True
+            break
+    if incumbent is not None and status not in ("optimal", "infeasible"):
+        status = "feasible"
+    return {"status": status, "incumbent": incumbent, "best_bound": lb if lb > -np.inf
+            else None, "rounds": rounds, "nodes": nodes, "message": message,
+            "source": source}
+
+
+def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
+          info: dict, start: dict | None, shed_cap_mw: float | None):
+    """One UC day by lazy branch-and-check (``solve.solve_uc`` dispatches here)."""
+    from fscuc.milp.master import build_master
+    from fscuc.milp.solve import _fail, solution
+    from fscuc.milp.start import predicted
+
+    deadline = t0 + cfg["time_limit_s"]
+    ms = build_master(system, day, cfg, backend, shed_cap_mw)
+    tb = time.perf_counter()
+    criterion = cfg["criterion"]
+    uc, polys, mu = ms.uc, ms.polys, ms.mu
+    table = CopyTable(uc, net, em.layout_of(net, system), polys, mu)
+    pmax = system.units.pmax_mw
+    hopeless = table.never_secure()
+    if hopeless:  # proven before any solve
+        from fscuc.milp.solve import no_secure_message
+        return _fail("infeasible", no_secure_message(hopeless, net.bound),
+                     time.perf_counter() - t0, info=info)
+
+    def secure(sched) -> bool:
+        return not insecure(net, system, day, sched, criterion)
+
+    def start_values(sched):
+        values = uc.start_values(sched["commitment"], sched["dispatch_mw"],
+                                 sched["wind_used_mw"], sched["shed_mw"])
+        if mu is not None:
+            top = largest_unit(sched["commitment"], sched["dispatch_mw"])
+            for t in range(uc.hours):
+                on = sched["commitment"][t].any()
+                values += [(mu[t][g], float(on and g == top[t]))
+                           for g in range(system.units.count)]
+        return values
+
+    def optimize(model, limit_s):
+        return backend.optimize(model, time_limit_s=limit_s, mip_gap=cfg["mip_gap"],
+                                threads=cfg["threads"], progress=progress)
+
+    incumbent = None
+    if start is not None and secure(start):  # its commitment is known to the master
+        for t, g in trips(start, criterion):
+            table.add(t, g, start["commitment"][t])
+        incumbent = (start, float(info.get("start_objective") or np.inf))
+    info["build_s"] = ms.build_s + time.perf_counter() - tb
+    info["solver_offset_s"] = time.perf_counter() - t0
+    out = run(uc, table, cfg, optimize, deadline, secure, incumbent, start_values)
+    info.update({"lazy_rounds": out["rounds"], "lazy_copies": len(table.copies),
+                 "lazy_binaries": table.binaries, "incumbent_from": out["source"],
+                 "solution_from_start": out["source"] == "start",
+                 "solver_s": sum(r["solve_s"] for r in out["rounds"]),
+                 "solver_message": out["message"]})
+    m = uc.model
+    sizes = {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
+    common = dict(neurons_total=table.neurons, neurons_folded=table.folded)
+    if out["incumbent"] is None:
+        status = {"no_incumbent": "time_limit_no_incumbent"}.get(out["status"], out["status"])
+        sol = _fail(status, out["message"] or f"lazy branch-and-check ended {status}",
+                    time.perf_counter() - t0, info=info, **common, **sizes)
+        sol.best_bound, sol.nodes = out["best_bound"], out["nodes"]
+        return sol
+    sched, objective = out["incumbent"]
+    first = info.get("start_found_s") if out["source"] == "start" else None
+    sol = solution(out["status"], sched, objective, out["best_bound"], t0, first,
+                   out["nodes"], out["message"], root_lp=None, info=info, **common, **sizes)
+    sol.predicted_nadir = predicted(net, criterion, day, sched, pmax)
+    pn = np.nan_to_num(sol.predicted_nadir, nan=np.inf)
+    # Accepted by the forward pass itself: the stored error is how far any secured trip's
+    # prediction falls short of the bound (0); the copies are exact where they bind.
+    sol.exactness_err = float(max(0.0, net.bound - pn.min()))
+    sol.info["insecure_hours"] = int(((pn.min(axis=1) if pn.ndim == 2 else pn)
+                                      < net.bound).sum())
+    return sol
