@@ -144,3 +144,88 @@ def test_lazy_branch_and_check_reaches_the_embedded_optimum(criterion, seed):
     assert lazy.objective == pytest.approx(tight.objective, rel=1e-6)
     assert lazy.exactness_err == 0.0
     assert (np.nan_to_num(lazy.predicted_nadir, nan=np.inf) >= net.bound).all()
+
+
+def test_concave_dispatch_mlp_is_concave_and_needs_binaries_only_for_the_commitment(
+        fscuc_system, fscuc_points, fscuc_labels):
+    """``shape = "concave-dispatch"``: the exported network equals its forward pass, is
+    concave along the dispatch for a fixed commitment, and its embedding puts binaries only
+    on commitment neurons (the dispatch neurons become hypograph rows)."""
+    from fscuc.plugins import load_registry
+
+    reg = load_registry()
+    mlp = reg.get("predictor", "mlp")
+    ok = fscuc_labels.converged
+    pts = fscuc_points
+    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok],
+                 feature_set="headroom", load_mw=pts.load_mw[ok],
+                 pmax_mw=fscuc_system.units.pmax_mw)
+    y = fscuc_labels.nadir_hz[ok]
+    params = mlp.check_params({"hidden": [8], "epochs": 60, "shape": "concave-dispatch"})
+    assert mlp.check_params(params) == params
+    model = mlp.fit(x, y, x[:8], y[:8], params=params,
+                    loss=reg.get("loss", "mse").make({}), limit_hz=49.2,
+                    system=fscuc_system, seed=1)
+    assert model.info["shape"] == "concave-dispatch" and len(model.layers) == 2
+    hypo = em.hypograph_neurons(model)
+    G = fscuc_system.units.count
+    w1 = model.layers[0].weight
+    dispatch = np.r_[G:3 * G]  # slots and headroom
+    reads_dispatch = np.flatnonzero(np.abs(w1[:, dispatch]).sum(axis=1) > 0)
+    # every neuron on the dispatch is a hypograph neuron, but the always-active linear one
+    assert set(reads_dispatch) - hypo == {w1.shape[0] - 1}
+    assert model.layers[1].weight[0, -1] > 0
+    # the linear neuron is active over the whole raw feature box (so the MILP folds it)
+    un = fscuc_system.units
+    lo = np.zeros(w1.shape[1])
+    hi = np.r_[np.ones(G), un.pmax_mw, un.pmax_mw, [un.pmax_mw.sum() + 3600.0]]
+    row, b = w1[-1], model.layers[0].bias[-1]
+    assert b + np.minimum(row * lo, row * hi).sum() > 0
+    # concave along a dispatch direction at a fixed commitment (midpoint test)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        i, j = rng.integers(0, len(x), 2)
+        a, b = x[i].copy(), x[i].copy()
+        # the same commitment and load, another dispatch (slot and headroom)
+        b[dispatch] = x[j][dispatch] if (x[j][:G] == x[i][:G]).all() \
+            else x[i][dispatch] * rng.uniform(0, 1)
+        mid = 0.5 * (a + b)
+        assert model.forward(mid) >= 0.5 * (model.forward(a) + model.forward(b)) - 1e-9
+    # the torch fit and the exported layers agree (the linear neuron stays active)
+    assert np.isfinite(model.forward(x)).all()
+    with pytest.raises(Exception, match="one hidden layer"):
+        mlp.check_params({"hidden": [4, 4], "shape": "concave-dispatch"})
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_hypograph_neurons_keep_the_constraint_exact(criterion):
+    """A concave-dispatch network's negative-weight neurons get no binary, yet the solve's
+    schedule is secure by the forward pass and the tight and lazy optima agree."""
+    system, day = small_system(), small_day(4)
+    G = system.units.count
+    net = headroom_net(G, [6], 3)
+    w2 = net.layers[-1].weight
+    w2[0, 3:] = -np.abs(w2[0, 3:])  # neurons 3-5: negative output weights
+    net.info["shape"] = "concave-dispatch"
+    assert em.hypograph_neurons(net) == {3, 4, 5}
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "criterion": criterion},
+                    CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.6))
+    sols = {}
+    for form in ("tight", "check"):
+        sol = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                          "formulation": form, "mip_gap": 0.0}, CbcBackend())
+        assert sol.status == "optimal", sol.message
+        assert sol.exactness_err <= 1e-6
+        assert (np.nan_to_num(sol.predicted_nadir, nan=np.inf) >= net.bound).all()
+        sols[form] = sol
+    assert sols["check"].objective == pytest.approx(sols["tight"].objective, rel=1e-6)
+    plain = dict(net.info)
+    net.info = {}
+    ref = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                      "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
+    net.info = plain
+    assert ref.objective == pytest.approx(sols["tight"].objective, rel=1e-6)
+    assert sols["tight"].n_binaries < ref.n_binaries

@@ -186,16 +186,35 @@ def _lin(weights: np.ndarray, bias: float, terms: list) -> mip.LinExpr:
     return expr
 
 
+def hypograph_neurons(net: TrainedModel) -> set[int]:
+    """Last-hidden-layer neurons of a ``concave-dispatch`` network (see the ``mlp``
+    predictor's ``shape``) whose output weight is negative.
+
+    The network only ever appears as ``y >= bound`` (or that gated), so such a neuron needs no
+    binary: ``s >= z, s >= 0`` lets the MILP take any ``s >= relu(z)``, which only lowers
+    ``y``; the constraint holds iff it holds at ``s = relu(z)``, the forward pass.  So the
+    constraint stays exact while ``y`` may sit below the forward pass (``exactness_err`` is
+    then one-sided: how far ``y`` exceeds it).  A one-hidden-layer network whose neurons on
+    the dispatch all have negative weights is concave in the dispatch for each commitment:
+    its only binaries are those of the commitment-only neurons."""
+    if net.info.get("shape") != "concave-dispatch" or len(net.layers) < 2:
+        return set()
+    return {int(n) for n in np.flatnonzero(np.asarray(net.layers[-1].weight)[0] < 0)}
+
+
 def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bool,
                 const_m: float | None, name: str) -> tuple[mip.Var, list, int]:
-    """Eqs. (8a)-(8g) for one copy.  Returns (output var, neurons, folded count)."""
+    """Eqs. (8a)-(8g) for one copy.  Returns (output var, neurons, folded count); the
+    neurons of :func:`hypograph_neurons` get the hypograph rows instead (no binary)."""
     terms = x
     neurons_per_layer = []
     folded = 0
     n_layers = len(net.layers)
+    hypo = hypograph_neurons(net)
     for l, layer in enumerate(net.layers[:-1]):
         lo, hi = pre[l]
         nxt, neurons = [], []
+        last_hidden = l == n_layers - 2
         for n in range(layer.weight.shape[0]):
             z_pre = _lin(layer.weight[n], layer.bias[n], terms)
             if fold and hi[n] <= 0:  # stably inactive: z = 0
@@ -210,6 +229,11 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
                 continue
             h_lo, h_hi = (-const_m, const_m) if const_m is not None else (lo[n], hi[n])
             z = m.add_var(f"{name}_z{l}_{n}", lb=0.0, ub=float(max(h_hi, 0.0)))
+            if last_hidden and n in hypo:  # s >= relu(z): exact for y >= bound, no binary
+                m.add_constr(z >= z_pre)
+                nxt.append(z)
+                neurons.append(("hypo", z, None))
+                continue
             a = m.add_var(f"{name}_a{l}_{n}", var_type=mip.BINARY)
             m.add_constr(z >= z_pre)  # (8d)
             m.add_constr(z <= z_pre - float(h_lo) * (1 - a))  # (8c)
@@ -641,7 +665,9 @@ def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dic
                 if kind == "on":
                     h[n] = z_pre[n]
                     continue
-                out += [(z, float(h[n])), (a, 1.0 if z_pre[n] > 0 else 0.0)]
+                out.append((z, float(h[n])))
+                if a is not None:  # a hypograph neuron has no binary
+                    out.append((a, 1.0 if z_pre[n] > 0 else 0.0))
         y = float(net.layers[-1].weight[0] @ h + net.layers[-1].bias[0])
         out.append((copy.output, y))
     return out

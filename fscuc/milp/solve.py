@@ -235,6 +235,7 @@ def _exactness(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict,
     ctx = row_inputs(net.feature_set, uc.day.load_mw, sched["wind_used_mw"])
     pmax = uc.system.units.pmax_mw
     lu = features(u, p, feature_set=net.feature_set, pmax_mw=pmax, **ctx)  # eq. (3) tie rule
+    one_sided = bool(em.hypograph_neurons(net))
     errs = []
     for c in emb.copies:
         t = c.key[0]
@@ -246,7 +247,9 @@ def _exactness(uc: UCModel, emb: em.Embedding, net: TrainedModel, sched: dict,
             x = features(u[t:t + 1], p[t:t + 1], np.array([c.key[1]]),
                          feature_set=net.feature_set, pmax_mw=pmax,
                          **{k: v[t:t + 1] for k, v in ctx.items()})[0]
-        errs.append(abs(y_mip[c.key] - float(net.forward(x))))
+        diff = y_mip[c.key] - float(net.forward(x))
+        # hypograph neurons let y sit below the forward pass: only overstating is an error
+        errs.append(max(diff, 0.0) if one_sided else abs(diff))
     return float(max(errs)) if errs else 0.0
 
 

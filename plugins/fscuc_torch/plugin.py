@@ -29,6 +29,12 @@ from fscuc.protocols import Progress, no_progress
 from fscuc.types import Layer, System, TrainedModel
 
 SCALINGS = ("system", "standard", "none")
+#: ``free``: any ReLU MLP.  ``concave-dispatch``: one hidden layer, half of its neurons read
+#: only the commitment and the hour's load (any output weight), the other half read
+#: everything with negative output weights, plus a linear term on the dispatch inputs: for each
+#: commitment the nadir is concave in the dispatch (slot, headroom, wind), so the MILP needs
+#: binaries only for the commitment neurons (``fscuc.milp.embed.hypograph_neurons``).
+SHAPES = ("free", "concave-dispatch")
 
 DEFAULTS: dict[str, Any] = {
     "hidden": [32],
@@ -40,6 +46,7 @@ DEFAULTS: dict[str, Any] = {
     "scale_features": "system",
     "scale_target": True,
     "threads": 1,
+    "shape": "free",
 }
 
 
@@ -103,6 +110,28 @@ def fold_scaling(layers: list[Layer], x_mean: np.ndarray, x_std: np.ndarray, y_m
     return out
 
 
+def _shape(p: dict) -> dict:
+    """``shape`` is only written when it is not the default, so the cache keys of existing
+    ``free`` models stay what they were."""
+    shape = choice(p, "shape", SHAPES, DEFAULTS["shape"])
+    if shape == "concave-dispatch" and len(check_hidden(p.get("hidden", DEFAULTS["hidden"]))) != 1:
+        raise ParamError("shape", "'concave-dispatch' needs one hidden layer, e.g. hidden = [16]")
+    return {} if shape == "free" else {"shape": shape}
+
+
+def data_columns(system: System, feature_set: str) -> np.ndarray:
+    """Columns that are data or binary in the UC (commitment, the hour's load): bool mask."""
+    g = system.units.count
+    from fscuc.system.features import feature_layout, n_features
+
+    lay = feature_layout(feature_set, system.units.pmax_mw)
+    mask = np.zeros(n_features(g, feature_set), dtype=bool)
+    mask[:g] = True
+    if lay.load_col is not None:
+        mask[lay.load_col] = True
+    return mask
+
+
 class MLP:
     name = "mlp"
     version = "1"
@@ -121,6 +150,7 @@ class MLP:
             "scale_features": choice(p, "scale_features", SCALINGS, DEFAULTS["scale_features"]),
             "scale_target": _flag(p, "scale_target"),
             "threads": number(p, "threads", DEFAULTS["threads"], lo=1, integer=True),
+            **_shape(p),
         }
 
     def fit(
@@ -171,9 +201,15 @@ class MLP:
             # A private RNG stream: the caller's global torch RNG state is left untouched.
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
-                layers, history = _train(
-                    (x_train - x_mean) / x_std, y_train, (x_val - x_mean) / x_std, y_val,
-                    y_mean, y_std, p, loss, seed, progress)
+                xs = ((x_train - x_mean) / x_std, y_train, (x_val - x_mean) / x_std, y_val)
+                if p.get("shape") == "concave-dispatch":
+                    box = (-x_mean / x_std, (feature_ranges(system, x_train.shape[1])
+                                             - x_mean) / x_std)
+                    layers, history = _train_concave(*xs, y_mean, y_std, p, loss, seed,
+                                                     progress, data_columns(system, feature_set),
+                                                     box)
+                else:
+                    layers, history = _train(*xs, y_mean, y_std, p, loss, seed, progress)
         finally:
             torch.set_num_threads(threads_before)
             torch.use_deterministic_algorithms(deterministic_before)
@@ -187,7 +223,7 @@ class MLP:
             feature_set=feature_set,
             params=p,
             info={"train_s": train_s, "seed": int(seed), "n_train": int(x_train.shape[0]),
-                  "n_val": int(x_val.shape[0]), **history},
+                  "n_val": int(x_val.shape[0]), "shape": p.get("shape", "free"), **history},
         )
 
 
@@ -207,26 +243,31 @@ def _train(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, seed, progr
             mods.append(torch.nn.ReLU())
     net = torch.nn.Sequential(*mods)
     linears = [m for m in net if isinstance(m, torch.nn.Linear)]
-    opt = torch.optim.AdamW(net.parameters(), lr=p["lr"], weight_decay=p["weight_decay"])
-
     xt = torch.from_numpy(xs_train)
     yt = torch.from_numpy(y_train)
     # Without a validation split, early stopping watches the training loss.
     xv = torch.from_numpy(xs_val) if len(y_val) else xt
     yv = torch.from_numpy(y_val) if len(y_val) else yt
+    state, history = _epochs(net, net.parameters(), xt, yt, xv, yv, p, loss, seed, progress,
+                             lambda x: net(x).squeeze(-1) * y_std + y_mean)
+    net.load_state_dict(state)
+    layers = [Layer(m.weight.detach().numpy().astype(np.float64),
+                    m.bias.detach().numpy().astype(np.float64)) for m in linears]
+    return layers, history
+
+
+def _epochs(net, params, xt, yt, xv, yv, p, loss, seed, progress, predict_hz):
+    """The training loop both shapes share: AdamW, shuffled batches, early stopping on the
+    validation loss.  Returns the best epoch's parameters (a state dict) and the history."""
+    import torch
+
+    opt = torch.optim.AdamW(params, lr=p["lr"], weight_decay=p["weight_decay"])
     n = xt.shape[0]
     bs = min(p["batch_size"], n)
     gen = torch.Generator().manual_seed(int(seed))  # batch order
-
-    def predict_hz(x):
-        return net(x).squeeze(-1) * y_std + y_mean
-
-    best = float("inf")
-    best_epoch = 0
-    best_state = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
-    epochs_run = 0
+    best, best_epoch, epochs_run = float("inf"), 0, 0
+    best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
     for epoch in range(1, p["epochs"] + 1):
-        net.train()
         perm = torch.randperm(n, generator=gen)
         for start in range(0, n, bs):
             idx = perm[start:start + bs]
@@ -239,13 +280,57 @@ def _train(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, seed, progr
         progress(1, total=p["epochs"])
         if val < best:
             best, best_epoch = val, epoch
-            best_state = [(m.weight.detach().clone(), m.bias.detach().clone()) for m in linears]
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
         elif epoch - best_epoch >= p["patience"]:
             break
-    layers = [Layer(w.numpy().astype(np.float64), b.numpy().astype(np.float64))
-              for w, b in best_state]
-    return layers, {"epochs_run": epochs_run, "best_epoch": best_epoch, "best_val_loss": best,
-                    "stopped_early": epochs_run < p["epochs"]}
+    return best_state, {"epochs_run": epochs_run, "best_epoch": best_epoch,
+                        "best_val_loss": best, "stopped_early": epochs_run < p["epochs"]}
+
+
+def _train_concave(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, seed, progress,
+                   data_cols: np.ndarray, box: tuple[np.ndarray, np.ndarray]):
+    """``shape = "concave-dispatch"``: out = v . relu(A_d x_d + a) - softplus(w) . relu(C x + c)
+    + l . x_dispatch + b, with x_d the data columns.  Exported as one hidden layer (the
+    linear term as a neuron whose bias keeps it active over the feature ``box``, scaled)."""
+    import torch
+
+    dt = torch.float64
+    n_in = xs_train.shape[1]
+    h = p["hidden"][0]
+    h_u, h_c = max(1, h // 2), max(1, h - h // 2)
+    d_mask = torch.from_numpy(data_cols.astype(np.float64))
+    net = torch.nn.ModuleDict({"u": torch.nn.Linear(n_in, h_u, dtype=dt),
+                               "v": torch.nn.Linear(h_u, 1, dtype=dt),
+                               "c": torch.nn.Linear(n_in, h_c, dtype=dt)})
+    w_raw = torch.nn.Parameter(torch.zeros(h_c, dtype=dt))
+    lin = torch.nn.Parameter(torch.zeros(n_in, dtype=dt))
+    net.register_parameter("w_raw", w_raw)
+    net.register_parameter("lin", lin)
+
+    def raw(x):  # scaled output
+        hu = torch.relu(x @ (net["u"].weight * d_mask).T + net["u"].bias)
+        hc = torch.relu(net["c"](x))
+        return (net["v"](hu).squeeze(-1) - hc @ torch.nn.functional.softplus(net.w_raw)
+                + x @ (net.lin * (1 - d_mask)))
+
+    xt, yt = torch.from_numpy(xs_train), torch.from_numpy(y_train)
+    xv = torch.from_numpy(xs_val) if len(y_val) else xt
+    yv = torch.from_numpy(y_val) if len(y_val) else yt
+    state, history = _epochs(net, net.parameters(), xt, yt, xv, yv, p, loss, seed, progress,
+                             lambda x: raw(x) * y_std + y_mean)
+    net.load_state_dict(state)
+    with torch.no_grad():
+        a_u = (net["u"].weight * d_mask).numpy()
+        l_vec = (net.lin * (1 - d_mask)).numpy()
+        lo, hi = box
+        big = 1.0 - float(np.minimum(l_vec * lo, l_vec * hi).sum())  # l.x + big >= 1 on the box
+        w1 = np.vstack([a_u, net["c"].weight.numpy(), l_vec[None, :]])
+        b1 = np.concatenate([net["u"].bias.numpy(), net["c"].bias.numpy(), [big]])
+        w2 = np.concatenate([net["v"].weight.numpy()[0],
+                             -torch.nn.functional.softplus(net.w_raw).numpy(), [1.0]])
+        b2 = float(net["v"].bias.numpy()[0]) - big
+    return [Layer(w1.astype(np.float64), b1.astype(np.float64)),
+            Layer(w2[None, :].astype(np.float64), np.array([b2]))], history
 
 
 @fscuc.hookimpl
