@@ -130,3 +130,30 @@ def test_bad_points_rejected(system, points, name, changes, text):
     assert "\n" not in msg
     if text:
         assert text in msg
+
+
+def test_mixed_headroom_rule_covers_points_the_n1_rule_never_draws():
+    """``headroom_rule = "mixed"``: about half of the samples keep the reserve rule only, so
+    some have less headroom on the other units than the largest output (R < 1), as the UC
+    without a reserve rule chooses; ``n-1`` never draws one.  The n-1 stream is unchanged."""
+    from fscuc.system.case import load_system
+    from fscuc.system.sampler import check_sampler_params, sample_operating_points
+
+    system = load_system({"case": "ieee39-wind"}, Path("."))
+    pmax = system.units.pmax_mw
+
+    def ratio(points):
+        u, p = points.commitment, points.dispatch_mw
+        rows = np.arange(len(p))
+        lost = p[rows, points.tripped]
+        room = (u * pmax - p).sum(axis=1) - (pmax[points.tripped] - lost)
+        return room / lost
+
+    n1 = sample_operating_points(system, 400, 3, check_sampler_params({}))
+    mixed = sample_operating_points(system, 400, 3,
+                                    check_sampler_params({"headroom_rule": "mixed"}))
+    assert (ratio(n1) >= 1 - 1e-9).all()
+    assert 0.02 < (ratio(mixed) < 1).mean() < 0.6
+    assert np.median(ratio(mixed)) < np.median(ratio(n1))
+    again = sample_operating_points(system, 400, 3, check_sampler_params({"headroom_rule": "n-1"}))
+    np.testing.assert_array_equal(again.dispatch_mw, n1.dispatch_mw)

@@ -10,7 +10,7 @@
    random order until the committed capacity covers the net load with a reserve drawn from
    ``reserve_share`` (default [0, 0.5]); ``headroom_rule = "n-1"`` keeps adding units until the
    capacity without the largest committed unit still covers the net load (so the lost power can
-   be picked up at all); each remaining unit is then added with probability ``extra_unit_prob``
+   be picked up at all), ``"mixed"`` does so for a random half of the samples; each remaining unit is then added with probability ``extra_unit_prob``
    (default 0.3) so over-committed, secure points are covered too;
 4. a balancing dispatch within [Pmin, Pmax] (wind is curtailed if the committed minima exceed
    the net load): merit-order filling (the same ``merit_share``, drawn independently of the
@@ -36,7 +36,7 @@ from fscuc.types import OperatingPoints, System
 
 SAMPLER_KEYS = ("load_mw", "wind_max_mw", "min_sync_share", "reserve_share", "merit_share",
                 "headroom_rule", "extra_unit_prob")
-HEADROOM_RULES = ("n-1", "reserve")
+HEADROOM_RULES = ("n-1", "reserve", "mixed")
 CONTINGENCY_MODES = ("largest", "every-online-unit")
 
 #: Balance tolerance for check_points: |sum(dispatch) + sum(wind) - load| (MW).
@@ -122,10 +122,15 @@ def sample_operating_points(system: System, n: int, seed: int,
     ranks = np.empty_like(order)
     ranks[rows[:, None], order] = np.arange(g)[None, :]
     u[:] = ranks < k[:, None]
-    if p["headroom_rule"] == "n-1":
+    if p["headroom_rule"] != "reserve":
+        # "mixed": a random half of the samples keeps the reserve rule only, so points with
+        # less headroom than the largest output (what a UC without a reserve rule chooses)
+        # are covered too; drawn last, so the other rules' streams are unchanged.
+        n1 = np.ones(n, dtype=bool) if p["headroom_rule"] == "n-1" else \
+            rng.uniform(size=n) < 0.5
         for _ in range(g):  # add the next unit in order while the N-1 capacity falls short
             cap_on = (u * pmax).sum(axis=1)
-            short = (cap_on - (u * pmax).max(axis=1) < net - 1e-9) & (k < g)
+            short = (cap_on - (u * pmax).max(axis=1) < net - 1e-9) & (k < g) & n1
             if not short.any():
                 break
             k = k + short
