@@ -7,7 +7,7 @@ import pytest
 from fscuc.milp import embed as em
 from fscuc.milp.solve import solve_uc
 from fscuc.system.features import feature_layout, features, largest_unit, n_features
-from fscuc.types import TrainedModel
+from fscuc.types import Layer, TrainedModel
 from fscuc_mip.plugin import CbcBackend
 from test_milp_exact import embedded_uc, random_net, solve_fixed, small_day, small_system
 
@@ -229,3 +229,63 @@ def test_hypograph_neurons_keep_the_constraint_exact(criterion):
     net.info = plain
     assert ref.objective == pytest.approx(sols["tight"].objective, rel=1e-6)
     assert sols["tight"].n_binaries < ref.n_binaries
+
+
+def test_fill_min_up_down_only_turns_units_on():
+    from fscuc.milp.lazy import fill_min_up_down
+
+    system = small_system()  # G0: min up 3, min down 2 (on initially); G2, G3: 1 h
+    G = system.units.count
+    on = np.zeros((8, G), np.int8)
+    on[:, 0] = [1, 1, 0, 1, 1, 1, 1, 1]  # a one-hour stop: G0's min down is 2
+    on[:, 1] = [1, 1, 1, 1, 1, 1, 1, 1]
+    on[:, 2] = [0, 1, 0, 0, 0, 0, 0, 0]  # min up 1: stays as it is
+    forced = np.zeros((8, G), np.int8)
+    out = fill_min_up_down(on, system, forced)
+    assert out[:, 0].tolist() == [1] * 8
+    assert out[:, 2].tolist() == on[:, 2].tolist()
+    assert (out >= on).all()
+    system.units.min_up_h[2] = 3
+    out = fill_min_up_down(on, system, forced)
+    assert out[:, 2].tolist() == [0, 1, 1, 1, 0, 0, 0, 0]
+    forced[2, 2] = -1  # the initial state forbids hour 2: left off
+    # (the start at 3 it then makes lasts its 3 hours too)
+    assert fill_min_up_down(on, system, forced)[:, 2].tolist() == [0, 1, 0, 1, 1, 1, 0, 0]
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
+    from fscuc.milp import lazy
+    from fscuc.milp.solve import check_uc_settings
+    from fscuc.milp.uc import forced_status
+
+    system, day = small_system(), small_day(6)
+    G = system.units.count
+    # concave-dispatch with physical signs: units online help, a larger trip hurts, headroom
+    # helps (a random net need not get more secure with more units, and the repair adds them)
+    rng = np.random.default_rng(5)
+    w1 = np.zeros((4, 3 * G + 1))
+    w1[:2, :G] = rng.uniform(0.1, 0.4, size=(2, G))
+    w1[2:, :G] = -rng.uniform(0.1, 0.4, size=(2, G))
+    w1[2:, G:2 * G] = rng.uniform(0.002, 0.006, size=(2, G))
+    w1[2:, 2 * G:3 * G] = -rng.uniform(0.001, 0.003, size=(2, G))
+    net = TrainedModel("concave", [Layer(w1, np.array([0.0, 0.0, 0.2, 0.1])),
+                                   Layer(np.array([[0.3, 0.2, -0.8, -0.6]]), np.array([49.3]))],
+                       "nadir_hz", 49.2, feature_set="headroom",
+                       info={"shape": "concave-dispatch"})
+    cfg = check_uc_settings({"time_limit_s": 30, "criterion": criterion})
+    free = solve_uc(system, day, None, cfg, CbcBackend())
+    sched = {"commitment": free.commitment, "dispatch_mw": free.dispatch_mw,
+             "wind_used_mw": free.wind_used_mw, "shed_mw": free.shed_mw}
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.4))
+    assert lazy.insecure(net, system, day, sched, criterion)
+    import time
+    rep = lazy.repair(system, day, net, cfg, CbcBackend(), sched, None,
+                      time.perf_counter() + 30, forced_status(system, day.hours, True))
+    assert rep is not None
+    fixed, objective = rep
+    assert not lazy.insecure(net, system, day, fixed, criterion)
+    assert (fixed["commitment"] >= free.commitment).all()  # units only added
+    assert objective >= free.objective - 1e-6 and fixed["shed_mw"].sum() == 0.0

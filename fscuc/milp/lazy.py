@@ -66,6 +66,8 @@ class CopyTable:
     binaries: int = 0
     folded: int = 0
     neurons: int = 0
+    #: the repair model's per-hour shortfall variables (Hz): copies there are soft
+    slack: dict | None = None
 
     @property
     def need(self) -> float:
@@ -89,11 +91,15 @@ class CopyTable:
         for k in range(G):
             poly = poly.with_status(k, bool(on[k]))
         d = mip.xsum((1 - uc.u[t][k]) if on[k] else uc.u[t][k] for k in range(G))
-        if self.mu is not None and on.any():  # nobody online: mu_none selects the hour
+        if self.mu is not None and t in self.mu and on.any():  # nobody online: mu_none
             d = d + (1 - self.mu[t][g])
         pre = self.bounds(poly, g if on.any() else None)
+        soft = self.slack[t] if self.slack is not None else 0.0
         if pre is None or pre[-1][1][0] < self.need:  # never secure at this commitment
-            m.add_constr(d >= 1, name=f"nogood_{t}_{g}_{len(self.copies)}")
+            if self.slack is None:
+                m.add_constr(d >= 1, name=f"nogood_{t}_{g}_{len(self.copies)}")
+            elif pre is not None:  # the repair (u fixed, d = 0): the hour falls this short
+                m.add_constr(soft >= self.need - float(pre[-1][1][0]))
             self.copies[key] = (None, d)
             return True
         shadow = self._shadow(t, on, poly, d)
@@ -104,7 +110,7 @@ class CopyTable:
         y, neurons, folded = em.add_network(m, self.net, x, pre, fold=True, const_m=None,
                                             name=name)
         big = max(0.0, self.need - float(pre[-1][0][0]))
-        m.add_constr(y >= self.need - big * d, name=f"{name}_freq")
+        m.add_constr(y + soft >= self.need - big * d, name=f"{name}_freq")
         self.neurons += sum(self.net.hidden)
         self.folded += folded
         self.binaries += sum(1 for layer in neurons for kind, _, _ in layer if kind == "relu")
@@ -261,11 +267,120 @@ def polish(uc: UCModel, table: CopyTable, sched: dict, optimize) -> tuple[dict, 
         _restore(saved)
 
 
+# -- the repair heuristic: a secure schedule near the master's --------------------------------
+
+#: The repair's price of a shortfall ($ per Hz and hour): 0.1 Hz costs as much as 10 MWh of
+#: unserved load at the default VOLL; the repair's dispatch sheds nothing, so a shortfall
+#: says the commitment needs another unit there.
+SLACK_PRICE_PER_HZ = 1e6
+
+
+def fill_min_up_down(on: np.ndarray, system, forced: np.ndarray) -> np.ndarray:
+    """Turn units on (never off) until every start lasts its min up time and every stop its
+    min down time; hours the initial state forces off stay off."""
+    un = system.units
+    on = np.asarray(on, dtype=np.int8).copy()
+    T, G = on.shape
+    for g in range(G):
+        up, down = int(un.min_up_h[g]), int(un.min_down_h[g])
+        prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+        for t in range(T):
+            if on[t, g] and not prev[t]:  # a start: on for `up` hours
+                on[t:t + up, g] = np.where(forced[t:t + up, g] < 0, on[t:t + up, g], 1)
+            prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+        for t in range(1, T):
+            if prev[t] and not on[t, g]:  # a stop: the next start at least `down` later
+                nxt = np.flatnonzero(on[t:t + down, g])
+                if len(nxt):
+                    on[t:t + nxt[0], g] = 1
+                prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+    return on
+
+
+def _cheapest_off(system, u_t: np.ndarray, forced_t: np.ndarray) -> int | None:
+    """The offline unit whose capacity costs least (no-load plus Pmin at its marginal cost,
+    per MW of Pmax); None if none may start."""
+    un = system.units
+    cost = (un.cost_noload_per_h + un.cost_per_mwh * un.pmin_mw) / np.maximum(un.pmax_mw, 1e-9)
+    free = np.flatnonzero((u_t < 0.5) & (forced_t >= 0))
+    return None if not len(free) else int(free[np.argmin(cost[free])])
+
+
+def _soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limit_s: float,
+                 lu_hours: frozenset = frozenset()):
+    """The cheapest dispatch at commitment ``u`` with every online unit's trip secured up to
+    a priced shortfall per hour (stricter than largest-unit, so good for both criteria, and
+    without mu binaries: an LP for concave-dispatch networks); in ``lu_hours`` only the
+    largest unit's trip (the eq. 3 mu tie rule).  Returns (schedule, fuel objective,
+    shortfall [T]) or None."""
+    from fscuc.milp.master import build_master
+
+    ms = build_master(system, day, {**cfg, "criterion": "every-online-unit"}, backend,
+                      shed_cap_mw)
+    uc, m = ms.uc, ms.uc.model
+    for var in uc.shed:  # security bought by shedding is not a repair
+        if var is not None:
+            var.ub = 0.0
+    for t in lu_hours:
+        em.mu_tie_rule(uc, ms.emb, t, ms.polys[t])
+    slack = {t: m.add_var(f"short_{t}", lb=0.0) for t in range(uc.hours)}
+    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, ms.emb.mu or None,
+                      slack=slack)
+    for t in range(uc.hours):
+        for g in range(system.units.count):
+            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
+            if u[t, g]:
+                table.add(t, g, u[t])
+    m.objective = m.objective + SLACK_PRICE_PER_HZ * mip.xsum(slack.values())
+    res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg["mip_gap"],
+                           threads=cfg["threads"])
+    if res["objective"] is None:
+        return None
+    short = np.array([slack[t].x or 0.0 for t in range(uc.hours)])
+    return uc.schedule(), float(res["objective"] - SLACK_PRICE_PER_HZ * short.sum()), short
+
+
+def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: float,
+           forced: np.ndarray, max_rounds: int = 12) -> tuple[dict, float] | None:
+    """From ``sched``'s commitment: re-dispatch with every trip secured, and where an hour
+    cannot be, start its cheapest offline unit (min up/down kept), until every hour is."""
+    u = np.rint(sched["commitment"]).astype(np.int8)
+    lu_hours: set = set()  # largest-unit hours that no unit can be added to
+    for _ in range(max_rounds):
+        left = deadline - time.perf_counter()
+        if left < 0.5:
+            return None
+        u = fill_min_up_down(u, system, forced)
+        out = _soft_polish(system, day, net, cfg, backend, u, shed_cap_mw, left,
+                           frozenset(lu_hours))
+        if out is None:
+            return None
+        polished, objective, _ = out
+        # the study's criterion decides (the polish secured every online unit, if it could)
+        bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg["criterion"])})
+        if not bad:
+            return polished, objective
+        progress = False
+        for t in bad:
+            g = _cheapest_off(system, u[t], forced[t])
+            if g is not None:
+                u[t, g] = 1
+                progress = True
+            elif cfg["criterion"] == "largest-unit" and t not in lu_hours:
+                lu_hours.add(t)  # all units on: secure only the largest unit's trip there
+                progress = True
+        if not progress:
+            return None
+    return None
+
+
 def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, secure,
-        incumbent: tuple | None, start_values) -> dict[str, Any]:
+        incumbent: tuple | None, start_values, repair_fn=None) -> dict[str, Any]:
     """The rounds of the module doc until an incumbent is within ``mip_gap`` of the
     master's bound, no trip is insecure, or ``deadline``.  ``optimize(model, limit_s)``
-    solves the master; ``secure(sched)`` is the forward-pass check."""
+    solves the master; ``secure(sched)`` is the forward-pass check; ``repair_fn(sched)``
+    (once per master commitment whose polish is not secure) a repaired schedule or None."""
+    repaired: set = set()
     criterion = cfg["criterion"]
     lb, rounds, nodes, message = -np.inf, [], 0, ""
     status = "no_incumbent"
@@ -297,6 +412,16 @@ def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, sec
             cand = polish(uc, table, sched, lambda mm: optimize(mm, max(0.3, min(
                 left, 0.25 * cfg["time_limit_s"])))) if left > 0.3 else None
             entry["polish"] = None if cand is None else cand[1]
+            key = _key(sched["commitment"])
+            if repair_fn is not None and (cand is None or not secure(cand[0])) and \
+                    key not in repaired:
+                repaired.add(key)
+                rep = repair_fn(sched)
+                entry["repair"] = None if rep is None else rep[1]
+                if rep is not None and secure(rep[0]):
+                    cand = rep
+                    for t, g in trips(rep[0], "every-online-unit"):  # the master knows it
+                        table.add(t, g, rep[0]["commitment"][t])
         if cand is not None and secure(cand[0]) and \
                 (incumbent is None or cand[1] < incumbent[1] - 1e-9):
             incumbent, source = cand, f"round {len(rounds)}"
@@ -354,13 +479,17 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
                                 threads=cfg["threads"], progress=progress)
 
     incumbent = None
-    if start is not None and secure(start):  # its commitment is known to the master
-        for t, g in trips(start, criterion):
-            table.add(t, g, start["commitment"][t])
+    if start is not None and secure(start):
+        # an incumbent only: copies at its commitment (all units on, mostly) slowed the first
+        # master 2.8x on the quick study and were never where the optimum was
         incumbent = (start, float(info.get("start_objective") or np.inf))
     info["build_s"] = ms.build_s + time.perf_counter() - tb
     info["solver_offset_s"] = time.perf_counter() - t0
-    out = run(uc, table, cfg, optimize, deadline, secure, incumbent, start_values)
+    def repair_fn(sched):  # at most 40 % of what is left: the master rounds need the rest
+        cap = time.perf_counter() + 0.4 * max(0.0, deadline - time.perf_counter())
+        return repair(system, day, net, cfg, backend, sched, shed_cap_mw, cap, uc.forced)
+
+    out = run(uc, table, cfg, optimize, deadline, secure, incumbent, start_values, repair_fn)
     info.update({"lazy_rounds": out["rounds"], "lazy_copies": len(table.copies),
                  "lazy_binaries": table.binaries, "incumbent_from": out["source"],
                  "solution_from_start": out["source"] == "start",
