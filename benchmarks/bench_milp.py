@@ -37,6 +37,24 @@ LIMIT_HZ = 49.2
 TABLE_NETS = "2,4,8,32,128,16-16,24-8,8-24,16-8-8,8-16-8,16-12-4,12-16-4"
 
 
+CRITERION = {"lu": "largest-unit", "eou": "every-online-unit"}
+
+
+def selected(targets, only: str):
+    """The ``(criterion, net, limit s, gap target)`` rows of ``targets`` (short criterion
+    names) that ``--only`` picks, e.g. ``eou:8,lu:32`` (empty: all)."""
+    pick = {tuple(x.split(":")) for x in only.split(",") if x}
+    for crit, net, limit, target in targets:
+        if not pick or (crit, net) in pick:
+            yield CRITERION[crit], net, limit, target
+
+
+def ieee39_day():
+    """The ``ieee39-wind`` case and its default UC day."""
+    system = load_system({"case": "ieee39-wind"}, Path("."))
+    return system, make_day(system, {})
+
+
 def solve(system, day, model, settings: dict, backend: str):
     """One solve in a child process, as a study runs it: a native solver abort becomes a
     row with status ``error`` instead of the end of the benchmark."""

@@ -23,8 +23,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import bench_milp as bm  # noqa: E402
 
-from fscuc.system.case import load_system  # noqa: E402
-from fscuc.system.day import make_day  # noqa: E402
 
 # (short criterion, net, time limit s, gap target) — gap 1e-4 = "proven optimal"
 TARGETS = [
@@ -35,7 +33,6 @@ TARGETS = [
     ("eou", "16-16", 120.0, 1e-4),
     ("eou", "32", 300.0, 0.005),
 ]
-CRITERION = {"lu": "largest-unit", "eou": "every-online-unit"}
 
 
 def main(argv=None) -> int:
@@ -47,17 +44,12 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--formulations", default="check,tight")
     args = ap.parse_args(argv)
-    only = {tuple(x.split(":")) for x in args.only.split(",") if x}
-    system = load_system({"case": "ieee39-wind"}, Path("."))
-    day = make_day(system, {})
+    system, day = bm.ieee39_day()
     print(f"{'criterion':17} {'net':6} {'form':5} {'solver':6} {'limit s':>7} {'target':>12} "
           f"{'status':9} {'wall s':>7} {'gap %':>7} {'objective':>10} {'bins':>6} "
           f"{'exact Hz':>8}  verdict")
     data: dict = {}
-    for crit, net, limit, target in TARGETS:
-        if only and (crit, net) not in only:
-            continue
-        criterion = CRITERION[crit]
+    for criterion, net, limit, target in bm.selected(TARGETS, args.only):
         if criterion not in data:
             data[criterion] = bm.dataset(system, criterion, 3000)
         model = bm.train_mlp(*data[criterion], [int(h) for h in net.split("-")])
