@@ -127,8 +127,10 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypat
             assert _secure(net, criterion, day, chk) and chk.exactness_err == 0.0
             assert chk.gap <= gap
             binding += chk.objective > free.objective + 1.0
-            if criterion == "largest-unit":  # the every-online-unit optimum is a start
-                assert chk.info["stricter_start_status"] == "optimal"
+            if criterion == "largest-unit":  # the every-online-unit schedule is a start
+                # its sub-solve has 3 s and wall-clock shares inside (the heuristic start:
+                # 0.3 s): under load it once stopped 'feasible' (a CI run, session 6)
+                assert chk.info["stricter_start_status"] in ("optimal", "feasible")
                 assert chk.objective <= chk.info["stricter_start_objective"] * (1 + 1e-9)
             hull_cuts += chk.info.get("hull_cuts", 0)
             # largest-unit: a failed or costly polish gets the repair with mu free
