@@ -229,6 +229,18 @@ def _ref(ctx: _Ctx, value: Any, key: str, registry: Registry, kind: str) -> Comp
     return ComponentRef(name, params)
 
 
+def _check_near_ties(ctx: _Ctx, key: str, case: dict, uc: dict, spec) -> None:
+    """``tie_mw`` > 0 (secure near-tie trips) works with check-lazy only so far."""
+    if uc.get("tie_mw", 0.0) <= 0 or spec is None or uc["criterion"] != "largest-unit":
+        return
+    if uc["formulation"] != "check" or spec.feature_set == "paper":
+        where = f"{key}.uc.tie_mw" if "tie_mw" in case.get("uc", {}) else "uc.tie_mw"
+        raise ctx.fail(where, f"securing near ties is not yet supported for predictor "
+                              f"{spec.name!r} (feature_set {spec.feature_set!r}, formulation "
+                              f"{uc['formulation']!r}); allowed: formulation 'check' with "
+                              f"feature_set 'headroom' or 'paper+context', or tie_mw = 0")
+
+
 def _number(ctx: _Ctx, table: dict, key: str, prefix: str, default: Any, **kw: Any) -> Any:
     from fscuc.errors import number
 
@@ -444,6 +456,7 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
             raise ctx.param(where, exc) from None
         backend = _ref(ctx, c.get("backend", backend_v), f"{key}.backend" if "backend" in c
                        else "uc.backend", registry, "backend")
+        _check_near_ties(ctx, key, c, uc, next((p for p in predictors if p.name == pred), None))
         cases.append(CaseSpec(cname, None if pred == NO_PREDICTOR else pred, uc, backend,
                               str(c.get("description", ""))))
 

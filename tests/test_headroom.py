@@ -1,6 +1,8 @@
 """The ``headroom`` feature set: ``features()`` and the MILP's encoding of it agree exactly."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -231,6 +233,22 @@ def test_hypograph_neurons_keep_the_constraint_exact(criterion):
     assert sols["tight"].n_binaries < ref.n_binaries
 
 
+def physical_concave_net(G: int, seed: int = 5) -> TrainedModel:
+    """Concave-dispatch with physical signs: units online help, a larger trip hurts, headroom
+    helps (a random net need not get more secure with more units, and the repair adds them)."""
+    rng = np.random.default_rng(seed)
+    w1 = np.zeros((4, 3 * G + 1))
+    w1[:2, :G] = rng.uniform(0.1, 0.4, size=(2, G))
+    w1[2:, :G] = -rng.uniform(0.1, 0.4, size=(2, G))
+    w1[2:, G:2 * G] = rng.uniform(0.002, 0.006, size=(2, G))
+    w1[2:, 2 * G:3 * G] = -rng.uniform(0.001, 0.003, size=(2, G))
+    return TrainedModel("concave", [Layer(w1, np.array([0.0, 0.0, 0.2, 0.1])),
+                                    Layer(np.array([[0.3, 0.2, -0.8, -0.6]]),
+                                          np.array([49.3]))],
+                        "nadir_hz", 49.2, feature_set="headroom",
+                        info={"shape": "concave-dispatch"})
+
+
 def test_fill_min_up_down_only_turns_units_on():
     from fscuc.milp.lazy import fill_min_up_down
 
@@ -260,19 +278,7 @@ def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
     from fscuc.milp.uc import forced_status
 
     system, day = small_system(), small_day(6)
-    G = system.units.count
-    # concave-dispatch with physical signs: units online help, a larger trip hurts, headroom
-    # helps (a random net need not get more secure with more units, and the repair adds them)
-    rng = np.random.default_rng(5)
-    w1 = np.zeros((4, 3 * G + 1))
-    w1[:2, :G] = rng.uniform(0.1, 0.4, size=(2, G))
-    w1[2:, :G] = -rng.uniform(0.1, 0.4, size=(2, G))
-    w1[2:, G:2 * G] = rng.uniform(0.002, 0.006, size=(2, G))
-    w1[2:, 2 * G:3 * G] = -rng.uniform(0.001, 0.003, size=(2, G))
-    net = TrainedModel("concave", [Layer(w1, np.array([0.0, 0.0, 0.2, 0.1])),
-                                   Layer(np.array([[0.3, 0.2, -0.8, -0.6]]), np.array([49.3]))],
-                       "nadir_hz", 49.2, feature_set="headroom",
-                       info={"shape": "concave-dispatch"})
+    net = physical_concave_net(system.units.count)
     cfg = check_uc_settings({"time_limit_s": 30, "criterion": criterion})
     free = solve_uc(system, day, None, cfg, CbcBackend())
     sched = {"commitment": free.commitment, "dispatch_mw": free.dispatch_mw,
@@ -289,3 +295,42 @@ def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
     assert not lazy.insecure(net, system, day, fixed, criterion)
     assert (fixed["commitment"] >= free.commitment).all()  # units only added
     assert objective >= free.objective - 1e-6 and fixed["shed_mw"].sum() == 0.0
+
+
+def test_near_ties_are_secured_with_tie_mw():
+    """``tie_mw`` > 0: every online unit within it of the hour's largest output is secured
+    (check-lazy); the eq. (3)-only optimum leaves some near-tie trip insecure, and securing
+    them costs no less."""
+    from fscuc.milp import lazy
+
+    system, day = small_system(), small_day(6)
+    G = system.units.count
+    net = physical_concave_net(G)
+    net.layers[0].weight[2:, G + 1] = 0.01  # unit 1's trip hurts most per MW: ties matter
+    free = solve_uc(system, day, None, {"time_limit_s": 30}, CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.5))
+    base = {"time_limit_s": 60, "criterion": "largest-unit", "mip_gap": 0.0}
+    plain = solve_uc(system, day, net, base, CbcBackend())
+    tie = 60.0  # MW: wide on this 4-unit system, so near ties occur
+    ties = solve_uc(system, day, net, {**base, "tie_mw": tie}, CbcBackend())
+    assert plain.status == ties.status == "optimal", ties.message
+    as_sched = lambda sol: {"commitment": sol.commitment, "dispatch_mw": sol.dispatch_mw,  # noqa: E731
+                            "wind_used_mw": sol.wind_used_mw, "shed_mw": sol.shed_mw}
+    assert lazy.insecure(net, system, day, as_sched(plain), "largest-unit", tie)
+    assert not lazy.insecure(net, system, day, as_sched(ties), "largest-unit", tie)
+    assert ties.objective > plain.objective + 1.0  # securing them costs here
+
+
+def test_near_ties_need_check_lazy(tmp_path):
+    """Elsewhere ``tie_mw`` is one clean error naming the key (not yet supported)."""
+    from fscuc.errors import StudyError
+    from fscuc.plugins import load_registry
+    from fscuc.study import load_study
+
+    text = (Path(__file__).parent / "data" / "tiny.toml").read_text()
+    study = tmp_path / "s.toml"
+    study.write_text(text.replace("[uc]\n", "[uc]\ntie_mw = 1.0\n", 1))
+    with pytest.raises(StudyError, match=r"uc.tie_mw: securing near ties is not yet supported"):
+        load_study(study, load_registry())

@@ -200,14 +200,26 @@ def _key(u_t: np.ndarray) -> bytes:
 
 # -- the forward-pass check ----------------------------------------------------------------
 
-def trips(sched: dict, criterion: str) -> list[tuple[int, int]]:
+#: Near ties: the MILP secures every unit above ``top - tie_mw - TIE_EPS_MW`` (a superset of
+#: what the validation trips, ``>= top - tie_mw``, whatever the solver's tolerance).
+TIE_EPS_MW = 1e-4
+
+
+def trips(sched: dict, criterion: str, tie_mw: float = 0.0) -> list[tuple[int, int]]:
     """Every (hour, unit) trip the criterion secures on a schedule: the eq. (3) largest unit
     per hour (an hour with nobody online: unit 0's zero slot, as ``features()`` evaluates
-    it), or every online unit."""
+    it) and, with ``tie_mw`` > 0, every online unit within it of the largest; or every
+    online unit."""
     u = np.rint(sched["commitment"]).astype(np.int8)
     if criterion == "largest-unit":
         top = largest_unit(u, sched["dispatch_mw"])
-        return [(t, int(top[t])) for t in range(u.shape[0])]
+        out = [(t, int(top[t])) for t in range(u.shape[0])]
+        if tie_mw > 0:
+            from fscuc.closedloop import near_tie_trips
+
+            rows, units = near_tie_trips(u, sched["dispatch_mw"], tie_mw + TIE_EPS_MW)
+            out = sorted(set(out) | {(int(t), int(g)) for t, g in zip(rows, units)})
+        return out
     return [(int(t), int(g)) for t, g in zip(*np.nonzero(u))]
 
 
@@ -224,10 +236,35 @@ def trip_outputs(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarr
                                 pmax_mw=system.units.pmax_mw, **ctx))
 
 
-def insecure(net, system, day, sched, criterion) -> list[tuple[int, int]]:
-    pairs = trips(sched, criterion)
+def insecure(net, system, day, sched, criterion, tie_mw: float = 0.0) -> list[tuple[int, int]]:
+    pairs = trips(sched, criterion, tie_mw)
     y = trip_outputs(net, system, day, sched, pairs)
     return [pq for pq, v in zip(pairs, y) if v < net.bound]
+
+
+def near_tie_gates(uc: UCModel, mu: dict, tie_mw: float, hours=None) -> dict:
+    """Binaries nu_tg = 1 when unit g is within ``tie_mw`` of hour t's largest output (the
+    mu-selected one, ``top_t``), which its copies are then gated by instead of mu:
+    ``P_g - (top - tie - eps) <= Pmax_g nu_g``, ``nu_g <= u_g``, ``top = P of the mu unit``.
+    mu_g = 1 gives nu_g = 1, so the eq. (3) largest unit stays secured."""
+    m, un = uc.model, uc.system.units
+    pmax = np.asarray(un.pmax_mw, float)
+    gates = {}
+    for t in (range(uc.hours) if hours is None else hours):
+        top = m.add_var(f"top_{t}", lb=0.0)
+        m.add_constr(top <= mip.xsum(float(pmax[g]) * mu[t][g] for g in range(un.count)))
+        nu = []
+        for g in range(un.count):
+            m.add_constr(top >= uc.p[t][g])
+            m.add_constr(top <= uc.p[t][g] + float(pmax.max()) * (1 - mu[t][g]))
+            v = m.add_var(f"nu_{t}_{g}", var_type=mip.BINARY, ub=uc.u[t][g].ub)
+            m.add_constr(v <= uc.u[t][g])
+            # (an offline unit is relaxed: its P is 0, and an hour may have nobody online)
+            m.add_constr(uc.p[t][g] - top + (tie_mw + TIE_EPS_MW) * uc.u[t][g]
+                         <= float(pmax[g]) * v)
+            nu.append(v)
+        gates[t] = nu
+    return gates
 
 
 # -- rounds --------------------------------------------------------------------------------
@@ -323,9 +360,11 @@ def _soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, lim
             var.ub = 0.0
     for t in lu_hours:
         em.mu_tie_rule(uc, ms.emb, t, ms.polys[t])
+    gates = ms.emb.mu or None
+    if gates and cfg.get("tie_mw", 0.0) > 0:
+        gates = near_tie_gates(uc, gates, cfg["tie_mw"], hours=sorted(lu_hours))
     slack = {t: m.add_var(f"short_{t}", lb=0.0) for t in range(uc.hours)}
-    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, ms.emb.mu or None,
-                      slack=slack)
+    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack)
     for t in range(uc.hours):
         for g in range(system.units.count):
             uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
@@ -357,7 +396,8 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
             return None
         polished, objective, _ = out
         # the study's criterion decides (the polish secured every online unit, if it could)
-        bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg["criterion"])})
+        bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg["criterion"],
+                                             cfg.get("tie_mw", 0.0))})
         if not bad:
             return polished, objective
         progress = False
@@ -401,7 +441,7 @@ def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, sec
             status = "infeasible" if stop == "infeasible" else status
             break
         sched = uc.schedule()
-        bad = insecure(table.net, uc.system, uc.day, sched, criterion)
+        bad = insecure(table.net, uc.system, uc.day, sched, criterion, cfg.get("tie_mw", 0.0))
         entry["violations"] = len(bad)
         fresh = sum(table.add(t, g, sched["commitment"][t]) for t, g in bad)
         entry["fresh"] = fresh
@@ -452,7 +492,10 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
     tb = time.perf_counter()
     criterion = cfg["criterion"]
     uc, polys, mu = ms.uc, ms.polys, ms.mu
-    table = CopyTable(uc, net, em.layout_of(net, system), polys, mu)
+    gates = mu
+    if mu is not None and cfg.get("tie_mw", 0.0) > 0:  # near ties are credible largest units
+        gates = near_tie_gates(uc, mu, cfg["tie_mw"])
+    table = CopyTable(uc, net, em.layout_of(net, system), polys, gates)
     pmax = system.units.pmax_mw
     hopeless = table.never_secure()
     if hopeless:  # proven before any solve
@@ -461,7 +504,7 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
                      time.perf_counter() - t0, info=info)
 
     def secure(sched) -> bool:
-        return not insecure(net, system, day, sched, criterion)
+        return not insecure(net, system, day, sched, criterion, cfg.get("tie_mw", 0.0))
 
     def start_values(sched):
         values = uc.start_values(sched["commitment"], sched["dispatch_mw"],

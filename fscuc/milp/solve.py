@@ -56,6 +56,10 @@ UC_SETTINGS: dict[str, tuple] = {
     "hull_rounds": (8, "int", (0, 100)),
     # check, largest-unit, limits >= 100 s: start from the every-online-unit schedule
     "stricter_start": (True, "bool", None),
+    # largest-unit: also secure every online unit within this of the hour's largest output
+    # (near ties; check-lazy only so far).  Written only when not 0, so the cache keys of
+    # existing solves did not change.
+    "tie_mw": (0.0, "num", (0.0, 1e4)),
 }
 
 
@@ -80,6 +84,8 @@ def check_uc_settings(params: dict) -> dict:
             lo_open = key in ("time_limit_s", "voll_per_mwh")
             out[key] = number(params, key, default, lo=lo, hi=hi, lo_open=lo_open,
                               integer=kind == "int")
+    if out["tie_mw"] == 0.0:
+        del out["tie_mw"]
     return out
 
 
@@ -327,6 +333,14 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
                             "backend": getattr(backend, "name", "?")}
     limit = cfg["time_limit_s"]
+    if cfg.get("tie_mw", 0.0) > 0 and net is not None and cfg["criterion"] == "largest-unit":
+        from fscuc.milp import lazy
+        if cfg["formulation"] != "check" or lazy.applicable(net) is not None:
+            return _fail("error", f"tie_mw = {cfg['tie_mw']:g} (near ties secured) is not yet "
+                                  f"supported by formulation {cfg['formulation']!r} with "
+                                  f"{net.feature_set!r} features; it needs formulation "
+                                  "'check' with 'headroom' or 'paper+context' features",
+                         time.perf_counter() - t0, info=info)
     start, cap = _start_and_cap(system, day, net, cfg, backend, t0, info)
     if cfg["formulation"] == "check" and net is not None:
         from fscuc.milp import check
