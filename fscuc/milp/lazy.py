@@ -40,7 +40,7 @@ import numpy as np
 
 from fscuc.milp import bounds as bd
 from fscuc.milp import embed as em
-from fscuc.milp.master import proven, take_round
+from fscuc.milp.master import build_master, proven, take_round
 from fscuc.milp.uc import UCModel
 from fscuc.system.features import FeatureLayout, features, largest_unit, row_inputs
 from fscuc.types import TrainedModel
@@ -72,9 +72,6 @@ class CopyTable:
     @property
     def need(self) -> float:
         return self.net.bound + em.FEAS_EPS_HZ
-
-    def has(self, t: int, g: int, u_t: np.ndarray) -> bool:
-        return (t, g, _key(u_t)) in self.copies
 
     def add(self, t: int, g: int, u_t: np.ndarray) -> bool:
         """Add the copy for trip g at hour t with commitment ``u_t``; False if present or the
@@ -350,8 +347,6 @@ def _soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, lim
     without mu binaries: an LP for concave-dispatch networks); in ``lu_hours`` only the
     largest unit's trip (the eq. 3 mu tie rule).  Returns (schedule, fuel objective,
     shortfall [T]) or None."""
-    from fscuc.milp.master import build_master
-
     ms = build_master(system, day, {**cfg, "criterion": "every-online-unit"}, backend,
                       shed_cap_mw)
     uc, m = ms.uc, ms.uc.model
@@ -483,7 +478,6 @@ def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, sec
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
           info: dict, start: dict | None, shed_cap_mw: float | None):
     """One UC day by lazy branch-and-check (``solve.solve_uc`` dispatches here)."""
-    from fscuc.milp.master import build_master
     from fscuc.milp.solve import _fail, solution
     from fscuc.milp.start import predicted
 
