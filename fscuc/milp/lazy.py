@@ -410,12 +410,14 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
 
 
 def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, secure,
-        incumbent: tuple | None, start_values, repair_fn=None) -> dict[str, Any]:
+        incumbent: tuple | None, start_values, repair_fn=None,
+        repaired: set | None = None) -> dict[str, Any]:
     """The rounds of the module doc until an incumbent is within ``mip_gap`` of the
     master's bound, no trip is insecure, or ``deadline``.  ``optimize(model, limit_s)``
     solves the master; ``secure(sched)`` is the forward-pass check; ``repair_fn(sched)``
-    (once per master commitment whose polish is not secure) a repaired schedule or None."""
-    repaired: set = set()
+    (once per master commitment whose polish is not secure, ``repaired`` those done) a
+    repaired schedule or None."""
+    repaired = set() if repaired is None else repaired
     criterion = cfg["criterion"]
     lb, rounds, nodes, message = -np.inf, [], 0, ""
     status = "no_incumbent"
@@ -476,8 +478,10 @@ def run(uc: UCModel, table: CopyTable, cfg: dict, optimize, deadline: float, sec
 
 
 def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: float,
-          info: dict, start: dict | None, shed_cap_mw: float | None):
-    """One UC day by lazy branch-and-check (``solve.solve_uc`` dispatches here)."""
+          info: dict, start: dict | None, shed_cap_mw: float | None,
+          base: dict | None = None):
+    """One UC day by lazy branch-and-check (``solve.solve_uc`` dispatches here); ``base``:
+    a case (a) schedule (the heuristic start's), repaired before the first master."""
     from fscuc.milp.solve import _fail, solution
     from fscuc.milp.start import predicted
 
@@ -522,11 +526,23 @@ def solve(system, day, net: TrainedModel, cfg: dict, backend, progress, t0: floa
         incumbent = (start, float(info.get("start_objective") or np.inf))
     info["build_s"] = ms.build_s + time.perf_counter() - tb
     info["solver_offset_s"] = time.perf_counter() - t0
-    def repair_fn(sched):  # at most 40 % of what is left: the master rounds need the rest
-        cap = time.perf_counter() + 0.4 * max(0.0, deadline - time.perf_counter())
+    def repair_fn(sched):
+        # 75 % of what is left: at short limits the repair is where the incumbent comes from
+        # (40 % was 0.1 s short for a [32] net at 20 s on the quick day); the rounds get the rest
+        cap = time.perf_counter() + 0.75 * max(0.0, deadline - time.perf_counter())
         return repair(system, day, net, cfg, backend, sched, shed_cap_mw, cap, uc.forced)
 
-    out = run(uc, table, cfg, optimize, deadline, secure, incumbent, start_values, repair_fn)
+    repaired: set = set()
+    if base is not None:  # the repair first: the first master (case a again) takes longer
+        repaired.add(_key(base["commitment"]))
+        rep = repair_fn(base)
+        info["base_repair"] = None if rep is None else rep[1]
+        if rep is not None and secure(rep[0]) and (incumbent is None
+                                                   or rep[1] < incumbent[1] - 1e-9):
+            incumbent = rep
+            info["incumbent_from_base_repair"] = True
+    out = run(uc, table, cfg, optimize, deadline, secure, incumbent, start_values, repair_fn,
+              repaired)
     info.update({"lazy_rounds": out["rounds"], "lazy_copies": len(table.copies),
                  "lazy_binaries": table.binaries, "incumbent_from": out["source"],
                  "solution_from_start": out["source"] == "start",

@@ -296,8 +296,9 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings: dic
 
 def _start_and_cap(system, day, net, cfg, backend, t0, info):
     """The heuristic MIP start and, from its cost, the proven shed cap (both optional: a
-    fault in them is kept in ``info`` and the solve goes on)."""
-    start, cap = None, None
+    fault in them is kept in ``info`` and the solve goes on), and the start's case (a)
+    schedule (``base``: where the lazy repair begins).  Returns ``(start, cap, base)``."""
+    start, cap, base = None, None, None
     if cfg["mip_start"] and net is not None:
         ts = time.perf_counter() - t0
         try:  # the start and the shed cap only help: a fault in them must not end the solve
@@ -313,7 +314,7 @@ def _start_and_cap(system, day, net, cfg, backend, t0, info):
             info["start_error"] = f"{type(exc).__name__}: {exc}"
         info["start_log"] = hs["log"]
         info["start_s"] = hs["wall_s"]
-        start = hs["schedule"]
+        start, base = hs["schedule"], hs.get("base")
         if start is not None:
             info["start_objective"] = hs.get("objective")
             info["start_found_s"] = ts + hs.get("first_s", hs["wall_s"])  # first secure one
@@ -326,7 +327,7 @@ def _start_and_cap(system, day, net, cfg, backend, t0, info):
                     info["shed_cap_error"] = f"{type(exc).__name__}: {exc}"
                 info["shed_cap_mwh"] = cap
                 info["shed_cap_s"] = time.perf_counter() - tc
-    return start, cap
+    return start, cap, base
 
 
 def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
@@ -341,7 +342,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
                                   f"{net.feature_set!r} features; it needs formulation "
                                   "'check' with 'headroom' or 'paper+context' features",
                          time.perf_counter() - t0, info=info)
-    start, cap = _start_and_cap(system, day, net, cfg, backend, t0, info)
+    start, cap, base = _start_and_cap(system, day, net, cfg, backend, t0, info)
     if cfg["formulation"] == "check" and net is not None:
         from fscuc.milp import check
         why = check.applicable(net, system.units.count)
@@ -350,7 +351,8 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         from fscuc.milp import lazy
         if lazy.applicable(net) is None:  # multi-input features: copies at visited commitments
             info["formulation"] = "check-lazy"
-            return lazy.solve(system, day, net, cfg, backend, progress, t0, info, start, cap)
+            return lazy.solve(system, day, net, cfg, backend, progress, t0, info, start, cap,
+                              base=base)
         info["check_fallback"] = why
         info["formulation"] = "tight"  # exact too, just slower
         cfg = {**cfg, "formulation": "tight"}
