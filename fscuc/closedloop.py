@@ -32,6 +32,21 @@ def near_tie_trips(commitment: np.ndarray, dispatch_mw: np.ndarray, tie_mw: floa
     return np.asarray(rows, dtype=np.int64), np.asarray(units, dtype=np.int64)
 
 
+def secured_trips(commitment: np.ndarray, dispatch_mw: np.ndarray, criterion: str,
+                  tie_mw: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(row, unit)`` of every trip a criterion secures: every online unit, or the eq. (3)
+    largest unit of each row with someone online (and, with ``tie_mw``, every online unit
+    within it of the largest, see :func:`near_tie_trips`)."""
+    u = np.asarray(commitment) > 0.5
+    if criterion == "every-online-unit":
+        rows, units = np.nonzero(u)
+        return rows.astype(np.int64), units.astype(np.int64)
+    if tie_mw is not None:
+        return near_tie_trips(u, dispatch_mw, tie_mw)
+    rows = np.flatnonzero(u.any(axis=1))
+    return rows.astype(np.int64), largest_unit(u, np.asarray(dispatch_mw, float))[rows]
+
+
 def farm_wind(day: Day, wind_used_mw: np.ndarray) -> np.ndarray:
     """Per-farm injected wind [T, W]: the stored dispatch when it is per farm, else (stores
     before per-farm wind was kept) the hour's total split in proportion to availability."""
@@ -69,6 +84,6 @@ def schedule_points(system: System, day: Day, commitment: np.ndarray, dispatch_m
         points = OperatingPoints(u, p, wind, load, largest_unit(u, p), hours)
         points = expand_contingencies(points, "every-online-unit")
     else:
-        rows, trips = near_tie_trips(u, p, tie_mw)
+        rows, trips = secured_trips(u, p, criterion, tie_mw)
         points = OperatingPoints(u[rows], p[rows], wind[rows], load[rows], trips, rows)
     return points.group.astype(np.int64), points

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fscuc.system.features import features, largest_unit, row_inputs
+from fscuc.closedloop import secured_trips
+from fscuc.system.features import features, row_inputs
 
 #: The training samples' own nearest-neighbour distance quantile that bounds the support.
 SUPPORT_QUANTILE = 0.95
@@ -41,11 +42,7 @@ def schedule_features(feature_set: str, criterion: str, commitment: np.ndarray,
     """Feature rows of every trip a schedule secures under ``criterion``."""
     u = (np.asarray(commitment) > 0.5).astype(np.int8)
     p = np.asarray(dispatch_mw, dtype=np.float64)
-    if criterion == "every-online-unit":
-        rows, trips = np.nonzero(u)
-    else:
-        rows = np.flatnonzero(u.any(axis=1))
-        trips = largest_unit(u, p)[rows]
+    rows, trips = secured_trips(u, p, criterion)
     ctx = row_inputs(feature_set, np.asarray(load_mw)[rows],
                      np.asarray(wind_mw).reshape(len(u), -1)[rows])
     return features(u[rows], p[rows], trips, feature_set=feature_set, pmax_mw=pmax_mw, **ctx)

@@ -89,8 +89,7 @@ def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz
 Slot = tuple[str, str]  # (stage, item) of ``study_items``
 
 #: ``--recompute`` stage names (the runner's) and the ``study_items`` stage of each.
-RECOMPUTE_STAGES = {"dataset": "dataset", "train": "model", "solve": "solve",
-                    "validate": "validation"}
+RECOMPUTE_STAGES = {k: v for k, v in records.SLOT_STAGE.items() if k != "fidelity"}
 
 
 @dataclass
@@ -333,6 +332,7 @@ class Runner:
         # What --recompute names and everything computed from it: their inputs are new even
         # where their keys are not.
         self.force = self.plan.closure(recompute_slots(self.plan, options.recompute))
+        self._ds_key: str | None = None  # the dataset stage's result, for coverage
         self._datasets: dict[str, tuple[OperatingPoints, Labels]] = {}
         self._models: dict[str, TrainedModel] = {}
 
@@ -462,7 +462,7 @@ class Runner:
 
     def stage_dataset(self) -> str | None:
         s, reg = self.study, self.registry
-        key = dataset_key(s, reg)
+        key = self.plan.keys[("dataset", "dataset")]
         if self._have("datasets", key, "dataset", "dataset"):
             return key
         from fscuc.system.sampler import check_points, expand_contingencies, \
@@ -538,7 +538,7 @@ class Runner:
         out: dict[str, str] = {}
         todo = []
         for spec in s.predictors:
-            key = model_key(s, reg, ds_key, spec)
+            key = self.plan.keys[("model", spec.name)]
             out[spec.name] = key
             if not self._have("models", key, "model", spec.name):
                 todo.append((spec, key))
@@ -600,7 +600,7 @@ class Runner:
                              f"trained model (see failures)")
                 continue
             m_key = models.get(case.predictor) if case.predictor else None
-            key = solve_key(s, reg, case, m_key)
+            key = self.plan.keys[("solve", case.name)]
             out[case.name] = (key, case)
             if not self._have("solves", key, "solve", case.name):
                 todo.append((case, key, m_key))
@@ -638,7 +638,7 @@ class Runner:
         (:mod:`fscuc.coverage`); None without a model or schedule."""
         from fscuc.coverage import schedule_features, support_share
 
-        if m_key is None or sol.commitment is None or getattr(self, "_ds_key", None) is None:
+        if m_key is None or sol.commitment is None or self._ds_key is None:
             return None
         points, labels = self._dataset(self._ds_key)
         ok = labels.converged & np.isfinite(labels.nadir_hz)
@@ -666,7 +666,7 @@ class Runner:
             criterion = case.uc.get("criterion", "largest-unit")
             for sim, label in zip(s.validation_simulators, s.validation_labels):
                 item = f"{case_name}@{label}"
-                key = validation_key(reg, s_key, sim, criterion, s.limit_hz, s.tie_mw)
+                key = self.plan.keys[("validation", item)]
                 if self._have("validations", key, "validation", item):
                     continue
                 with self.store.transaction() as con:
@@ -700,8 +700,8 @@ class Runner:
         s, reg = self.study, self.registry
         todo = []
         for sim, label in _fidelity_simulators(s):
-            key = fidelity_key(reg, ds_key, sim, s.fidelity_points, s.seed)
             item = f"dataset@{label}"
+            key = self.plan.keys[("fidelity", item)]
             if not self._have("fidelity", key, "fidelity", item):
                 todo.append((sim, key, item))
         if not todo:

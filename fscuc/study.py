@@ -231,9 +231,11 @@ def _ref(ctx: _Ctx, value: Any, key: str, registry: Registry, kind: str) -> Comp
 
 def _check_near_ties(ctx: _Ctx, key: str, case: dict, uc: dict, spec) -> None:
     """``tie_mw`` > 0 (secure near-tie trips) works with check-lazy only so far."""
+    from fscuc.milp.lazy import secures_near_ties
+
     if uc.get("tie_mw", 0.0) <= 0 or spec is None or uc["criterion"] != "largest-unit":
         return
-    if uc["formulation"] != "check" or spec.feature_set == "paper":
+    if not secures_near_ties(uc["formulation"], spec.feature_set):
         where = f"{key}.uc.tie_mw" if "tie_mw" in case.get("uc", {}) else "uc.tie_mw"
         raise ctx.fail(where, f"securing near ties is not yet supported for predictor "
                               f"{spec.name!r} (feature_set {spec.feature_set!r}, formulation "

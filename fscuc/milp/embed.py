@@ -156,20 +156,27 @@ def layout_of(net: TrainedModel, system) -> FeatureLayout:
     return feature_layout(net.feature_set, system.units.pmax_mw)
 
 
-def _extra_exprs(uc: UCModel, t: int, lay: FeatureLayout, one: int | None = None) -> list:
-    """The MILP expressions of the feature columns after the slots, in ``features()``'s order
-    (headroom, load, wind); ``one``: that unit's commitment reads as the constant 1 (a gated
-    copy), so its headroom is ``Pmax - P`` (= the feature whenever the copy is active)."""
+def extra_columns(lay: FeatureLayout, u: list, p: list, load_mw: float, wind) -> list:
+    """The MILP terms of the feature columns after the slots, in ``features()``'s order
+    (headroom ``Pmax_k u_k - P_k``, load, wind), from per-unit terms ``u`` and ``p`` (MILP
+    variables or constants) and the hour's load and injected wind."""
     out: list = []
     if lay.headroom_col is not None:
-        for k, pmax_k in enumerate(lay.pmax_mw):
-            u_k = 1.0 if k == one else uc.u[t][k]
-            out.append(pmax_k * u_k - uc.p[t][k])
+        out += [pmax_k * u_k - p_k for pmax_k, u_k, p_k in zip(lay.pmax_mw, u, p)]
     if lay.load_col is not None:
-        out.append(float(uc.day.load_mw[t]))
+        out.append(float(load_mw))
     if lay.wind_col is not None:
-        out.append(uc.wind_expr(t))
+        out.append(wind)
     return out
+
+
+def _extra_exprs(uc: UCModel, t: int, lay: FeatureLayout, one: int | None = None) -> list:
+    """:func:`extra_columns` of hour t; ``one``: that unit's commitment reads as the constant
+    1 (a gated copy), so its headroom is ``Pmax - P`` (= the feature whenever the copy is
+    active)."""
+    u = [1.0 if k == one else v for k, v in enumerate(uc.u[t])]
+    return extra_columns(lay, u, uc.p[t], uc.day.load_mw[t],
+                         uc.wind_expr(t) if lay.wind_col is not None else None)
 
 
 def _input_exprs(uc: UCModel, t: int, slots: list, context: FeatureLayout) -> list:

@@ -38,6 +38,7 @@ from typing import Any
 import mip
 import numpy as np
 
+from fscuc.closedloop import secured_trips
 from fscuc.milp import bounds as bd
 from fscuc.milp import embed as em
 from fscuc.milp.master import build_master, proven, take_round
@@ -46,11 +47,20 @@ from fscuc.system.features import FeatureLayout, features, largest_unit, row_inp
 from fscuc.types import TrainedModel
 
 
+#: The feature sets whose networks read more than the trip slot: the lazy formulation's.
+LAZY_FEATURE_SETS = ("headroom", "paper+context")
+
+
 def applicable(net: TrainedModel) -> str | None:
     """Why the lazy formulation cannot be used for ``net`` (None: it can)."""
-    if net.feature_set not in ("headroom", "paper+context"):
+    if net.feature_set not in LAZY_FEATURE_SETS:
         return f"feature set {net.feature_set!r}: branch-and-check's 1-D intervals apply"
     return None
+
+
+def secures_near_ties(formulation: str, feature_set: str) -> bool:
+    """Whether ``[uc] tie_mw`` > 0 is supported: by check-lazy only so far."""
+    return formulation == "check" and feature_set in LAZY_FEATURE_SETS
 
 
 @dataclass
@@ -62,7 +72,7 @@ class CopyTable:
     layout: FeatureLayout
     polys: list
     mu: dict | None
-    copies: dict = field(default_factory=dict)  # key -> (y var, d expr)
+    copies: set = field(default_factory=set)
     binaries: int = 0
     folded: int = 0
     neurons: int = 0
@@ -74,8 +84,8 @@ class CopyTable:
         return self.net.bound + em.FEAS_EPS_HZ
 
     def add(self, t: int, g: int, u_t: np.ndarray) -> bool:
-        """Add the copy for trip g at hour t with commitment ``u_t``; False if present or the
-        commitment cannot be secure (then a no-good row on ``d`` says so)."""
+        """Add the copy for trip g at hour t with commitment ``u_t``; False if present.  A
+        commitment that can never be secure gets a no-good row on ``d`` instead."""
         key = (t, g, _key(u_t))
         if key in self.copies:
             return False
@@ -83,7 +93,6 @@ class CopyTable:
         un = uc.system.units
         G = un.count
         on = np.rint(u_t).astype(bool)
-        pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
         poly = self.polys[t]
         for k in range(G):
             poly = poly.with_status(k, bool(on[k]))
@@ -97,12 +106,14 @@ class CopyTable:
                 m.add_constr(d >= 1, name=f"nogood_{t}_{g}_{len(self.copies)}")
             elif pre is not None:  # the repair (u fixed, d = 0): the hour falls this short
                 m.add_constr(soft >= self.need - float(pre[-1][1][0]))
-            self.copies[key] = (None, d)
+            self.copies.add(key)
             return True
         shadow = self._shadow(t, on, poly, d)
         x: list = [float(v) for v in on] + [0.0] * G
         x[G + g] = shadow["p"][g]
-        x += self._extra(t, on, shadow)
+        # an offline unit's headroom is 0 (its shadow output is the constant 0)
+        x += em.extra_columns(self.layout, [float(v) for v in on], shadow["p"],
+                              uc.day.load_mw[t], shadow["wind"])
         name = f"lz{t}_{g}_{len(self.copies)}"
         y, neurons, folded = em.add_network(m, self.net, x, pre, fold=True, const_m=None,
                                             name=name)
@@ -111,7 +122,7 @@ class CopyTable:
         self.neurons += sum(self.net.hidden)
         self.folded += folded
         self.binaries += sum(1 for layer in neurons for kind, _, _ in layer if kind == "relu")
-        self.copies[key] = (y, d)
+        self.copies.add(key)
         return True
 
     def bounds(self, poly, g: int | None):
@@ -177,19 +188,6 @@ class CopyTable:
             m.add_constr(uc.wind_expr(t) - wind <= big * d)
         return {"p": p, "wind": wind}
 
-    def _extra(self, t: int, on: np.ndarray, shadow: dict) -> list:
-        """The feature columns after the slots (headroom, load, wind), as ``features()``."""
-        lay, out = self.layout, []
-        if lay.headroom_col is not None:
-            for k, pmax_k in enumerate(lay.pmax_mw):
-                pk = shadow["p"][k]
-                out.append(0.0 if not on[k] else pmax_k - pk)
-        if lay.load_col is not None:
-            out.append(float(self.uc.day.load_mw[t]))
-        if lay.wind_col is not None:
-            out.append(shadow["wind"])
-        return out
-
 
 def _key(u_t: np.ndarray) -> bytes:
     return np.rint(np.asarray(u_t)).astype(np.int8).tobytes()
@@ -208,16 +206,12 @@ def trips(sched: dict, criterion: str, tie_mw: float = 0.0) -> list[tuple[int, i
     it) and, with ``tie_mw`` > 0, every online unit within it of the largest; or every
     online unit."""
     u = np.rint(sched["commitment"]).astype(np.int8)
-    if criterion == "largest-unit":
-        top = largest_unit(u, sched["dispatch_mw"])
-        out = [(t, int(top[t])) for t in range(u.shape[0])]
-        if tie_mw > 0:
-            from fscuc.closedloop import near_tie_trips
-
-            rows, units = near_tie_trips(u, sched["dispatch_mw"], tie_mw + TIE_EPS_MW)
-            out = sorted(set(out) | {(int(t), int(g)) for t, g in zip(rows, units)})
-        return out
-    return [(int(t), int(g)) for t, g in zip(*np.nonzero(u))]
+    rows, units = secured_trips(u, sched["dispatch_mw"], criterion,
+                                tie_mw + TIE_EPS_MW if tie_mw > 0 else None)
+    out = {(int(t), int(g)) for t, g in zip(rows, units)}
+    if criterion == "largest-unit":  # the idle hours: features() reads unit 0's zero slot
+        out |= {(int(t), 0) for t in np.flatnonzero(~u.any(axis=1))}
+    return sorted(out)
 
 
 def trip_outputs(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarray:

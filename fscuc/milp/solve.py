@@ -336,7 +336,7 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     limit = cfg["time_limit_s"]
     if cfg.get("tie_mw", 0.0) > 0 and net is not None and cfg["criterion"] == "largest-unit":
         from fscuc.milp import lazy
-        if cfg["formulation"] != "check" or lazy.applicable(net) is not None:
+        if not lazy.secures_near_ties(cfg["formulation"], net.feature_set):
             return _fail("error", f"tie_mw = {cfg['tie_mw']:g} (near ties secured) is not yet "
                                   f"supported by formulation {cfg['formulation']!r} with "
                                   f"{net.feature_set!r} features; it needs formulation "

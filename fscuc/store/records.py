@@ -63,9 +63,8 @@ def start_slots(con: duckdb.DuckDBPyConnection, study_hash: str, expected: dict,
     held = dict(((r[0], r[1]), r[2]) for r in con.execute(
         "SELECT stage, item, key FROM study_items WHERE study_hash = ?", [study_hash]).fetchall())
     for (stage, item), key in expected.items():
-        if (stage, item) not in held:
-            mark(con, study_hash, stage, item, "pending", run_id)
-        elif held[(stage, item)] not in (None, key):
+        # new, or holding another key (a slot without a key keeps its failed/skipped status)
+        if (stage, item) not in held or held[(stage, item)] not in (None, key):
             mark(con, study_hash, stage, item, "pending", run_id)
 
 
@@ -218,7 +217,7 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
             "backend_version, formulation, criterion, settings, status, objective, best_bound, "
             "gap, wall_s, first_incumbent_s, nodes, root_lp, n_vars, n_binaries, n_constraints,"
             " neurons_total, neurons_folded, exactness_err, kinetic_energy_mws, message, seed, "
-            "info) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            "info, coverage) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
             [key, study_hash, meta["run_id"], item, meta["model_key"], meta["backend"],
              meta["backend_version"], meta["formulation"], meta["criterion"],
              _json(meta["settings"]), sol.status, num(sol.objective), num(sol.best_bound),
@@ -227,7 +226,7 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
              int(sol.n_binaries), int(sol.n_constraints), int(sol.neurons_total),
              int(sol.neurons_folded), num(sol.exactness_err),
              None if kinetic_energy is None else [float(v) for v in kinetic_energy],
-             sol.message, meta["seed"], _json(sol.info)])
+             sol.message, meta["seed"], _json(sol.info), num(meta.get("coverage"))])
         if sol.commitment is not None:
             t_n, g_n = sol.commitment.shape
             hours = np.repeat(np.arange(t_n), g_n)
@@ -248,9 +247,6 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
             if sol.wind_used_mw is not None:
                 cols["wind_farm_mw"] = np.asarray(sol.wind_used_mw, dtype=float).reshape(t_n, -1)
             insert_columns(con, "solve_hours", cols)
-            if meta.get("coverage") is not None:
-                con.execute("UPDATE solves SET coverage = ? WHERE solve_key = ?",
-                            [float(meta["coverage"]), key])
 
 
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
