@@ -25,7 +25,7 @@ from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
 from fscuc.store import records
-from fscuc.study import Study, content_hash
+from fscuc.study import ComponentRef, Study, content_hash
 from fscuc.system.features import features, largest_unit
 from fscuc.types import Labels, OperatingPoints, Solution, System, TrainedModel
 
@@ -84,6 +84,34 @@ def validation_key(registry: Registry, s_key: str, sim, criterion: str, limit_hz
                          "tie_mw": tie_mw if criterion == "largest-unit" else None})
 
 
+def loop_key(registry: Registry, case, parent_solve_key: str, round_: int, criterion: str,
+             tie_mw: float, limit_hz: float, seed: int) -> str:
+    """A closed-loop round's points: computed from the previous round's schedule (its solve
+    key) by the loop's settings; ``rounds`` is not among them, so a longer loop reuses the
+    rounds it shares with a shorter one."""
+    cl = case.closed_loop
+    sim = ComponentRef(**cl["simulator"])
+    return content_hash({"stage": "loop", "solve": parent_solve_key, "round": round_,
+                         "params": {k: cl[k] for k in ("neighbours", "band_hz",
+                                                       "commitment_share")},
+                         "simulator": _ref(registry, "simulator", sim), "criterion": criterion,
+                         "tie_mw": tie_mw if criterion == "largest-unit" else None,
+                         "limit_hz": limit_hz, "seed": seed})
+
+
+def round_model_key(base_model_key: str, loop_keys: list[str], weight: int,
+                    margin: dict | None) -> str:
+    """The predictor retrained on its dataset plus every round's points so far (and its
+    margin recalibrated on those points, with ``[closed_loop] margin``)."""
+    return content_hash({"stage": "model", "base": base_model_key, "loops": loop_keys,
+                         "weight": weight, "margin": margin})
+
+
+def round_item(case_name: str, round_: int) -> str:
+    """The study item of a case's closed-loop round (round 0 is the case itself)."""
+    return case_name if round_ == 0 else f"{case_name}#{round_}"
+
+
 # -- the study's slots ----------------------------------------------------------------------
 
 Slot = tuple[str, str]  # (stage, item) of ``study_items``
@@ -137,11 +165,26 @@ def plan(s: Study, registry: Registry) -> Plan:
         else []
     for case in s.cases:
         s_key = solve_key(s, registry, case, m_keys.get(case.predictor))
+        crit = case.uc.get("criterion", "largest-unit")
         p.add(("solve", case.name), s_key, ("model", case.predictor) if case.predictor else None)
         for sim, label in sims:
             p.add(("validation", f"{case.name}@{label}"),
-                  validation_key(registry, s_key, sim, case.uc.get("criterion", "largest-unit"),
-                                 s.limit_hz, s.tie_mw), ("solve", case.name))
+                  validation_key(registry, s_key, sim, crit, s.limit_hz, s.tie_mw),
+                  ("solve", case.name))
+        loops: list[str] = []
+        for r in range(1, case.rounds + 1):  # the closed loop: a chain of rounds
+            item, prev = round_item(case.name, r), round_item(case.name, r - 1)
+            loops.append(loop_key(registry, case, s_key, r, crit, s.tie_mw, s.limit_hz, s.seed))
+            p.add(("loop", item), loops[-1], ("solve", prev))
+            m_key = round_model_key(m_keys[case.predictor], list(loops),
+                                    case.closed_loop["weight"], case.closed_loop["margin"])
+            p.add(("model", item), m_key, ("loop", item))
+            s_key = solve_key(s, registry, case, m_key)
+            p.add(("solve", item), s_key, ("model", item))
+            for sim, label in sims:
+                p.add(("validation", f"{item}@{label}"),
+                      validation_key(registry, s_key, sim, crit, s.limit_hz, s.tie_mw),
+                      ("solve", item))
     for sim, label in _fidelity_simulators(s):
         p.add(("fidelity", f"dataset@{label}"),
               fidelity_key(registry, ds_key, sim, s.fidelity_points, s.seed), ds)
@@ -455,6 +498,7 @@ class Runner:
         models = self.stage_train(ds) if ds else {}
         solves = self.stage_solve(models)
         self.stage_validate(solves)
+        self.stage_loop(ds, solves)
         if ds:
             self.stage_fidelity(ds)
         self.summary.wall_s = time.perf_counter() - t0
@@ -534,34 +578,64 @@ class Runner:
         return out
 
     def stage_train(self, ds_key: str) -> dict[str, str]:
-        s, reg = self.study, self.registry
+        s = self.study
         out: dict[str, str] = {}
         todo = []
         for spec in s.predictors:
             key = self.plan.keys[("model", spec.name)]
             out[spec.name] = key
             if not self._have("models", key, "model", spec.name):
-                todo.append((spec, key))
-        if not todo:
-            return out
+                todo.append((spec.name, spec, key, None))
+        for item in self._train(ds_key, todo, {}):
+            out.pop(item)
+        return out
+
+    def _training_data(self, ds_key: str, spec, added: list[OperatingPoints],
+                       added_y: list[np.ndarray], weight: int):
+        """Features, labels and splits: the dataset's (split by operating point) and, in a
+        closed loop, the rounds' added points in the training split (``weight`` times) and
+        in a split of their own, ``added``."""
+        s = self.study
         points, labels = self._dataset(ds_key)
         ok = labels.converged & np.isfinite(labels.nadir_hz)
         splits = self.split_indices(ds_key, points, ok)
+        parts = [points] + list(added)
+        xs = [features(pt.commitment, pt.dispatch_mw, pt.tripped, feature_set=spec.feature_set,
+                       load_mw=pt.load_mw, wind_mw=pt.wind_mw, pmax_mw=s.system.units.pmax_mw)
+              for pt in parts]
+        x = np.concatenate(xs) if len(xs) > 1 else xs[0]
+        y = np.concatenate([labels.nadir_hz] + list(added_y)) if added else labels.nadir_hz
+        if added:
+            n0 = len(points)
+            idx = np.arange(n0, len(y))
+            idx = idx[np.isfinite(y[idx])]
+            splits = {**splits, "train": np.concatenate([splits["train"]] + [idx] * weight),
+                      "added": idx}
+        return x, y, splits
+
+    def _train(self, ds_key: str, todo: list[tuple], added: dict[str, tuple]) -> list[str]:
+        """Fit ``(item, spec, key, round)`` models; ``added[item]`` = the closed loop's
+        ``(points, labels, weight)`` for a round's model.  Returns the items that failed."""
+        s, reg = self.study, self.registry
+        if not todo:
+            return []
         tasks = []
-        for spec, key in todo:
-            x = features(points.commitment, points.dispatch_mw, points.tripped,
-                         feature_set=spec.feature_set, load_mw=points.load_mw,
-                         wind_mw=points.wind_mw, pmax_mw=s.system.units.pmax_mw)
-            tasks.append({"predictor": spec.predictor, "loss": spec.loss, "x": x,
-                          "y": labels.nadir_hz, "splits": splits, "limit_hz": s.limit_hz,
-                          "system": s.system, "seed": derive_seed(key),
-                          "feature_set": spec.feature_set, "margin": spec.margin})
+        for item, spec, key, _ in todo:
+            pts, ys, weight, margin = added.get(item, ([], [], 1, None))
+            x, y, splits = self._training_data(ds_key, spec, pts, ys, weight)
+            if margin:  # calibrated where the optimiser went (see fscuc.loop.KEYS)
+                splits = {**splits, "calibration": splits["added"]}
+            tasks.append({"predictor": spec.predictor, "loss": spec.loss, "x": x, "y": y,
+                          "splits": splits, "limit_hz": s.limit_hz, "system": s.system,
+                          "seed": derive_seed(key), "feature_set": spec.feature_set,
+                          "margin": margin or spec.margin})
+        failed = []
         for i, res in self._dispatch(train_task, tasks,
-                                     [f"training {spec.name}" for spec, _ in todo]):
-            spec, key = todo[i]
+                                     [f"training {item}" for item, *_ in todo]):
+            item, spec, key, round_ = todo[i]
             if isinstance(res, BaseException):
-                self._fail("train", spec.name, key, spec.predictor.name, res)
-                out.pop(spec.name)
+                self._fail("train", item, key, spec.predictor.name, res)
+                failed.append(item)
                 continue
             model, metrics = res
             meta = {"dataset_key": ds_key, "run_id": self.summary.run_id,
@@ -569,14 +643,16 @@ class Runner:
                     "loss": spec.loss.name if spec.loss else None,
                     "loss_version": reg.entry("loss", spec.loss.name).version if spec.loss
                     else None, "loss_params": spec.loss.params if spec.loss else {},
-                    "limit_hz": s.limit_hz, "margin_kind": spec.margin.get("kind", "none"),
+                    "limit_hz": s.limit_hz, "margin_kind": model.info.get("margin_kind", "none"),
                     "seed": derive_seed(key)}
+            if round_:
+                model.info["closed_loop_round"] = round_
             records.write_model(self.store, key=key, meta=meta, model=model, metrics=metrics,
-                                study_hash=s.hash, item=spec.name,
-                                replace=self._replace("model", spec.name))
+                                study_hash=s.hash, item=item,
+                                replace=self._replace("model", item))
             self._models[key] = model
-            self.summary.computed.append(f"model:{spec.name}")
-        return out
+            self.summary.computed.append(f"model:{item}")
+        return failed
 
     def _model(self, key: str) -> TrainedModel:
         if key not in self._models:
@@ -585,10 +661,7 @@ class Runner:
         return self._models[key]
 
     def stage_solve(self, models: dict[str, str]) -> dict[str, tuple[str, Any]]:
-        s, reg = self.study, self.registry
-        from fscuc.system.day import make_day
-
-        day = make_day(s.system, s.day)
+        s = self.study
         out: dict[str, tuple[str, Any]] = {}
         todo = []
         for case in s.cases:
@@ -603,15 +676,27 @@ class Runner:
             key = self.plan.keys[("solve", case.name)]
             out[case.name] = (key, case)
             if not self._have("solves", key, "solve", case.name):
-                todo.append((case, key, m_key))
+                todo.append((case.name, case, key, m_key))
+        for item in self._solve(todo, {}):
+            out.pop(item)
+        return out
+
+    def _solve(self, todo: list[tuple], added: dict[str, list[OperatingPoints]]) -> list[str]:
+        """Solve ``(item, case, key, model_key)`` UCs; ``added[item]``: a round's closed-loop
+        points (in its model's support, for coverage).  Returns the items that failed."""
+        s, reg = self.study, self.registry
+        from fscuc.system.day import make_day
+
+        day = make_day(s.system, s.day)
         tasks = [{"system": s.system, "day": day, "uc": case.uc, "backend": case.backend.name,
-                  "model": self._model(m_key) if m_key else None} for case, _, m_key in todo]
-        labels = [f"solving {case.name} ({case.backend.name})" for case, _, _ in todo]
+                  "model": self._model(m_key) if m_key else None} for _, case, _, m_key in todo]
+        labels = [f"solving {item} ({case.backend.name})" for item, case, _, _ in todo]
+        failed = []
         for i, sol in self._dispatch(solve_task, tasks, labels):
-            case, key, m_key = todo[i]
+            item, case, key, m_key = todo[i]
             if isinstance(sol, BaseException):
-                self._fail("solve", case.name, key, case.backend.name, sol)
-                out.pop(case.name)
+                self._fail("solve", item, key, case.backend.name, sol)
+                failed.append(item)
                 continue
             ke = (sol.commitment @ s.system.units.kinetic_energy_mws
                   if sol.commitment is not None else None)
@@ -622,20 +707,22 @@ class Runner:
                     "formulation": (sol.info or {}).get("formulation",
                                                         case.uc.get("formulation")),
                     "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed,
-                    "coverage": self._coverage(m_key, case, sol, day)}
+                    "coverage": self._coverage(m_key, case, sol, day, added.get(item, []))}
             records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
                                 unit_names=s.system.units.name, kinetic_energy=ke,
-                                study_hash=s.hash, item=case.name,
-                                replace=self._replace("solve", case.name))
-            self.summary.computed.append(f"solve:{case.name}")
+                                study_hash=s.hash, item=item,
+                                replace=self._replace("solve", item))
+            self.summary.computed.append(f"solve:{item}")
             if sol.commitment is None:
                 msg = sol.message if len(sol.message) < 200 else sol.message[:200] + " …"
-                self.ui.warn(f"case {case.name!r}: {sol.status} ({msg})")
-        return out
+                self.ui.warn(f"case {item!r}: {sol.status} ({msg})")
+        return failed
 
-    def _coverage(self, m_key: str | None, case, sol: Solution, day) -> float | None:
+    def _coverage(self, m_key: str | None, case, sol: Solution, day,
+                  added: list[OperatingPoints]) -> float | None:
         """Share of the schedule's secured trips inside the model's training support
-        (:mod:`fscuc.coverage`); None without a model or schedule."""
+        (:mod:`fscuc.coverage`): the dataset's training split and a round's added points;
+        None without a model or schedule."""
         from fscuc.coverage import schedule_features, support_share
 
         if m_key is None or sol.commitment is None or self._ds_key is None:
@@ -645,9 +732,10 @@ class Runner:
         train = self.split_indices(self._ds_key, points, ok)["train"]
         fs = self._model(m_key).feature_set
         s = self.study
-        x = features(points.commitment[train], points.dispatch_mw[train], points.tripped[train],
-                     feature_set=fs, load_mw=points.load_mw[train],
-                     wind_mw=points.wind_mw[train], pmax_mw=s.system.units.pmax_mw)
+        x = np.concatenate([features(pt.commitment, pt.dispatch_mw, pt.tripped, feature_set=fs,
+                                     load_mw=pt.load_mw, wind_mw=pt.wind_mw,
+                                     pmax_mw=s.system.units.pmax_mw)
+                            for pt in [_take(points, train), *added]])
         wind = sol.wind_used_mw if sol.wind_used_mw is not None else day.wind_mw
         # the features the MILP secured (the hour's load, as the constraint reads it)
         q = schedule_features(fs, case.uc.get("criterion", "largest-unit"), sol.commitment,
@@ -655,6 +743,11 @@ class Runner:
         return support_share(x, q)
 
     def stage_validate(self, solves: dict[str, tuple[str, Any]]) -> None:
+        for case_name, (s_key, case) in solves.items():
+            self._validate(case_name, s_key, case)
+
+    def _validate(self, item_base: str, s_key: str, case) -> None:
+        """Re-simulate a stored schedule with every validation simulator."""
         s, reg = self.study, self.registry
         if not s.validation_enabled:
             return
@@ -662,37 +755,186 @@ class Runner:
         from fscuc.system.day import make_day
 
         day = make_day(s.system, s.day)
-        for case_name, (s_key, case) in solves.items():
-            criterion = case.uc.get("criterion", "largest-unit")
-            for sim, label in zip(s.validation_simulators, s.validation_labels):
-                item = f"{case_name}@{label}"
-                key = self.plan.keys[("validation", item)]
-                if self._have("validations", key, "validation", item):
+        criterion = case.uc.get("criterion", "largest-unit")
+        for sim, label in zip(s.validation_simulators, s.validation_labels):
+            item = f"{item_base}@{label}"
+            key = self.plan.keys[("validation", item)]
+            if self._have("validations", key, "validation", item):
+                continue
+            with self.store.transaction() as con:
+                sched = records.read_schedule(con, s_key)
+            if sched is None:  # the solve's status says why (stored with it)
+                self._skip(("validation", item), f"solve {item_base!r} stored no schedule")
+                continue
+            t0 = time.perf_counter()
+            try:
+                hour, points = schedule_points(s.system, day, *sched, criterion=criterion,
+                                               tie_mw=s.tie_mw)
+                labels = self._simulate(sim, points, "validate",
+                                        f"re-simulating {item_base} ({sim.name})")
+            except Exception as exc:
+                self._fail("validate", item, key, sim.name, exc)
+                continue
+            meta = {"run_id": self.summary.run_id, "solve_key": s_key, "simulator": sim.name,
+                    "simulator_version": reg.entry("simulator", sim.name).version,
+                    "criterion": criterion, "wall_s": time.perf_counter() - t0, "seed": s.seed}
+            records.write_validation(self.store, key=key, meta=meta, hour=hour,
+                                     points=points, labels=labels, limit_hz=s.limit_hz,
+                                     study_hash=s.hash, item=item,
+                                     replace=self._replace("validation", item))
+            self.summary.computed.append(f"validation:{item}")
+
+    # -- the closed loop ------------------------------------------------------------------
+    def stage_loop(self, ds_key: str | None, solves: dict[str, tuple[str, Any]]) -> None:
+        """Every closed-loop case, round by round (each round's items batched over cases):
+        re-simulate the previous schedule, stop when it has no violation, else add its trips
+        and their neighbours to the training data, retrain, re-solve, validate."""
+        s = self.study
+        chains = {name: {"case": case, "solve": key, "points": [], "labels": []}
+                  for name, (key, case) in solves.items() if case.rounds}
+        if not chains or ds_key is None:
+            return
+        for r in range(1, max(c["case"].rounds for c in chains.values()) + 1):
+            active = [n for n, c in chains.items() if c["case"].rounds >= r]
+            models, solves_todo = [], []
+            for name in active:
+                chain = chains[name]
+                case, item = chain["case"], round_item(name, r)
+                got = self._loop_round(ds_key, case, r, chain["solve"])
+                if got is None or got[0]["converged"]:
+                    chains.pop(name)
+                    if got is not None:
+                        self._unneeded(case, r, got[0])
                     continue
-                with self.store.transaction() as con:
-                    sched = records.read_schedule(con, s_key)
-                if sched is None:  # the solve's status says why (stored with it)
-                    self._skip(("validation", item), f"solve {case_name!r} stored no schedule")
-                    continue
-                t0 = time.perf_counter()
-                try:
-                    hour, points = schedule_points(s.system, day, *sched, criterion=criterion,
-                                                   tie_mw=s.tie_mw)
-                    labels = self._simulate(sim, points, "validate",
-                                            f"re-simulating {case_name} ({sim.name})")
-                except Exception as exc:
-                    self._fail("validate", item, key, sim.name, exc)
-                    continue
-                meta = {"run_id": self.summary.run_id, "solve_key": s_key,
-                        "simulator": sim.name,
-                        "simulator_version": reg.entry("simulator", sim.name).version,
-                        "criterion": criterion, "wall_s": time.perf_counter() - t0,
-                        "seed": s.seed}
-                records.write_validation(self.store, key=key, meta=meta, hour=hour,
-                                         points=points, labels=labels, limit_hz=s.limit_hz,
-                                         study_hash=s.hash, item=item,
-                                         replace=self._replace("validation", item))
-                self.summary.computed.append(f"validation:{item}")
+                row, pts, y = got
+                chain["points"].append(pts)
+                chain["labels"].append(y)
+                key = self.plan.keys[("model", item)]
+                if not self._have("models", key, "model", item):
+                    models.append((item, s.predictor(case.predictor), key, r))
+            added = {round_item(n, r): (chains[n]["points"], chains[n]["labels"],
+                                        chains[n]["case"].closed_loop["weight"],
+                                        chains[n]["case"].closed_loop["margin"])
+                     for n in chains if chains[n]["case"].rounds >= r}
+            for item in self._train(ds_key, models, added):
+                chains.pop(item.split("#")[0])
+            for name in [n for n in chains if chains[n]["case"].rounds >= r]:
+                item, case = round_item(name, r), chains[name]["case"]
+                key = self.plan.keys[("solve", item)]
+                chains[name]["solve"] = key
+                if not self._have("solves", key, "solve", item):
+                    solves_todo.append((item, case, key, self.plan.keys[("model", item)]))
+            pts_of = {round_item(n, r): chains[n]["points"] for n in chains}
+            for item in self._solve(solves_todo, pts_of):
+                chains.pop(item.split("#")[0])
+            for name in [n for n in chains if chains[n]["case"].rounds >= r]:
+                self._validate(round_item(name, r), chains[name]["solve"], chains[name]["case"])
+
+    def _unneeded(self, case, r: int, row: dict[str, Any]) -> None:
+        """The loop stopped at round ``r``'s check: the rest of the chain is not computed."""
+        first = ("model", round_item(case.name, r))
+        slots = self.plan.closure([first])
+        with self.store.transaction() as con:
+            records.mark_unneeded(con, self.study.hash, slots, self.summary.run_id,
+                                  f"round {r - 1} had no violation ({row['simulator']})")
+
+    def _loop_round(self, ds_key: str, case, r: int, parent_solve: str):
+        """Round ``r``'s check of the previous schedule and its added points, computed or
+        read: ``(row, points, nadir_hz)`` (converged points only), or None (failed or no
+        schedule: the rest of the chain is skipped)."""
+        from fscuc import loop
+        from fscuc.system.day import make_day
+        from fscuc.system.sampler import check_points
+
+        s, reg = self.study, self.registry
+        item = round_item(case.name, r)
+        key = self.plan.keys[("loop", item)]
+        if self._have("loop_rounds", key, "loop", item):
+            with self.store.transaction() as con:
+                row, pts, y, conv = records.read_loop_round(con, key)
+            ok = conv & np.isfinite(y)
+            return row, _take(pts, np.flatnonzero(ok)), y[ok]
+        with self.store.transaction() as con:
+            sched = records.read_schedule(con, parent_solve)
+        if sched is None:
+            self._skip(("loop", item), f"solve {round_item(case.name, r - 1)!r} stored no "
+                                       f"schedule")
+            return None
+        cl = case.closed_loop
+        sim = ComponentRef(**cl["simulator"])
+        crit = case.uc.get("criterion", "largest-unit")
+        day = make_day(s.system, s.day)
+        t0 = time.perf_counter()
+        try:
+            hour, points, base = loop.schedule_base(s.system, day, sched, crit, s.tie_mw)
+            labels = self._simulate(sim, points, "loop", f"closed loop {item}: re-simulating "
+                                                         f"the schedule ({sim.name})")
+            ok = labels.converged & np.isfinite(labels.nadir_hz)
+            viol = np.unique(hour[ok & (labels.nadir_hz < s.limit_hz)])
+            unchecked = np.unique(hour[~ok])
+            converged = len(viol) == 0 and len(unchecked) == 0
+            kind = np.zeros(len(points), dtype=np.int64)
+            hours = np.zeros(0, np.int64)
+            if not converged:
+                hours = loop.hours_of_interest(hour, labels, s.limit_hz, cl["band_hz"],
+                                               day.hours)
+                rng = np.random.default_rng(derive_seed(key))
+                near, n_hour, n_kind = loop.neighbour_points(
+                    s.system, base, hours, cl["neighbours"], cl["commitment_share"], crit,
+                    s.tie_mw, rng)
+                if len(near):
+                    check_points(s.system, near)
+                    n_lab = self._simulate(sim, near, "loop", f"closed loop {item}: "
+                                                              f"{len(near)} neighbours "
+                                                              f"({sim.name})")
+                    labels = _concat_labels([labels, n_lab], [np.arange(len(points)),
+                                            np.arange(len(points), len(points) + len(near))],
+                                            len(points) + len(near))
+                    points = loop.concat_points([points, near])
+                    hour, kind = np.concatenate([hour, n_hour]), np.concatenate([kind, n_kind])
+        except Exception as exc:
+            if isinstance(exc, FscucError) and \
+                    not isinstance(exc, (PluginOutputError, PluginError)):
+                raise
+            self._fail("loop", item, key, sim.name, exc)
+            return None
+        prev_model = self.plan.keys[("model", case.predictor if r == 1
+                                     else round_item(case.name, r - 1))]
+        spec = s.predictor(case.predictor)
+        prev_pred = mae = bias = None
+        if not converged:
+            x = features(points.commitment, points.dispatch_mw, points.tripped,
+                         feature_set=spec.feature_set, load_mw=points.load_mw,
+                         wind_mw=points.wind_mw, pmax_mw=s.system.units.pmax_mw)
+            model = self._model(prev_model)
+            if model.output == "nadir_hz":
+                prev_pred = np.asarray(model.forward(x), dtype=float).reshape(-1)
+                ok = labels.converged & np.isfinite(labels.nadir_hz)
+                if ok.any():
+                    err = prev_pred[ok] - labels.nadir_hz[ok]
+                    mae, bias = float(np.mean(np.abs(err))), float(np.mean(err))
+        else:  # converged: the check is stored, no point is added
+            keep = np.zeros(0, dtype=np.int64)
+            points, labels, hour, kind = _take(points, keep), _take_labels(labels, keep), \
+                hour[keep], kind[keep]
+        meta = {"run_id": self.summary.run_id, "case_name": case.name, "round": r,
+                "parent_solve_key": parent_solve, "prev_model_key": prev_model,
+                "simulator": sim.name, "simulator_version": reg.entry("simulator",
+                                                                      sim.name).version,
+                "params": {k: v for k, v in cl.items() if k != "simulator"},
+                "n_checks": int(len(ok)), "violation_hours": int(len(viol)),
+                "unchecked_hours": int(len(unchecked)), "converged": bool(converged),
+                "n_hours_of_interest": int(len(hours)), "prev_mae_hz": mae,
+                "prev_bias_hz": bias, "wall_s": time.perf_counter() - t0, "seed": s.seed}
+        records.write_loop_round(self.store, key=key, meta=meta, hour=hour, kind=kind,
+                                 points=points, labels=labels, prev_predicted=prev_pred,
+                                 study_hash=s.hash, item=item,
+                                 replace=self._replace("loop", item))
+        self.summary.computed.append(f"loop:{item}")
+        with self.store.transaction() as con:
+            row = records.read_loop_round(con, key)[0]
+        ok = labels.converged & np.isfinite(labels.nadir_hz)
+        return row, _take(points, np.flatnonzero(ok)), labels.nadir_hz[ok]
 
     def stage_fidelity(self, ds_key: str) -> None:
         """Re-simulate dataset points with the other validation simulators (issue: how far

@@ -23,13 +23,13 @@ from fscuc.plugins import Entry, Registry
 from fscuc.types import System
 
 SECTIONS = ("study", "system", "dataset", "predictors", "sweeps", "uc", "cases", "validation",
-            "report")
+            "closed_loop", "report")
 STUDY_KEYS = ("name", "seed", "limit_hz", "description")
 DATASET_KEYS = ("samples", "simulator", "contingencies", "sampler", "split")
 PREDICTOR_HOST_KEYS = ("name", "predictor", "loss", "feature_set", "margin")
 SWEEP_KEYS = ("over",)
 UC_HOST_KEYS = ("backend", "day")
-CASE_KEYS = ("name", "predictor", "uc", "backend", "description")
+CASE_KEYS = ("name", "predictor", "uc", "backend", "description", "closed_loop")
 VALIDATION_KEYS = ("enabled", "simulators", "dataset_points", "tie_mw")
 REPORT_KEYS = ("title", "baseline_case", "pareto_x")
 CONTINGENCIES = ("largest", "every-online-unit")
@@ -60,6 +60,13 @@ class CaseSpec:
     uc: dict[str, Any]
     backend: ComponentRef
     description: str = ""
+    #: ``[closed_loop]`` with the case's overrides (:func:`fscuc.loop.check_loop_params`) and
+    #: ``simulator`` as ``{"name", "params"}``; ``rounds = 0``: no closed loop
+    closed_loop: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rounds(self) -> int:
+        return int(self.closed_loop.get("rounds", 0)) if self.predictor else 0
 
 
 @dataclass
@@ -96,7 +103,9 @@ class Study:
             "contingencies": self.contingencies, "simulator": asdict(self.simulator),
             "sampler": self.sampler, "split": self.split,
             "predictors": [asdict(p) for p in self.predictors], "day": self.day,
-            "cases": [asdict(c) for c in self.cases],
+            # a case without a closed loop hashes as before the loop existed
+            "cases": [{k: v for k, v in asdict(c).items() if k != "closed_loop" or v}
+                      for c in self.cases],
             "validation": [asdict(s) for s in self.validation_simulators]
             if self.validation_enabled else [],
             "fidelity_points": self.fidelity_points,
@@ -241,6 +250,33 @@ def _check_near_ties(ctx: _Ctx, key: str, case: dict, uc: dict, spec) -> None:
                               f"{spec.name!r} (feature_set {spec.feature_set!r}, formulation "
                               f"{uc['formulation']!r}); allowed: formulation 'check' with "
                               f"feature_set 'headroom' or 'paper+context', or tie_mw = 0")
+
+
+def _closed_loop(ctx: _Ctx, study_table: dict, case_table: dict, case_key: str,
+                 registry: Registry, dataset_simulator: ComponentRef) -> dict[str, Any]:
+    """The case's closed-loop settings: ``[closed_loop]`` with its ``closed_loop`` table over
+    it; the simulator labelling the added points defaults to the dataset's."""
+    from fscuc.loop import KEYS, check_loop_params
+
+    merged = {**study_table, **case_table}
+    for table, prefix in ((study_table, "closed_loop"), (case_table, f"{case_key}.closed_loop")):
+        ctx.keys(table, KEYS, prefix)
+    sim_v = merged.pop("simulator", None)
+    try:
+        out = check_loop_params(merged)
+    except ParamError as exc:
+        where = f"{case_key}.closed_loop" if exc.key in case_table else "closed_loop"
+        raise ctx.param(where, exc) from None
+    if not out["rounds"]:
+        return {}  # no loop: the case's key (and so its stored results) is as before
+    if sim_v is None:
+        sim = dataset_simulator
+    else:
+        where = (f"{case_key}.closed_loop.simulator" if "simulator" in case_table
+                 else "closed_loop.simulator")
+        sim = _ref(ctx, sim_v, where, registry, "simulator")
+    out["simulator"] = {"name": sim.name, "params": sim.params}
+    return out
 
 
 def _number(ctx: _Ctx, table: dict, key: str, prefix: str, default: Any, **kw: Any) -> Any:
@@ -427,6 +463,7 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
     backend_v = uc_raw.pop("backend", "cbc")
     if time_limit_s is not None:
         uc_raw["time_limit_s"] = time_limit_s
+    loop_raw = ctx.table(raw.get("closed_loop", {}), "closed_loop")
     cases_raw = raw.get("cases")
     if cases_raw is None:
         cases_raw = [{"name": "no-frequency-constraint", "predictor": NO_PREDICTOR}] + \
@@ -459,8 +496,17 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
         backend = _ref(ctx, c.get("backend", backend_v), f"{key}.backend" if "backend" in c
                        else "uc.backend", registry, "backend")
         _check_near_ties(ctx, key, c, uc, next((p for p in predictors if p.name == pred), None))
+        if "#" in cname or "@" in cname:
+            raise ctx.fail(f"{key}.name", f"case name {cname!r} contains '#' or '@' (they "
+                                          f"name closed-loop rounds and validations)")
+        loop_case = ctx.table(c.get("closed_loop", {}), f"{key}.closed_loop")
+        if loop_case.get("rounds", 0) and pred == NO_PREDICTOR:
+            raise ctx.fail(f"{key}.closed_loop.rounds", "a closed loop retrains the case's "
+                                                        "predictor; this case has none")
         cases.append(CaseSpec(cname, None if pred == NO_PREDICTOR else pred, uc, backend,
-                              str(c.get("description", ""))))
+                              str(c.get("description", "")),
+                              _closed_loop(ctx, loop_raw, loop_case, key, registry,
+                                           simulator)))
 
     # [validation]
     va = ctx.table(raw.get("validation", {}), "validation")

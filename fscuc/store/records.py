@@ -13,14 +13,15 @@ from fscuc.store import Store, insert_columns
 from fscuc.types import Labels, Layer, OperatingPoints, Solution, TrainedModel
 
 KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve_key",
-              "validations": "validation_key", "fidelity": "fidelity_key"}
+              "validations": "validation_key", "fidelity": "fidelity_key",
+              "loop_rounds": "loop_key"}
 #: The rows stored under an item's key besides its own row (same key column).
 CHILD_TABLES = {"datasets": ("samples",), "models": ("model_layers", "metrics"),
                 "solves": ("schedules", "solve_hours"), "validations": ("validation_checks",),
-                "fidelity": ("fidelity_points",)}
+                "fidelity": ("fidelity_points",), "loop_rounds": ("loop_points",)}
 #: The ``study_items`` stage of each runner stage (``failures`` uses the runner's names).
 SLOT_STAGE = {"dataset": "dataset", "train": "model", "solve": "solve", "validate": "validation",
-              "fidelity": "fidelity"}
+              "fidelity": "fidelity", "loop": "loop"}
 RUN_STAGE = {v: k for k, v in SLOT_STAGE.items()}
 
 
@@ -50,7 +51,8 @@ def link(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str,
 
 def mark(con: duckdb.DuckDBPyConnection, study_hash: str, stage: str, item: str, status: str,
          run_id: str, *, plugin: str | None = None, error: str | None = None) -> None:
-    """The slot holds no result (``failed``, ``skipped`` or ``pending``): its key is cleared,
+    """The slot holds no result (``failed``, ``skipped``, ``pending`` or ``unneeded``: a
+    closed-loop round after the loop stopped): its key is cleared,
     so no report shows what an earlier run stored there."""
     _set_slot(con, study_hash, stage, item, None, status, run_id, plugin, error)
 
@@ -317,6 +319,13 @@ def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, ite
         mark_skipped(con, study_hash, below, run_id, f"{stage} {item!r} failed")
 
 
+def mark_unneeded(con: duckdb.DuckDBPyConnection, study_hash: str,
+                  slots: Iterable[tuple[str, str]], run_id: str, reason: str) -> None:
+    """Closed-loop rounds after the loop stopped: no result, and none missing."""
+    for stage, item in sorted(slots):
+        mark(con, study_hash, stage, item, "unneeded", run_id, error=reason)
+
+
 def mark_skipped(con: duckdb.DuckDBPyConnection, study_hash: str,
                  slots: Iterable[tuple[str, str]], run_id: str, reason: str) -> None:
     for stage, item in sorted(slots):
@@ -360,3 +369,68 @@ def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: 
             "fidelity_key": key, "sample_idx": sample_idx.astype(np.int64),
             "nadir_hz": labels.nadir_hz, "reference_nadir_hz": reference.nadir_hz,
             "converged": labels.converged.astype(bool)})
+
+
+# -- closed-loop rounds --------------------------------------------------------------------
+
+def write_loop_round(store: Store, *, key: str, meta: dict[str, Any], hour: np.ndarray,
+                     kind: np.ndarray, points: OperatingPoints, labels: Labels,
+                     prev_predicted: np.ndarray | None, study_hash: str, item: str,
+                     replace: bool = False) -> None:
+    """A round's check of the previous schedule and its added points (none when converged)."""
+    from fscuc.loop import KINDS
+
+    n = len(points)
+    with _new_item(store, "loop_rounds", "loop", key, study_hash, item, meta["run_id"],
+                   replace) as con:
+        if con is None:
+            return
+        con.execute(
+            "INSERT INTO loop_rounds (loop_key, study_hash, run_id, case_name, round, "
+            "parent_solve_key, prev_model_key, simulator, simulator_version, params, n_checks,"
+            " violation_hours, unchecked_hours, converged, n_hours_of_interest, n_points, "
+            "prev_mae_hz, prev_bias_hz, wall_s, seed) VALUES "
+            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            [key, study_hash, meta["run_id"], meta["case_name"], meta["round"],
+             meta["parent_solve_key"], meta["prev_model_key"],
+             labels.simulator or meta["simulator"],
+             labels.simulator_version or meta["simulator_version"], _json(meta["params"]),
+             meta["n_checks"], meta["violation_hours"], meta["unchecked_hours"],
+             meta["converged"], meta["n_hours_of_interest"], n, meta["prev_mae_hz"],
+             meta["prev_bias_hz"], meta["wall_s"], meta["seed"]])
+        if n == 0:
+            return
+        insert_columns(con, "loop_points", {
+            "loop_key": key, "sample_idx": np.arange(n, dtype=np.int64),
+            "hour": hour.astype(np.int64),
+            "kind": np.asarray(KINDS, dtype=object)[kind].astype(str),
+            "commitment": points.commitment.astype(np.int8), "dispatch_mw": points.dispatch_mw,
+            "wind_mw": points.wind_mw, "load_mw": points.load_mw,
+            "tripped": points.tripped.astype(np.int64),
+            "lost_mw": points.dispatch_mw[np.arange(n), points.tripped],
+            "nadir_hz": labels.nadir_hz, "converged": labels.converged.astype(bool),
+            "prev_predicted_hz": (np.full(n, np.nan) if prev_predicted is None
+                                  else np.asarray(prev_predicted, dtype=float))})
+
+
+def read_loop_round(con: duckdb.DuckDBPyConnection, key: str
+                    ) -> tuple[dict[str, Any], OperatingPoints, np.ndarray, np.ndarray]:
+    """``(row, points, nadir_hz, converged)`` of a stored round (points ordered as added)."""
+    cur = con.execute("SELECT * FROM loop_rounds WHERE loop_key = ?", [key])
+    cols = [d[0] for d in cur.description]
+    row = dict(zip(cols, cur.fetchone()))
+    r = con.execute("SELECT * FROM loop_points WHERE loop_key = ? ORDER BY sample_idx",
+                    [key]).fetchnumpy()
+    n = len(r["sample_idx"])
+    if n == 0:
+        g = 0
+        empty = OperatingPoints(np.zeros((0, g), np.int8), np.zeros((0, g)), np.zeros((0, g)),
+                                np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return row, empty, np.zeros(0), np.zeros(0, bool)
+    points = OperatingPoints(
+        commitment=_stack(r["commitment"], np.int8), dispatch_mw=_stack(r["dispatch_mw"], float),
+        wind_mw=_stack(r["wind_mw"], float), load_mw=np.asarray(r["load_mw"], dtype=float),
+        tripped=np.asarray(r["tripped"], dtype=np.int64),
+        group=np.asarray(r["hour"], dtype=np.int64))
+    return (row, points, np.asarray(r["nadir_hz"], dtype=float),
+            np.asarray(r["converged"], dtype=bool))

@@ -115,6 +115,30 @@ MIGRATIONS: list[tuple[str, str]] = [
     ALTER TABLE solve_hours ADD COLUMN wind_farm_mw DOUBLE[];
     ALTER TABLE solves ADD COLUMN coverage DOUBLE;
     """),
+    ("0005_closed_loop", """
+    -- A closed-loop round of a case: the previous round's schedule re-simulated by the loop's
+    -- simulator (every trip its criterion and the near-tie rule secure) and, unless it had no
+    -- violation (converged: the loop stops), the points added to the training data: the
+    -- schedule's trips and perturbed neighbours of its hours of interest.  prev_mae_hz /
+    -- prev_bias_hz: the previous round's model on the added points (predicted - true), the
+    -- error where the optimiser went.  Round r's model, solve and validations are the study
+    -- items 'CASE#r' (validations 'CASE#r@SIMULATOR').
+    CREATE TABLE loop_rounds (
+        loop_key VARCHAR PRIMARY KEY, study_hash VARCHAR, run_id VARCHAR, case_name VARCHAR,
+        round INTEGER, parent_solve_key VARCHAR, prev_model_key VARCHAR, simulator VARCHAR,
+        simulator_version VARCHAR, params VARCHAR, n_checks INTEGER, violation_hours INTEGER,
+        unchecked_hours INTEGER, converged BOOLEAN, n_hours_of_interest INTEGER,
+        n_points INTEGER, prev_mae_hz DOUBLE, prev_bias_hz DOUBLE, wall_s DOUBLE, seed BIGINT,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    CREATE TABLE loop_points (
+        loop_key VARCHAR, sample_idx INTEGER, hour INTEGER, kind VARCHAR,
+        commitment TINYINT[], dispatch_mw DOUBLE[], wind_mw DOUBLE[], load_mw DOUBLE,
+        tripped INTEGER, lost_mw DOUBLE, nadir_hz DOUBLE, converged BOOLEAN,
+        prev_predicted_hz DOUBLE, PRIMARY KEY (loop_key, sample_idx));
+    CREATE VIEW current_loop_rounds AS SELECT s.name AS study, i.study_hash, i.item, t.*
+        EXCLUDE (study_hash) FROM study_items i JOIN studies s USING (study_hash)
+        JOIN loop_rounds t ON t.loop_key = i.key WHERE i.stage = 'loop';
+    """),
 ]
 
 LATEST = len(MIGRATIONS)

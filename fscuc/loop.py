@@ -1,0 +1,206 @@
+"""The closed loop: operating points from a schedule and its neighbourhood, to learn from.
+
+A learned frequency constraint is wrong exactly where the optimiser goes: the UC pushes every
+hour onto the predictor's boundary, into corners (units at Pmax, little headroom) the dataset
+samples thinly.  Region-of-interest sampling (Zhang et al., IEEE Trans. Power Syst. 2022)
+answers by simulating where the UC went and around it, adding those points with their true
+labels, retraining and re-solving.  This module makes a round's points; the runner simulates,
+stores, retrains and re-solves (one stored item per step and round).
+
+A round's points, from the previous round's schedule:
+
+1. every trip the schedule's criterion secures in every hour (largest-unit: with the near-tie
+   rule's trips too, see :func:`fscuc.closedloop.secured_trips`);
+2. ``neighbours`` perturbed copies of each hour *of interest* (a simulated nadir below
+   ``limit + band_hz``, or a trip the simulator did not converge on): the same commitment
+   redispatched (a random feasible dispatch of the same synchronous output, mixed with the
+   scheduled one), or — a ``commitment_share`` of them — one unit switched on or off with the
+   others redispatched to keep the balance; each neighbour trips what the criterion secures.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from fscuc.closedloop import schedule_points, secured_trips
+from fscuc.errors import ParamError, check_keys, number
+from fscuc.types import Day, Labels, OperatingPoints, System
+
+#: ``[closed_loop]`` keys and defaults (``simulator`` defaults to the dataset's).
+DEFAULTS: dict[str, Any] = {"rounds": 0, "neighbours": 8, "band_hz": 0.2,
+                            "commitment_share": 0.25, "weight": 1}
+#: ``margin``: a margin table (``fscuc.margins``) recalibrated for every round's model on the
+#: closed-loop points added so far (in-sample: the points where the optimiser went), instead
+#: of the predictor's own margin on the dataset's calibration split.
+KEYS = (*DEFAULTS, "margin", "simulator")
+
+#: Point kinds stored in ``loop_points.kind``.
+KINDS = ("schedule", "redispatch", "commitment")
+
+
+def check_loop_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Normalise a ``[closed_loop]`` table (``simulator`` is resolved by the study loader)."""
+    from fscuc.margins import check_margin_params
+
+    p = dict(params or {})
+    check_keys(p, [k for k in KEYS if k != "simulator"])
+    margin = p.get("margin")
+    if margin is not None and not isinstance(margin, dict):
+        raise ParamError("margin", f"expected a margin table, e.g. {{kind = \"conformal\", "
+                                   f"coverage = 0.9}}, got {margin!r}")
+    return {"margin": check_margin_params(margin) if margin else None,
+            "rounds": number(p, "rounds", DEFAULTS["rounds"], lo=0, hi=50, integer=True),
+            "neighbours": number(p, "neighbours", DEFAULTS["neighbours"], lo=0, hi=1000,
+                                 integer=True),
+            "band_hz": number(p, "band_hz", DEFAULTS["band_hz"], lo=0.0, hi=5.0),
+            "commitment_share": number(p, "commitment_share", DEFAULTS["commitment_share"],
+                                       lo=0.0, hi=1.0),
+            "weight": number(p, "weight", DEFAULTS["weight"], lo=1, hi=100, integer=True)}
+
+
+def _shift(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, delta: float
+           ) -> tuple[np.ndarray, float]:
+    """``p`` with ``delta`` MW added over the online units in proportion to their room
+    (headroom to add, footroom to take), overflow passed on; and what could not be placed."""
+    p = p.copy()
+    left = float(delta)
+    for _ in range(len(p) + 1):
+        if abs(left) <= 1e-9:
+            break
+        room = np.where(on, (pmax - p) if left > 0 else (p - pmin), 0.0)
+        room = np.maximum(room, 0.0)
+        total = room.sum()
+        if total <= 1e-9:
+            break
+        step = np.minimum(room, room / total * abs(left))
+        p = p + np.sign(left) * step
+        left -= np.sign(left) * step.sum()
+    return p, left
+
+
+def _redispatch(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray,
+                rng: np.random.Generator) -> np.ndarray:
+    """A random feasible dispatch of the same units and output, mixed with ``p``."""
+    total = p[on].sum()
+    q = np.where(on, pmin, 0.0)
+    w = rng.uniform(size=len(p)) ** 2  # uneven splits: some units near a limit
+    head = np.where(on, pmax - pmin, 0.0)
+    q, _ = _shift_weighted(q, head, w, total - q.sum())
+    alpha = rng.uniform(0.1, 1.0)
+    return np.where(on, (1.0 - alpha) * p + alpha * q, 0.0)
+
+
+def _shift_weighted(q: np.ndarray, head: np.ndarray, w: np.ndarray, amount: float
+                    ) -> tuple[np.ndarray, float]:
+    add = np.zeros_like(q)
+    left = amount
+    for _ in range(len(q) + 1):
+        room = head - add
+        wr = np.where(room > 1e-12, w * head, 0.0)
+        s = wr.sum()
+        if left <= 1e-9 or s <= 0:
+            break
+        step = np.minimum(wr / s * left, room)
+        add += step
+        left -= step.sum()
+    return q + add, left
+
+
+def _switch(u: np.ndarray, p: np.ndarray, pmin: np.ndarray, pmax: np.ndarray,
+            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray] | None:
+    """One unit switched on (at a random output) or off, the others redispatched to keep the
+    synchronous output; None when no switch keeps the point feasible."""
+    on = u > 0
+    total = p[on].sum()
+    options = []
+    for g in range(len(u)):
+        if on[g]:
+            rest = on.copy()
+            rest[g] = False
+            if rest.any() and pmax[rest].sum() >= total - 1e-6 and pmin[rest].sum() <= total:
+                options.append(g)
+        elif pmin[on].sum() + pmin[g] <= total:
+            options.append(g)
+    if not options:
+        return None
+    g = int(rng.choice(options))
+    u2, p2 = u.copy(), p.copy()
+    if on[g]:
+        u2[g], p2[g] = 0, 0.0
+        p2, left = _shift(p2, u2 > 0, pmin, pmax, p[g])
+    else:
+        u2[g] = 1
+        room = min(pmax[g], total - pmin[on].sum()) - pmin[g]
+        p2[g] = pmin[g] + rng.uniform(0.0, 1.0) * max(room, 0.0)
+        p2, left = _shift(p2, on, pmin, pmax, -p2[g])
+        p2[g] -= left  # what the others could not give back, the new unit does not produce
+        left = 0.0
+    if abs(left) > 1e-6 or p2[g] < (pmin[g] - 1e-9 if u2[g] else -1e-9):
+        return None
+    return u2, np.where(u2 > 0, np.clip(p2, pmin, pmax), 0.0)
+
+
+def hours_of_interest(hour: np.ndarray, labels: Labels, limit_hz: float, band_hz: float,
+                      n_hours: int) -> np.ndarray:
+    """Hours with a simulated nadir below ``limit + band_hz`` or an unconverged trip."""
+    ok = np.asarray(labels.converged, dtype=bool) & np.isfinite(labels.nadir_hz)
+    near = ~ok | (np.where(ok, labels.nadir_hz, -np.inf) < limit_hz + band_hz)
+    return np.flatnonzero(np.bincount(hour[near], minlength=n_hours) > 0)
+
+
+def neighbour_points(system: System, base: OperatingPoints, hours: np.ndarray, n: int,
+                     commitment_share: float, criterion: str, tie_mw: float,
+                     rng: np.random.Generator) -> tuple[OperatingPoints, np.ndarray, np.ndarray]:
+    """``n`` perturbed copies of each of ``hours`` (rows of ``base``: one per hour), each with
+    the trips the criterion secures.  Returns ``(points, hour, kind)``; ``kind`` indexes
+    :data:`KINDS`."""
+    units = system.units
+    us, ps, ws, ls, hs, ks = [], [], [], [], [], []
+    for t in hours:
+        u, p = base.commitment[t], base.dispatch_mw[t]
+        for _ in range(n):
+            kind = 2 if rng.uniform() < commitment_share else 1
+            moved = _switch(u, p, units.pmin_mw, units.pmax_mw, rng) if kind == 2 else None
+            if moved is None:
+                kind = 1
+                moved = u, _redispatch(p, u > 0, units.pmin_mw, units.pmax_mw, rng)
+            us.append(moved[0])
+            ps.append(moved[1])
+            ws.append(base.wind_mw[t])
+            ls.append(base.load_mw[t])
+            hs.append(t)
+            ks.append(kind)
+    g, n_w = units.count, len(system.wind.name)
+    if not us:
+        return (OperatingPoints(np.zeros((0, g), np.int8), np.zeros((0, g)),
+                                np.zeros((0, n_w)), np.zeros(0), np.zeros(0, np.int64),
+                                np.zeros(0, np.int64)),
+                np.zeros(0, np.int64), np.zeros(0, np.int64))
+    u, p = np.asarray(us, dtype=np.int8), np.asarray(ps)
+    # the load is what the units and the scheduled wind supply (shedding kept as scheduled)
+    w, load = np.asarray(ws), np.asarray(ls)
+    load = p.sum(axis=1) + w.sum(axis=1)
+    rows, trips = secured_trips(u, p, criterion, tie_mw if criterion == "largest-unit" else None)
+    pts = OperatingPoints(u[rows], p[rows], w[rows], load[rows], trips, rows)
+    return pts, np.asarray(hs)[rows], np.asarray(ks)[rows]
+
+
+def schedule_base(system: System, day: Day, sched: tuple, criterion: str, tie_mw: float
+                  ) -> tuple[np.ndarray, OperatingPoints, OperatingPoints]:
+    """The schedule's trips ``(hour, points)`` and its one point per hour (for neighbours)."""
+    hour, points = schedule_points(system, day, *sched, criterion=criterion, tie_mw=tie_mw)
+    per_hour_rows = np.array([np.flatnonzero(hour == t)[0] for t in range(day.hours)])
+    base = OperatingPoints(points.commitment[per_hour_rows], points.dispatch_mw[per_hour_rows],
+                           points.wind_mw[per_hour_rows], points.load_mw[per_hour_rows],
+                           points.tripped[per_hour_rows], None)
+    return hour, points, base
+
+
+def concat_points(parts: list[OperatingPoints]) -> OperatingPoints:
+    return OperatingPoints(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                             ("commitment", "dispatch_mw", "wind_mw", "load_mw", "tripped")),
+                           np.concatenate([np.asarray(p.group if p.group is not None else
+                                                      np.arange(len(p))) for p in parts]))
+

@@ -1,0 +1,218 @@
+"""The closed loop (``[closed_loop]``): rounds of re-simulation, retraining and re-solving."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fscuc
+from fscuc import loop
+from fscuc.closedloop import secured_trips
+from fscuc.errors import StudyError
+from fscuc.plugins import load_registry
+from fscuc.runner import Runner, run_study
+from fscuc.store import Store
+from fscuc.study import load_study
+from fscuc.system.sampler import check_points
+from fscuc.types import Layer, OperatingPoints, TrainedModel
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+OPTIMISM_HZ = 0.2
+
+
+class Optimistic:
+    """Least squares on the features, then 0.2 Hz added: calls insecure hours secure."""
+    name, version, uses_loss = "optimistic", "1.0", False
+
+    def check_params(self, params):
+        return dict(params)
+
+    def fit(self, x_train, y_train, x_val, y_val, *, params, loss, limit_hz, system, seed,
+            progress=None):
+        a = np.column_stack([x_train, np.ones(len(x_train))])
+        coef, *_ = np.linalg.lstsq(a, y_train, rcond=None)
+        return TrainedModel(predictor=self.name, output="nadir_hz", bound=limit_hz,
+                            layers=[Layer(coef[None, :-1].astype(np.float64),
+                                          np.array([coef[-1] + OPTIMISM_HZ]))],
+                            feature_set="paper", params={}, info={})
+
+
+class _Plugin:
+    @fscuc.hookimpl
+    def fscuc_register_predictors(self, register):
+        register(Optimistic())
+
+
+def _registry():
+    return load_registry(extra={"optimistic-test": _Plugin()})
+
+
+def _study(tmp_path: Path, rounds: int = 3, margin: bool = True) -> Path:
+    text = TINY.read_text().replace('[uc]\n', '''[[predictors]]
+name = "opt"
+predictor = "optimistic"
+
+[uc]
+''').replace('time_limit_s = 20', 'time_limit_s = 30')
+    loop_table = f"rounds = {rounds}, neighbours = 6"
+    if margin:
+        loop_table += ', margin = {kind = "conformal", coverage = 0.95}'
+    text += f'''
+[[cases]]
+name = "opt"
+predictor = "opt"
+closed_loop = {{ {loop_table} }}
+'''
+    path = tmp_path / "loop.toml"
+    path.write_text(text)
+    return path
+
+
+def _rows(db: Path, sql: str, params=()):
+    with Store(db).reader() as con:
+        return con.execute(sql, list(params)).fetchall()
+
+
+def _violation_hours(db: Path, item: str) -> int:
+    return _rows(db, "SELECT v.violation_hours + coalesce((SELECT count(DISTINCT hour) FROM "
+                     "validation_checks c WHERE c.validation_key = v.validation_key AND NOT "
+                     "c.converged), 0) FROM current_validations v WHERE item = ?",
+                 [f"{item}@swing"])[0][0]
+
+
+@pytest.fixture(scope="module")
+def loop_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("loop")
+    reg = _registry()
+    study = load_study(_study(tmp), reg)
+    db = tmp / "loop.duckdb"
+    summary = run_study(study, reg, db)
+    return study, db, summary
+
+
+def test_an_optimistic_predictor_ends_secure_after_its_rounds(loop_run):
+    study, db, summary = loop_run
+    assert not summary.failed
+    assert _violation_hours(db, "opt") > 0  # round 0 really is optimistic
+    rounds = _rows(db, "SELECT round, converged, n_points, violation_hours FROM "
+                       "current_loop_rounds WHERE case_name = 'opt' ORDER BY round")
+    assert rounds[0][:2] == (1, False) and rounds[0][2] > 0
+    # the loop stopped on a round whose check of the previous schedule found nothing ...
+    last, converged, n_points, viol = rounds[-1]
+    assert converged and n_points == 0 and viol == 0
+    final = f"opt#{last - 1}"
+    # ... and that schedule's validation agrees: 0 violation hours, near ties included
+    assert _violation_hours(db, final) == 0
+    # rounds after the stop are not computed, and not reported missing
+    status = dict(_rows(db, "SELECT stage || ':' || item, status FROM study_items"))
+    for later in range(last, 4):
+        assert status[f"solve:opt#{later}"] == "unneeded"
+    # every round's model saw the points added so far, margin calibrated on them
+    n_added = _rows(db, "SELECT m.n FROM metrics m JOIN current_models c USING (model_key) "
+                        "WHERE c.item = 'opt#1' AND m.split = 'added'")[0][0]
+    assert n_added == rounds[0][2]
+
+
+def test_an_interrupted_loop_resumes_at_its_round(loop_run, tmp_path, monkeypatch):
+    study, db_full, _ = loop_run
+    last = _rows(db_full, "SELECT max(round) FROM current_loop_rounds")[0][0]
+    assert last >= 2, "the loop must retrain at least once for this test to mean something"
+    reg = _registry()
+    db = tmp_path / "interrupted.duckdb"
+    real = Runner._solve
+
+    def interrupt_round_1(self, todo, added):  # after round 1's points and model are stored
+        if any(item.endswith("#1") for item, *_ in todo):
+            raise KeyboardInterrupt
+        return real(self, todo, added)
+
+    monkeypatch.setattr(Runner, "_solve", interrupt_round_1)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, reg, db)
+    monkeypatch.setattr(Runner, "_solve", real)
+    summary = run_study(study, reg, db)
+    assert {"dataset:dataset", "solve:opt", "loop:opt#1", "model:opt#1"} <= set(summary.reused)
+    assert "solve:opt#1" in summary.computed and "model:opt#1" not in summary.computed
+    assert _rows(db, "SELECT max(round) FROM current_loop_rounds")[0][0] == last
+    q = ("SELECT item, objective, status FROM current_solves WHERE item LIKE 'opt%' "
+         "ORDER BY item")
+    full, resumed = _rows(db_full, q), _rows(db, q)
+    assert [r[0] for r in resumed] == [r[0] for r in full]
+    for a, b in zip(full, resumed):
+        assert b[2] == a[2] == "optimal"
+        assert b[1] == pytest.approx(a[1], rel=1e-9)
+
+
+def test_neighbours_are_valid_points_with_the_criterions_trips(fscuc_system, fscuc_points):
+    base = OperatingPoints(fscuc_points.commitment[:5], fscuc_points.dispatch_mw[:5],
+                           fscuc_points.wind_mw[:5], fscuc_points.load_mw[:5],
+                           fscuc_points.tripped[:5], None)
+    rng = np.random.default_rng(0)
+    for crit in ("largest-unit", "every-online-unit"):
+        pts, hour, kind = loop.neighbour_points(fscuc_system, base, np.arange(5), 12, 0.5,
+                                                crit, 1.0, rng)
+        check_points(fscuc_system, pts)  # balanced, within limits, tripped unit online
+        assert set(kind) == {1, 2}  # redispatched and switched commitments both drawn
+        # the same synchronous output and wind as the hour they perturb
+        np.testing.assert_allclose(pts.dispatch_mw.sum(axis=1),
+                                   base.dispatch_mw[hour].sum(axis=1), atol=1e-6)
+        np.testing.assert_array_equal(pts.wind_mw, base.wind_mw[hour])
+        rows, units = secured_trips(pts.commitment, pts.dispatch_mw, crit,
+                                    1.0 if crit == "largest-unit" else None)
+        # every point's own trips are among what the criterion secures for it
+        assert len(rows) >= len(np.unique(pts.group))
+        switched = kind == 2
+        assert np.any(np.abs(pts.commitment[switched] - base.commitment[hour[switched]]).sum(
+            axis=1) == 1)
+
+
+def test_hours_of_interest_are_near_or_below_the_limit_or_unchecked():
+    from fscuc.types import Labels
+
+    nadir = np.array([49.5, 49.25, 49.1, 49.9, np.nan])
+    n = len(nadir)
+    labels = Labels(nadir, nadir, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n, int),
+                    np.array([True, True, True, True, False]), np.zeros(n))
+    hours = loop.hours_of_interest(np.array([0, 1, 2, 3, 4]), labels, 49.2, 0.1, 6)
+    assert list(hours) == [1, 2, 4]
+
+
+@pytest.mark.parametrize("table, key", [
+    ('closed_loop = { rounds = -1 }', "rounds"),
+    ('closed_loop = { rounds = 2, neighbour = 3 }', "neighbour"),
+    ('closed_loop = { rounds = 2, margin = 0.1 }', "margin"),
+    ('closed_loop = { rounds = 2, simulator = "swang" }', "simulator"),
+])
+def test_bad_closed_loop_settings_are_one_line_errors(tmp_path, table, key):
+    text = TINY.read_text().replace('name = "b"\npredictor = "mlp-mae"',
+                                    f'name = "b"\npredictor = "mlp-mae"\n{table}')
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(StudyError) as err:
+        load_study(path, load_registry())
+    assert key in str(err.value) and "closed_loop" in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_a_loop_needs_a_predictor_and_case_names_keep_their_separators(tmp_path):
+    reg = load_registry()
+    for old, new, key in (('name = "a"\npredictor = "none"',
+                           'name = "a"\npredictor = "none"\nclosed_loop = { rounds = 1 }',
+                           "cases[1].closed_loop.rounds"),
+                          ('name = "a"', 'name = "a#1"', "cases[1].name")):
+        path = tmp_path / "bad.toml"
+        path.write_text(TINY.read_text().replace(old, new, 1))
+        with pytest.raises(StudyError, match=key.replace("[", r"\[").replace("]", r"\]")):
+            load_study(path, reg)
+
+
+def test_a_case_without_a_loop_keeps_its_keys(tmp_path):
+    """Adding [closed_loop] defaults with rounds = 0 changes no stored result's key."""
+    from fscuc.runner import plan
+
+    reg = load_registry()
+    path = tmp_path / "same.toml"
+    path.write_text(TINY.read_text() + "\n[closed_loop]\nneighbours = 3\n")
+    a, b = load_study(TINY, reg), load_study(path, reg)
+    assert plan(a, reg).keys == plan(b, reg).keys and a.hash == b.hash
