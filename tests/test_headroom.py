@@ -334,3 +334,30 @@ def test_near_ties_need_check_lazy(tmp_path):
     study.write_text(text.replace("[uc]\n", "[uc]\ntie_mw = 1.0\n", 1))
     with pytest.raises(StudyError, match=r"uc.tie_mw: securing near ties is not yet supported"):
         load_study(study, load_registry())
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_shared_commitment_neurons_keep_the_tight_optimum(criterion, monkeypatch):
+    """Neurons reading only the commitment and the load are built once per hour and shared
+    by the hour's copies: the same optimum as one set per copy, with fewer binaries."""
+    system, day = small_system(), small_day(5)
+    net = physical_concave_net(system.units.count)
+    net.layers[0].bias[:2] = [-0.25, -0.35]  # unstable over the commitments: binaries
+    lay = em.layout_of(net, system)
+    assert em.shared_neurons(net, lay) == [0, 1]
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "criterion": criterion},
+                    CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.5))
+    cfg = {"time_limit_s": 60, "criterion": criterion, "formulation": "tight", "mip_gap": 0.0}
+    shared = solve_uc(system, day, net, cfg, CbcBackend())
+    monkeypatch.setattr(em, "shared_neurons", lambda net, lay: [])
+    per_copy = solve_uc(system, day, net, cfg, CbcBackend())
+    for sol in (shared, per_copy):
+        assert sol.status == "optimal", sol.message
+        assert sol.exactness_err <= 1e-6
+        assert (np.nan_to_num(sol.predicted_nadir, nan=np.inf) >= net.bound).all()
+    assert shared.objective == pytest.approx(per_copy.objective, rel=1e-6)
+    assert shared.objective > free.objective + 1e-3  # the constraint binds
+    assert shared.n_binaries < per_copy.n_binaries

@@ -130,6 +130,9 @@ class Embedding:
     big_m: float | None = None
     envelopes: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
+    #: t -> {neuron: (kind, z, a)}: hidden neurons shared by every copy of hour t
+    #: (:func:`shared_neurons`)
+    shared: dict = field(default_factory=dict)
 
 
 def hour_polytopes(uc: UCModel) -> list[bd.HourPolytope]:
@@ -209,10 +212,83 @@ def hypograph_neurons(net: TrainedModel) -> set[int]:
     return {int(n) for n in np.flatnonzero(np.asarray(net.layers[-1].weight)[0] < 0)}
 
 
+def shared_neurons(net: TrainedModel, lay: FeatureLayout) -> list[int]:
+    """Neurons of a one-hidden-layer network that read only the commitment and the hour's
+    load (a ``concave-dispatch`` network's commitment neurons).
+
+    A gated copy for unit g reads the constant 1 for u_g and the real commitment elsewhere,
+    so whenever the copy is active (u_g = 1) such a neuron equals the same neuron evaluated
+    at the real commitment: one neuron per hour, shared by all the hour's copies, is exact
+    where it matters (the inactive copies are relaxed by their big-M), and it gives the hour
+    one set of binaries instead of one per copy."""
+    if len(net.layers) != 2:
+        return []
+    w = np.asarray(net.layers[0].weight)
+    allowed = np.zeros(w.shape[1], dtype=bool)
+    allowed[:lay.n_units] = True
+    if lay.load_col is not None:
+        allowed[lay.load_col] = True
+    hypo = hypograph_neurons(net)
+    return [n for n in range(w.shape[0]) if n not in hypo and not np.any(w[n, ~allowed])]
+
+
+def _interval(bias: float, wn: np.ndarray, drop: int | None = None) -> tuple[float, float]:
+    """Bounds of ``bias + wn . u`` over binary u (``drop``: that unit offline)."""
+    if drop is not None:
+        wn = np.where(np.arange(len(wn)) == drop, 0.0, wn)
+    return bias + float(np.minimum(wn, 0).sum()), bias + float(np.maximum(wn, 0).sum())
+
+
+def _add_shared(m: mip.Model, net: TrainedModel, lay: FeatureLayout, u: list, load_mw: float,
+                neurons: list[int], name: str) -> dict:
+    """The hour's shared neurons (eqs. 8c-8e, interval bounds over the commitments its units
+    can take): ``{neuron: (kind, term, binary, bias, weights)}`` (kind as in NetCopy)."""
+    w, b = np.asarray(net.layers[0].weight), np.asarray(net.layers[0].bias)
+    can_on = np.array([v.ub >= 0.5 for v in u])
+    out = {}
+    for n in neurons:
+        bias = float(b[n]) + (float(w[n, lay.load_col]) * float(load_mw)
+                              if lay.load_col is not None else 0.0)
+        wn = w[n, :lay.n_units] * can_on
+        lo, hi = _interval(bias, wn)
+        z_pre = _lin(wn, bias, u)
+        if hi <= 0:
+            out[n] = ("off", 0.0, None, bias, wn)
+        elif lo >= 0:
+            out[n] = ("on", z_pre, None, bias, wn)
+        else:
+            z = m.add_var(f"{name}_z{n}", lb=0.0, ub=hi)
+            a = m.add_var(f"{name}_a{n}", var_type=mip.BINARY)
+            m.add_constr(z >= z_pre)
+            m.add_constr(z <= z_pre - lo * (1 - a))
+            m.add_constr(z <= hi * a)
+            out[n] = ("relu", z, a, bias, wn)
+    return out
+
+
+def _output_floor(net: TrainedModel, off: list, shared: dict, off_unit: int | None) -> float:
+    """A lower bound of a one-hidden-layer copy's output while its gate is off (the big-M of
+    the gate): its own neurons' bounds over the inactive region ``off``, the shared neurons'
+    over the commitments left (``off_unit``: the unit then offline, every-online-unit)."""
+    w2, b2 = np.asarray(net.layers[-1].weight[0]), float(net.layers[-1].bias[0])
+    lo_off, hi_off = off[0]
+    total = b2
+    for n, wgt in enumerate(w2):
+        if n in shared:
+            lo, hi = _interval(shared[n][3], shared[n][4], off_unit)
+        else:
+            lo, hi = lo_off[n], hi_off[n]
+        lo, hi = max(lo, 0.0), max(hi, 0.0)
+        total += wgt * (lo if wgt >= 0 else hi)
+    return float(total)
+
+
 def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bool,
-                const_m: float | None, name: str) -> tuple[mip.Var, list, int]:
+                const_m: float | None, name: str, shared: dict | None = None
+                ) -> tuple[mip.Var, list, int]:
     """Eqs. (8a)-(8g) for one copy.  Returns (output var, neurons, folded count); the
-    neurons of :func:`hypograph_neurons` get the hypograph rows instead (no binary)."""
+    neurons of :func:`hypograph_neurons` get the hypograph rows instead (no binary), those in
+    ``shared`` (first hidden layer, see :func:`shared_neurons`) are the hour's."""
     terms = x
     neurons_per_layer = []
     folded = 0
@@ -223,6 +299,10 @@ def add_network(m: mip.Model, net: TrainedModel, x: list, pre: list, *, fold: bo
         nxt, neurons = [], []
         last_hidden = l == n_layers - 2
         for n in range(layer.weight.shape[0]):
+            if l == 0 and shared and n in shared:
+                nxt.append(shared[n][1])
+                neurons.append(("shared", None, None))
+                continue
             z_pre = _lin(layer.weight[n], layer.bias[n], terms)
             if fold and hi[n] <= 0:  # stably inactive: z = 0
                 nxt.append(0.0)
@@ -411,8 +491,15 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
         return ok
 
     exact = enumerate_ok and tighten and not context and G <= 12
+    share = shared_neurons(net, context) if context else []
     for t in range(T):
         poly = polys[t]
+        shared = None
+        if share:
+            shared = _add_shared(m, net, context, list(uc.u[t]), uc.day.load_mw[t], share,
+                                 f"sh{t}")
+            emb.shared[t] = shared
+            emb.info["shared_neurons"] = emb.info.get("shared_neurons", 0) + len(share)
         mu = None
         if lu:
             mu = mu_tie_rule(uc, emb, t, poly)
@@ -482,9 +569,14 @@ def _embed_gated(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
             x[G + g] = slot
             x += _extra_exprs(uc, t, context, one=g)
             y, neurons, folded = add_network(m, net, x, pre, fold=True, const_m=None,
-                                             name=f"n{t}_{g}")
-            off_lo = off[-1][0][0] if off is not None else pre[-1][0][0]
-            big = max(0.0, need - float(min(off_lo, pre[-1][0][0])))
+                                             name=f"n{t}_{g}", shared=shared)
+            if shared:  # the shared neurons range over every commitment, the copy's own not
+                floor = _output_floor(net, off if off is not None else pre, shared,
+                                      None if lu else g)
+                big = max(0.0, need - floor)
+            else:
+                off_lo = off[-1][0][0] if off is not None else pre[-1][0][0]
+                big = max(0.0, need - float(min(off_lo, pre[-1][0][0])))
             m.add_constr(y >= need - big * (1 - gate), name=f"freq_{t}_{g}")
             emb.neurons_folded += folded
             emb.copies.append(NetCopy((t, g), y, neurons, gate=gate, slot=slot, trip=g))
@@ -658,6 +750,13 @@ def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dic
         x = x_by_key[(t,)]
         G = len(slots)
         out += [(slots[g], float(x[G + g])) for g in range(G)]
+    shared_h = {}  # the shared neurons at the hour's real commitment and load
+    for t, neurons in emb.shared.items():
+        z_pre = net.layers[0].weight @ np.asarray(x_by_key[(t,)], float) + net.layers[0].bias
+        shared_h[t] = np.maximum(z_pre, 0.0)
+        for n, (kind, z, a, *_) in neurons.items():
+            if kind == "relu":
+                out += [(z, float(shared_h[t][n])), (a, 1.0 if z_pre[n] > 0 else 0.0)]
     for copy in emb.copies:
         h = np.asarray(x_by_key[copy.key], dtype=np.float64)
         if copy.slot is not None:
@@ -666,6 +765,9 @@ def start_values(emb: Embedding, net: TrainedModel, x_by_key: dict, mu_by_t: dic
             z_pre = layer.weight @ h + layer.bias
             h = np.maximum(z_pre, 0.0)
             for n, (kind, z, a) in enumerate(copy.layers[l]):
+                if kind == "shared":
+                    h[n] = shared_h[copy.key[0]][n]
+                    continue
                 if kind == "off":
                     h[n] = 0.0
                     continue

@@ -276,6 +276,7 @@ def _binaries(uc: UCModel, emb: em.Embedding | None) -> list[mip.Var]:
         out += [v for mu in emb.mu.values() for v in mu]
         out += [a for c in emb.copies for layer in c.layers for kind, _, a in layer
                 if kind == "relu"]
+        out += [n[2] for hour in emb.shared.values() for n in hour.values() if n[0] == "relu"]
     return out
 
 
