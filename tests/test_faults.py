@@ -244,7 +244,7 @@ def test_a_failing_release_shows_no_older_result_and_exits_1(site, work):
     assert "missing: solve 'c' (skipped: predictor 'p-flaky' has no trained model)" \
         in report.stdout
     assert sorted(p.name for p in (work / "png").glob("*.png")) == [
-        "faults-commitment.png", "faults-tradeoff.png"]
+        "faults-commitment.png", "faults-nadir.png", "faults-tradeoff.png"]
 
     after = collect(str(db), _study_hash(db, "faults"))
     assert [c["item"] for c in after.cases] == ["a", "b", "floor"]
@@ -377,8 +377,8 @@ def test_recompute_the_dataset_replaces_it_and_reruns_what_depends_on_it(site, w
 
 
 @pytest.mark.parametrize("flag,message", [
-    ("trian", "unknown stage 'trian'; did you mean 'train'? (allowed: dataset, solve, train, "
-              "validate)"),
+    ("trian", "unknown stage 'trian'; did you mean 'train'? (allowed: dataset, loop, solve, "
+              "train, validate)"),
     ("solve:z", "'solve:z': no solve item 'z' in the study; allowed: a, b, floor"),
     ("validate:c@swing", "'validate:c@swing': no validate item 'c@swing' in the study; did "
                          "you mean 'b@swing'? (allowed: a@swing, b@swing, floor@swing)"),

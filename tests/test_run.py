@@ -112,7 +112,8 @@ def test_report_from_store_alone(tiny_store, tmp_path, capsys):
     text = md.read_text()
     assert "| case |" in text and "hash" in text
     pngs = sorted(png.glob("*.png"))
-    assert len(pngs) == 2 and all(p.stat().st_size > 5000 for p in pngs)
+    # commitment grid, trade-off, simulated nadir per hour (no closed loop: no convergence)
+    assert len(pngs) == 3 and all(p.stat().st_size > 5000 for p in pngs)
 
 
 def test_sql_is_read_only_and_formats(tiny_store, capsys):

@@ -6,27 +6,31 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
+from rich.text import Text
 
 from fscuc.report.data import collect, plugin_versions, resolve_study
 from fscuc.report.layout import Spec, make_console, print_panels, print_table
-from fscuc.report.tables import (CASE_COLUMNS, FIDELITY_COLUMNS, PREDICTOR_COLUMNS, SECURITY_COLUMNS, case_rows,
-                                 contradictions, fidelity_rows, header_lines, predictor_rows,
-                                 security_rows,
-                                 tradeoff_rows)
+from fscuc.report.tables import (CASE_COLUMNS, FIDELITY_COLUMNS, LOOP_COLUMNS, PREDICTOR_COLUMNS,
+                                 SECURITY_COLUMNS, case_rows, contradictions, fidelity_rows,
+                                 header_lines, loop_cases, loop_rows, loop_summary, loop_title,
+                                 predictor_rows, security_rows, tradeoff_rows)
 
 __all__ = ["render_terminal", "render_markdown", "render_pngs", "resolve_study"]
 
 
 GRID_TITLE = ("Commitment (rows: hour, 0-based as the store's `hour`; columns: unit, 1-based = "
-              "store `unit` + 1; ○ off, ◔◑◕● on, shade = P/Pmax)")
+              "store `unit` + 1; ○ off, ◔◑◕● on, shade = P/Pmax; ✗ = a violation hour by the "
+              "first simulator)")
+VIOLATION_MARK = " ✗"
 
 
-def _grid_text(u: np.ndarray, p: np.ndarray, pmax: np.ndarray,
-               units: range | None = None) -> list[str]:
-    """Fig. 5 in text: one row per hour, ○ = off, ●/◕/◑/◔ = on with shade = P/Pmax."""
+def _grid_text(u: np.ndarray, p: np.ndarray, pmax: np.ndarray, units: range | None = None,
+               violation: np.ndarray | None = None) -> list[Text]:
+    """Fig. 5 in text: one row per hour, ○ = off, ●/◕/◑/◔ = on with shade = P/Pmax; a
+    violation hour's number in red and ✗ at the row's end."""
     glyphs = "◔◑◕●"
     units = units if units is not None else range(u.shape[1])
-    lines = ["hour " + " ".join(f"{g + 1:>2}" for g in units)]
+    lines = [Text("hour " + " ".join(f"{g + 1:>2}" for g in units))]
     for t in range(u.shape[0]):
         cells = []
         for g in units:
@@ -35,20 +39,28 @@ def _grid_text(u: np.ndarray, p: np.ndarray, pmax: np.ndarray,
             else:
                 share = p[t, g] / pmax[g] if pmax[g] else 0
                 cells.append(" " + glyphs[min(3, int(share * 4 - 1e-9))])
-        lines.append(f"{t:>4} " + " ".join(cells))
+        bad = violation is not None and bool(violation[t])
+        line = Text()  # Text(style=) would colour the whole row
+        line.append(f"{t:>4}", style="bold red" if bad else "")
+        line.append(" " + " ".join(cells))
+        if bad:
+            line.append(VIOLATION_MARK, style="bold red")
+        lines.append(line)
     return lines
 
 
-def _grid_panels(schedules: dict, pmax: np.ndarray, width: int) -> list[tuple[str, list[str]]]:
+def _grid_panels(schedules: dict, pmax: np.ndarray, width: int) -> list[tuple[str, list[Text]]]:
     """Each case's grid as a panel no wider than the console: with more units than fit, the
     units are split into ranges, each range shown for every case side by side."""
     n_units = len(pmax)
-    per_panel = max(1, (width - 8) // 3)  # "hour" and 3 characters a unit, in a bordered cell
+    # "hour", 3 characters a unit and the violation mark, in a bordered cell
+    per_panel = max(1, (width - 8 - len(VIOLATION_MARK)) // 3)
     panels = []
     for lo in range(0, n_units, per_panel):
         units = range(lo, min(n_units, lo + per_panel))
         suffix = "" if len(units) == n_units else f" (units {lo + 1}-{units[-1] + 1})"
-        panels += [(name + suffix, _grid_text(s["u"], s["p"], pmax, units))
+        panels += [(s.get("label", name) + suffix,
+                    _grid_text(s["u"], s["p"], pmax, units, s.get("violation")))
                    for name, s in schedules.items()]
     return panels
 
@@ -73,8 +85,12 @@ PREDICTOR_SPEC = Spec(
               "type", "hidden", "train s", "params"))
 CASE_SPEC = Spec(
     essential=("case", "status", "UC cost $"),
-    optional=("vs base", "predictor", "solve s", "gap %", "criterion", "formulation",
+    optional=("round", "vs base", "predictor", "solve s", "gap %", "criterion", "formulation",
               "binaries", "1st inc s", "exact err", "folded"))
+LOOP_SPEC = Spec(
+    essential=("round", "added points", "UC cost $", "viol. hours (sim)", "round s"),
+    optional=("prev MAE Hz", "prev bias Hz", "vs base", "min nadir Hz (sim)", "solve s",
+              "train s", "loop s", "gap %"))
 SECURITY_SPEC = Spec(
     essential=("case", "viol. hours (sim)"),
     optional=("violations (sim)", "coverage %", "near ties", "min nadir Hz (sim)",
@@ -108,6 +124,9 @@ def render_terminal(db_path: str, study_hash: str, *, wide: bool = False,
              security_rows(d), SECURITY_SPEC)
         cols, rows = tradeoff_rows(d)
         show("Conservativeness vs cost (★ = Pareto front)", cols, rows, TRADEOFF_SPEC)
+        for c in loop_cases(d):
+            show(loop_title(c), LOOP_COLUMNS, loop_rows(d, c), LOOP_SPEC)
+            con.print(loop_summary(c), highlight=False)
     if d.fidelity:
         show("Simulator fidelity (same operating points)", FIDELITY_COLUMNS, fidelity_rows(d),
              FIDELITY_SPEC)
@@ -144,6 +163,9 @@ def render_markdown(db_path: str, study_hash: str) -> str:
                   _md_table(SECURITY_COLUMNS, security_rows(d)), ""]
         cols, rows = tradeoff_rows(d)
         parts += ["## Conservativeness vs cost", "", _md_table(cols, rows), ""]
+        for c in loop_cases(d):
+            parts += [f"## {loop_title(c)}", "", _md_table(LOOP_COLUMNS, loop_rows(d, c)), "",
+                      loop_summary(c), ""]
     if d.fidelity:
         parts += ["## Simulator fidelity (same operating points)", "",
                   _md_table(FIDELITY_COLUMNS, fidelity_rows(d)), ""]
@@ -151,7 +173,9 @@ def render_markdown(db_path: str, study_hash: str) -> str:
     if d.schedules and pmax is not None:
         parts += [f"## {GRID_TITLE}", ""]
         for name, s in d.schedules.items():
-            parts += [f"### {name}", "", "```", *_grid_text(s["u"], s["p"], pmax), "```", ""]
+            grid = _grid_text(s["u"], s["p"], pmax, violation=s.get("violation"))
+            parts += [f"### {s.get('label', name)}", "", "```", *(line.plain for line in grid),
+                      "```", ""]
     parts += [f"- note: {x}" for x in contradictions(d)]
     parts += [f"- failed: {f['stage']} `{f['item']}` in `{f['plugin']}`: {f['error']}"
               for f in d.failures]
@@ -160,15 +184,20 @@ def render_markdown(db_path: str, study_hash: str) -> str:
 
 
 def render_pngs(db_path: str, study_hash: str, out_dir: str) -> list[str]:
-    from fscuc.report.figures import commitment_png, tradeoff_png
+    from fscuc.report.figures import commitment_png, convergence_png, nadir_png, tradeoff_png
 
     d = collect(db_path, study_hash)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    name = d.study["name"]
     written = []
     pmax = _pmax(d)
     if d.schedules and pmax is not None:
-        written.append(commitment_png(d, pmax, out / f"{d.study['name']}-commitment.png"))
+        written.append(commitment_png(d, pmax, out / f"{name}-commitment.png"))
     if d.cases:
-        written.append(tradeoff_png(d, out / f"{d.study['name']}-tradeoff.png"))
+        written.append(tradeoff_png(d, out / f"{name}-tradeoff.png"))
+    if any(c["validations"] for c in d.cases):
+        written.append(nadir_png(d, out / f"{name}-nadir.png"))
+    if loop_cases(d):
+        written.append(convergence_png(d, loop_cases(d), out / f"{name}-convergence.png"))
     return [str(p) for p in written]

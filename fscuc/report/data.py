@@ -22,6 +22,8 @@ class ReportData:
     failures: list[dict[str, Any]]
     missing: list[str] = field(default_factory=list)
     baseline_case: str | None = None
+    #: closed-loop rounds' retrained predictors ('CASE#r'): not predictors of the study
+    round_models: list[dict[str, Any]] = field(default_factory=list)
     #: whether the study re-simulates its schedules (else risk is the false-secure rate)
     validated: bool = False
 
@@ -58,7 +60,7 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                       [study_hash])
         keys = {(r["stage"], r["item"]): r["key"] for r in items}
         missing = [_missing(r) for r in sorted(items, key=lambda r: (r["stage"], r["item"]))
-                   if r["key"] is None and r.get("status") != "failed"]
+                   if r["key"] is None and r.get("status") not in ("failed", "unneeded")]
         limit = study["limit_hz"]
 
         dataset = None
@@ -72,7 +74,7 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                                  "d.dataset_key AND converged) AS max_nadir "
                                  "FROM datasets d WHERE dataset_key = ?", [limit, ds_key])[0]
 
-        models = []
+        all_models = []
         for (stage, item), key in sorted(keys.items()):
             if stage != "model" or key is None:
                 continue
@@ -82,45 +84,21 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                            "t.model_key = m.model_key AND t.split = 'test' WHERE m.model_key = ?",
                       [key])[0]
             m["item"] = item
-            models.append(m)
-        model_by_key = {m["model_key"]: m for m in models}
+            all_models.append(m)
+        model_by_key = {m["model_key"]: m for m in all_models}
+        # a round's model has its loop slot's item ('CASE#r')
+        round_items = {i["item"] for i in items if i["stage"] == "loop"}
+        models = [m for m in all_models if m["item"] not in round_items]
 
         cases, schedules = [], {}
-        order = [i["item"] for i in items if i["stage"] == "solve"]
-        for item in order:
-            key = keys.get(("solve", item))
-            if key is None:
+        for name in [i["item"] for i in items
+                     if i["stage"] == "solve" and i["item"] not in round_items]:
+            if keys.get(("solve", name)) is None:
                 continue
-            c = _rows(con, "SELECT * FROM solves WHERE solve_key = ?", [key])[0]
-            c["item"] = item
-            m = model_by_key.get(c["model_key"])
-            c["predictor_name"] = m["item"] if m else "none"
-            c["false_secure_rate"] = m["false_secure_rate"] if m else None
-            vals = []
-            for (stage, vitem), vkey in keys.items():
-                if stage == "validation" and vitem.rsplit("@", 1)[0] == item and vkey:
-                    vals += _validation(con, vkey)
-            c["validations"] = sorted(vals, key=lambda v: v["simulator"])
-            ke = c.get("kinetic_energy_mws")
-            c["mean_ke_gws"] = float(np.mean(ke)) / 1e3 if ke else None
-            hours = _rows(con, "SELECT hour, shed_mw, predicted FROM solve_hours WHERE "
-                               "solve_key = ? ORDER BY hour", [key])
-            c["shed_mwh"] = float(sum(h["shed_mw"] or 0 for h in hours))
-            # an offline unit's entry (every-online-unit) is NULL or NaN; v == v: not NaN
-            preds = [min(v for v in h["predicted"] if v is not None and v == v) for h in hours
-                     if h["predicted"] and any(v is not None and v == v
-                                               for v in h["predicted"])]
-            # Only a nadir is meaningful to show; a score (logit, kinetic-energy surplus) is not.
-            nadir_model = m is not None and m["output"] == "nadir_hz"
-            c["min_predicted"] = min(preds) if preds and nadir_model else None
+            c, sched = _case(con, items, keys, name, model_by_key)
             cases.append(c)
-            sch = con.execute("SELECT hour, unit, commitment, dispatch_mw FROM schedules WHERE "
-                              "solve_key = ? ORDER BY hour, unit", [key]).fetchnumpy()
-            if len(sch["hour"]):
-                t_n, g_n = int(sch["hour"].max()) + 1, int(sch["unit"].max()) + 1
-                schedules[item] = {
-                    "u": np.asarray(sch["commitment"]).reshape(t_n, g_n),
-                    "p": np.asarray(sch["dispatch_mw"], dtype=float).reshape(t_n, g_n)}
+            if sched is not None:
+                schedules[name] = sched
         fidelity = []
         for (stage, item), key in sorted(keys.items()):
             if stage == "fidelity" and key:
@@ -139,7 +117,86 @@ def collect(db_path: str, study_hash: str) -> ReportData:
     return ReportData(study=study, run=run, dataset=dataset, models=models, cases=cases,
                       schedules=schedules, fidelity=fidelity, failures=failures,
                       missing=missing, baseline_case=baseline,
+                      round_models=[m for m in all_models if m["item"] in round_items],
                       validated=any(r["stage"] == "validation" for r in items))
+
+
+def _round_of(item: str) -> tuple[str, int]:
+    """``('b', 2)`` of a round's solve or loop item ``'b#2'``; ``('b', 0)`` of the case
+    itself (a case name has no '#'; a predictor's may)."""
+    name, sep, r = item.partition("#")
+    return name, int(r) if sep else 0
+
+
+def _case(con, items: list[dict[str, Any]], keys: dict, name: str, model_by_key: dict
+          ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """A case as its final round (the highest with a solve result; 0 without a loop), with
+    every round up to it in ``rounds``, every loop row by round in ``loops`` (None: not
+    computed), and the final round's schedule."""
+    solved, loops = {}, {}
+    for i in items:
+        if i["stage"] not in ("solve", "loop") or _round_of(i["item"])[0] != name:
+            continue
+        r, key = _round_of(i["item"])[1], keys.get((i["stage"], i["item"]))
+        if i["stage"] == "solve" and key:
+            solved[r] = (i["item"], key)
+        elif i["stage"] == "loop":
+            loops[r] = _rows(con, "SELECT * EXCLUDE (params) FROM loop_rounds WHERE "
+                                  "loop_key = ?", [key])[0] if key else None
+    per_round = {r: _solve_result(con, keys, item, key, model_by_key)
+                 for r, (item, key) in sorted(solved.items())}
+    rounds = []
+    for r, cr in per_round.items():
+        m = model_by_key.get(cr["model_key"])
+        rounds.append({"round": r, "item": cr["item"], "loop": loops.get(r),
+                       "train_s": m["train_s"] if m else None,
+                       **{k: cr[k] for k in ("objective", "gap", "wall_s", "status",
+                                             "validations")}})
+    final = max(per_round)
+    c = per_round[final]
+    check = next((row for row in loops.values() if row and row["converged"]), None)
+    # A round's model is the case's predictor retrained: named as the predictor.
+    c.update(item=name, round=final, predictor_name=per_round[0]["predictor_name"],
+             rounds_planned=len(loops), loop_check=check, loop_converged=check is not None,
+             rounds=rounds, loops=loops)
+    sch = con.execute("SELECT hour, unit, commitment, dispatch_mw FROM schedules WHERE "
+                      "solve_key = ? ORDER BY hour, unit", [c["solve_key"]]).fetchnumpy()
+    if not len(sch["hour"]):
+        return c, None
+    t_n, g_n = int(sch["hour"].max()) + 1, int(sch["unit"].max()) + 1
+    vals = c["validations"]  # the grid marks the first simulator's violating hours
+    bad = [h["hour"] for h in vals[0]["hourly"] if h["violation"]] if vals else []
+    return c, {"u": np.asarray(sch["commitment"]).reshape(t_n, g_n),
+               "p": np.asarray(sch["dispatch_mw"], dtype=float).reshape(t_n, g_n),
+               "violation": np.isin(np.arange(t_n), bad),
+               "simulator": vals[0]["simulator"] if vals else None,
+               "label": name + (f" (round {final})" if loops else "")}
+
+
+def _solve_result(con, keys: dict, item: str, key: str, model_by_key: dict) -> dict[str, Any]:
+    """One stored solve with its predictor, validations and per-hour summaries."""
+    c = _rows(con, "SELECT * FROM solves WHERE solve_key = ?", [key])[0]
+    c["item"] = item
+    m = model_by_key.get(c["model_key"])
+    c["predictor_name"] = m["item"] if m else "none"
+    c["false_secure_rate"] = m["false_secure_rate"] if m else None
+    vals = []
+    for (stage, vitem), vkey in keys.items():
+        if stage == "validation" and vitem.rsplit("@", 1)[0] == item and vkey:
+            vals += _validation(con, vkey)
+    c["validations"] = sorted(vals, key=lambda v: v["simulator"])
+    ke = c.get("kinetic_energy_mws")
+    c["mean_ke_gws"] = float(np.mean(ke)) / 1e3 if ke else None
+    hours = _rows(con, "SELECT hour, shed_mw, predicted FROM solve_hours WHERE "
+                       "solve_key = ? ORDER BY hour", [key])
+    c["shed_mwh"] = float(sum(h["shed_mw"] or 0 for h in hours))
+    # an offline unit's entry (every-online-unit) is NULL or NaN; v == v: not NaN
+    preds = [min(v for v in h["predicted"] if v is not None and v == v) for h in hours
+             if h["predicted"] and any(v is not None and v == v for v in h["predicted"])]
+    # Only a nadir is meaningful to show; a score (logit, kinetic-energy surplus) is not.
+    nadir_model = m is not None and m["output"] == "nadir_hz"
+    c["min_predicted"] = min(preds) if preds and nadir_model else None
+    return c
 
 
 def _missing(slot: dict[str, Any]) -> str:
@@ -180,6 +237,11 @@ def _validation(con, key: str) -> list[dict[str, Any]]:
                       "FROM validations v WHERE validation_key = ?", [key])
     for v in rows:
         v["n_unconverged"] = v["n_unconverged"] or 0
+        # Per hour: the lowest converged nadir (None: no trip converged), any violation.
+        v["hourly"] = _rows(con, "SELECT hour, min(nadir_hz) FILTER (WHERE converged) AS "
+                                 "nadir_hz, bool_or(coalesce(violation, false)) AS violation "
+                                 "FROM validation_checks WHERE validation_key = ? GROUP BY "
+                                 "hour ORDER BY hour", [key])
     return rows
 
 

@@ -195,14 +195,14 @@ def print_stacked(console: Console, title: str, columns: Sequence[str],
         console.print()
 
 
-def print_panels(console: Console, title: str, panels: Sequence[tuple[str, list[str]]]
+def print_panels(console: Console, title: str, panels: Sequence[tuple[str, list[Cell]]]
                  ) -> None:
     """Preformatted text blocks (e.g. commitment grids) side by side, as many to a row as fit
     the console; a block never wraps, so the caller keeps each one narrower than the console.
     """
     if not panels:
         return
-    inner = max(max(cell_len(name), *(cell_len(line) for line in lines))
+    inner = max(max(cell_len(name), *(_width(line) for line in lines))
                 for name, lines in panels)
     inner = min(inner, console.width - _overhead(1))  # a very long case name folds
     per_row = max(1, (console.width - 1) // (inner + 3))
@@ -210,5 +210,5 @@ def print_panels(console: Console, title: str, panels: Sequence[tuple[str, list[
         group = panels[start:start + per_row]
         table = Table(*[Column(name, width=inner, overflow="fold") for name, _ in group],
                       title=title if start == 0 else None)
-        table.add_row(*[Text("\n".join(lines)) for _, lines in group])
+        table.add_row(*[Text("\n").join(_text(line) for line in lines) for _, lines in group])
         console.print(table)

@@ -55,8 +55,8 @@ def predictor_rows(d: ReportData) -> list[list[str]]:
     return rows
 
 
-CASE_COLUMNS = ["case", "predictor", "criterion", "formulation", "status", "UC cost $", "vs base", "gap %", "solve s",
-                "1st inc s", "binaries", "folded", "exact err"]
+CASE_COLUMNS = ["case", "round", "predictor", "criterion", "formulation", "status", "UC cost $",
+                "vs base", "gap %", "solve s", "1st inc s", "binaries", "folded", "exact err"]
 SECURITY_COLUMNS = ["case", "mean KE GW·s", "shed MWh", "min pred", "false-secure %",
                     "coverage %", "viol. hours (sim)", "violations (sim)", "near ties",
                     "min nadir Hz (sim)"]
@@ -66,21 +66,102 @@ def _baseline(d: ReportData):
     return next((c for c in d.cases if c["item"] == d.baseline_case), None)
 
 
-def case_rows(d: ReportData) -> list[list[str]]:
+def _vs_base(d: ReportData, objective: float | None) -> str:
     base = _baseline(d)
+    if base and base["objective"] and objective is not None:
+        return f"{100 * (objective / base['objective'] - 1):+.2f} %"
+    return "-"
+
+
+def _gap(gap: float | None) -> str:
+    return fmt(None if gap is None else 100 * gap, ".3f")
+
+
+def round_cell(c: dict[str, Any]) -> str:
+    """``2/3``: the case's results are its closed loop's round 2 of 3 planned."""
+    return f"{c['round']}/{c['rounds_planned']}" if c.get("rounds_planned") else "-"
+
+
+def case_rows(d: ReportData) -> list[list[str]]:
     rows = []
     for c in d.cases:
-        rel = "-"
-        if base and base["objective"] and c["objective"] is not None:
-            rel = f"{100 * (c['objective'] / base['objective'] - 1):+.2f} %"
         crit = c["criterion"] if c["model_key"] else "-"
         form = f"{c['formulation']}/{c['backend']}" if c["model_key"] else c["backend"]
-        rows.append([c["item"], c["predictor_name"], crit, form, c["status"],
-                     fmt(c["objective"], ",.0f"), rel, fmt(None if c["gap"] is None else 100 * c["gap"], ".3f"),
+        rows.append([c["item"], round_cell(c), c["predictor_name"], crit, form, c["status"],
+                     fmt(c["objective"], ",.0f"), _vs_base(d, c["objective"]), _gap(c["gap"]),
                      fmt(c["wall_s"], ".1f"), fmt(c["first_incumbent_s"], ".1f"),
                      str(c["n_binaries"]), str(c["neurons_folded"]),
                      fmt(c["exactness_err"], ".1e")])
     return rows
+
+
+# -- closed loops ----------------------------------------------------------------------------
+
+LOOP_COLUMNS = ["round", "added points", "prev MAE Hz", "prev bias Hz", "UC cost $", "vs base",
+                "gap %", "solve s", "viol. hours (sim)", "min nadir Hz (sim)", "loop s",
+                "train s", "round s"]
+
+
+def loop_cases(d: ReportData) -> list[dict[str, Any]]:
+    return [c for c in d.cases if c.get("rounds_planned")]
+
+
+def loop_title(c: dict[str, Any]) -> str:
+    return (f"Closed loop {c['item']!r} by round (prev MAE/bias: round r-1's model on the "
+            f"points added from its schedule, predicted - true; round s = loop + train + solve)")
+
+
+def _round_s(r: dict[str, Any]) -> float | None:
+    parts = [r["loop"]["wall_s"] if r["loop"] else None, r["train_s"], r["wall_s"]]
+    parts = [x for x in parts if x is not None]
+    return sum(parts) if parts else None
+
+
+def _join(vals: list[dict[str, Any]], f) -> str:
+    return "; ".join(f(v) for v in vals) or "-"
+
+
+def loop_rows(d: ReportData, c: dict[str, Any]) -> list[list[str]]:
+    rows = []
+    for r in c["rounds"]:
+        lp, vals = r["loop"] or {}, r["validations"]
+        rows.append([str(r["round"]), fmt(lp.get("n_points")),
+                     fmt(lp.get("prev_mae_hz"), ".4f"), fmt(lp.get("prev_bias_hz"), "+.4f"),
+                     fmt(r["objective"], ",.0f"), _vs_base(d, r["objective"]), _gap(r["gap"]),
+                     fmt(r["wall_s"], ".1f"), _join(vals, _hours_cell),
+                     _join(vals, lambda v: fmt(v["min_nadir_hz"], ".3f")),
+                     fmt(lp.get("wall_s"), ".1f"), fmt(r["train_s"], ".1f"),
+                     fmt(_round_s(r), ".1f")])
+    return rows
+
+
+def loop_summary(c: dict[str, Any]) -> str:
+    """How the case's loop ended, in how many rounds and at what cost in time."""
+    k, planned = c["round"], c["rounds_planned"]
+    # every round's time, and the checks after the final round (the converged one)
+    total = sum(_round_s(r) or 0.0 for r in c["rounds"])
+    total += sum(row["wall_s"] or 0.0 for r, row in c["loops"].items() if row and r > k)
+    plural = lambda n: f"{n} round{'' if n == 1 else 's'}"  # noqa: E731
+    spent = f"{total:.1f} s in all"
+    if c["loop_converged"]:
+        return (f"converged: round {k}'s schedule has no violation by "
+                f"{c['loop_check']['simulator']} ({plural(k)}, {spent})")
+    after = plural(k) if k == planned else f"{k} of {planned} rounds"
+    vals = c["validations"]
+    if c["objective"] is None:
+        return f"not converged after {after}: round {k} has no schedule ({c['status']}; {spent})"
+    if not vals:
+        return f"not converged after {after}: round {k}'s schedule is not validated ({spent})"
+    if not any(v["violation_hours"] or v["unchecked_hours"] for v in vals):
+        sims = ", ".join(v["simulator"] for v in vals)
+        return (f"not converged after {after}, but round {k}'s schedule has no violation by "
+                f"{sims} (its validation: the loop had no round left to check it; {spent})")
+    left = [f"{v['violation_hours']}" for v in vals]
+    n = vals[0]["violation_hours"]
+    left[0] += " violation hour remains" if n == 1 else " violation hours remain"
+    left = [f"{x} ({v['simulator']}{_unchecked(v['unchecked_hours'])})"
+            for x, v in zip(left, vals)]
+    return f"not converged after {after}: {'; '.join(left)}; {spent}"
 
 
 def _unchecked(n: int) -> str:
@@ -102,7 +183,7 @@ def security_rows(d: ReportData) -> list[list[str]]:
     rows = []
     for c in d.cases:
         vals = c["validations"]
-        join = lambda f: "; ".join(f(v) for v in vals) or "-"  # noqa: E731
+        join = lambda f: _join(vals, f)  # noqa: E731
         fs = c["false_secure_rate"]
         rows.append([c["item"], fmt(c["mean_ke_gws"], ".1f"), fmt(c["shed_mwh"], ".0f"),
                      fmt(c["min_predicted"], ".3f"), fmt(None if fs is None else 100 * fs, ".2f"),
@@ -186,7 +267,7 @@ def _asymmetric_not_safer(d: ReportData) -> list[str]:
     """The paper's Fig. 5: an asymmetric loss (C+/C- > 1) gives a schedule with no more
     simulated violation hours than the symmetric one.  Compared only between cases whose
     predictors differ in the loss alone (same plugin, layers and margin)."""
-    models = {m["model_key"]: m for m in d.models}
+    models = {m["model_key"]: m for m in d.models + d.round_models}
     out = []
     for a in d.cases:
         ma = models.get(a.get("model_key"))
