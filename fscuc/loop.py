@@ -31,9 +31,11 @@ from fscuc.types import Day, Labels, OperatingPoints, System
 #: ``[closed_loop]`` keys and defaults (``simulator`` defaults to the dataset's).
 DEFAULTS: dict[str, Any] = {"rounds": 0, "neighbours": 8, "band_hz": 0.2,
                             "commitment_share": 0.25, "weight": 1}
-#: ``margin``: a margin table (``fscuc.margins``) recalibrated for every round's model on the
-#: closed-loop points added so far (in-sample: the points where the optimiser went), instead
-#: of the predictor's own margin on the dataset's calibration split.
+#: ``margin``: a margin table (``fscuc.margins``) for every round's model instead of the
+#: predictor's own, calibrated on the closed-loop points added so far: the model's own
+#: over-prediction where the optimiser went (in sample: the points are in its training data;
+#: the previous models' out-of-sample errors gave 0.09-5 Hz margins that left the MILP
+#: without a secure schedule, see the session-7 note).
 KEYS = (*DEFAULTS, "margin", "simulator")
 
 #: Point kinds stored in ``loop_points.kind``.

@@ -71,7 +71,11 @@ def conformal_margin(model: TrainedModel, x_cal: np.ndarray, y_cal: np.ndarray,
                       hi_open=True)
     y_cal = np.asarray(y_cal, dtype=np.float64).reshape(-1)
     over = np.asarray(model.forward(x_cal), dtype=np.float64).reshape(-1) - y_cal
-    over = over[np.isfinite(over)]
+    return corrected_quantile(over[np.isfinite(over)], coverage)
+
+
+def corrected_quantile(over: np.ndarray, coverage: float) -> float:
+    """The ``ceil((n + 1) · coverage)``-th smallest of the n over-predictions ``over``."""
     n = over.size
     k = math.ceil((n + 1) * coverage - 1e-12)  # rank of the corrected quantile, 1-based
     if k > n:

@@ -840,26 +840,33 @@ class Runner:
 
     def _loop_round(self, ds_key: str, case, r: int, parent_solve: str):
         """Round ``r``'s check of the previous schedule and its added points, computed or
-        read: ``(row, points, nadir_hz)`` (converged points only), or None (failed or no
-        schedule: the rest of the chain is skipped)."""
+        read: ``(row, points, nadir_hz)`` (converged points only), or None
+        (failed or no schedule: the rest of the chain is skipped)."""
+        item = round_item(case.name, r)
+        key = self.plan.keys[("loop", item)]
+        if not self._have("loop_rounds", key, "loop", item) and \
+                not self._compute_loop_round(case, r, item, key, parent_solve):
+            return None
+        with self.store.transaction() as con:
+            row, pts, y, conv, _ = records.read_loop_round(con, key)
+        ok = np.flatnonzero(conv & np.isfinite(y))
+        return row, _take(pts, ok), y[ok]
+
+    def _compute_loop_round(self, case, r: int, item: str, key: str, parent_solve: str
+                            ) -> bool:
+        """Compute and store round ``r``'s check and points; False when it failed or had no
+        schedule (then the rest of the chain is skipped)."""
         from fscuc import loop
         from fscuc.system.day import make_day
         from fscuc.system.sampler import check_points
 
         s, reg = self.study, self.registry
-        item = round_item(case.name, r)
-        key = self.plan.keys[("loop", item)]
-        if self._have("loop_rounds", key, "loop", item):
-            with self.store.transaction() as con:
-                row, pts, y, conv = records.read_loop_round(con, key)
-            ok = conv & np.isfinite(y)
-            return row, _take(pts, np.flatnonzero(ok)), y[ok]
         with self.store.transaction() as con:
             sched = records.read_schedule(con, parent_solve)
         if sched is None:
             self._skip(("loop", item), f"solve {round_item(case.name, r - 1)!r} stored no "
                                        f"schedule")
-            return None
+            return False
         cl = case.closed_loop
         sim = ComponentRef(**cl["simulator"])
         crit = case.uc.get("criterion", "largest-unit")
@@ -897,7 +904,7 @@ class Runner:
                     not isinstance(exc, (PluginOutputError, PluginError)):
                 raise
             self._fail("loop", item, key, sim.name, exc)
-            return None
+            return False
         prev_model = self.plan.keys[("model", case.predictor if r == 1
                                      else round_item(case.name, r - 1))]
         spec = s.predictor(case.predictor)
@@ -931,10 +938,7 @@ class Runner:
                                  study_hash=s.hash, item=item,
                                  replace=self._replace("loop", item))
         self.summary.computed.append(f"loop:{item}")
-        with self.store.transaction() as con:
-            row = records.read_loop_round(con, key)[0]
-        ok = labels.converged & np.isfinite(labels.nadir_hz)
-        return row, _take(points, np.flatnonzero(ok)), labels.nadir_hz[ok]
+        return True
 
     def stage_fidelity(self, ds_key: str) -> None:
         """Re-simulate dataset points with the other validation simulators (issue: how far
