@@ -361,3 +361,20 @@ def test_shared_commitment_neurons_keep_the_tight_optimum(criterion, monkeypatch
     assert shared.objective == pytest.approx(per_copy.objective, rel=1e-6)
     assert shared.objective > free.objective + 1e-3  # the constraint binds
     assert shared.n_binaries < per_copy.n_binaries
+
+
+def test_tight_starts_from_the_lazy_repair_for_headroom_networks():
+    """``tight`` with a multi-input network starts from the repaired case (a) schedule (the
+    heuristic's start sheds load on the quick day): the result is never worse than it."""
+    system, day = small_system(), small_day(6)
+    net = physical_concave_net(system.units.count)
+    free = solve_uc(system, day, None, {"time_limit_s": 30}, CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.4))
+    sol = solve_uc(system, day, net, {"time_limit_s": 30, "formulation": "tight"},
+                   CbcBackend())
+    assert sol.info.get("repair_start_objective") is not None, sol.info
+    assert sol.objective <= sol.info["repair_start_objective"] + 1e-6
+    assert sol.exactness_err <= 1e-6
+    assert (np.nan_to_num(sol.predicted_nadir, nan=np.inf) >= net.bound).all()

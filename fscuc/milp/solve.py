@@ -331,6 +331,42 @@ def _start_and_cap(system, day, net, cfg, backend, t0, info):
     return start, cap, base
 
 
+def _repaired_start(system, day, net, cfg, backend, t0, info, start, cap, base):
+    """Multi-input networks (``headroom``, ``paper+context``): the lazy repair of the start's
+    case (a) schedule is a far better start for ``tight`` than the heuristic's (quick day,
+    largest-unit headroom [16]: 1,451,881 against 4,690,164 with 300 MWh shed), and its cost
+    a tighter shed cap.  Gets a third of the time limit."""
+    from fscuc.milp import lazy
+    from fscuc.milp.uc import forced_status
+
+    if lazy.applicable(net) is not None:
+        return start, cap
+    tr = time.perf_counter()
+    deadline = tr + cfg["time_limit_s"] / 3.0
+    try:
+        rep = lazy.repair(system, day, net, cfg, backend, base, cap, deadline,
+                          forced_status(system, day.hours, cfg["initial_state"]))
+    except Exception as exc:  # only a start: a fault in it must not end the solve
+        info["repair_start_error"] = f"{type(exc).__name__}: {exc}"
+        return start, cap
+    info["repair_start_s"] = time.perf_counter() - tr
+    if rep is None:
+        return start, cap
+    sched, objective = rep
+    info["repair_start_objective"] = objective
+    if start is not None and objective >= float(info.get("start_objective") or np.inf):
+        return start, cap
+    info["start_objective"] = objective
+    info["start_found_s"] = time.perf_counter() - t0
+    if cfg["bound_tightening"]:
+        try:
+            cap = shed_cap(system, day, cfg, backend, objective)
+            info["shed_cap_mwh"] = cap
+        except Exception as exc:
+            info["shed_cap_error"] = f"{type(exc).__name__}: {exc}"
+    return sched, cap
+
+
 def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
     info: dict[str, Any] = {"formulation": cfg["formulation"], "criterion": cfg["criterion"],
                             "backend": getattr(backend, "name", "?")}
@@ -357,6 +393,9 @@ def _solve(system, day, net, cfg, backend, progress, t0) -> Solution:
         info["check_fallback"] = why
         info["formulation"] = "tight"  # exact too, just slower
         cfg = {**cfg, "formulation": "tight"}
+    if cfg["formulation"] == "tight" and net is not None and base is not None:
+        start, cap = _repaired_start(system, day, net, cfg, backend, t0, info, start, cap,
+                                     base)
     # Envelope cuts may use the build until 40 % of the limit; past it they are skipped.
     uc, emb, binfo = build(system, day, net, cfg, backend, shed_cap_mw=cap,
                            cut_deadline=t0 + 0.4 * limit)
