@@ -877,6 +877,7 @@ class Runner:
             labels = self._simulate(sim, points, "loop", f"closed loop {item}: re-simulating "
                                                          f"the schedule ({sim.name})")
             ok = labels.converged & np.isfinite(labels.nadir_hz)
+            n_checks = len(points)  # the schedule's trips (the neighbours come after)
             viol = np.unique(hour[ok & (labels.nadir_hz < s.limit_hz)])
             unchecked = np.unique(hour[~ok])
             converged = len(viol) == 0 and len(unchecked) == 0
@@ -929,7 +930,7 @@ class Runner:
                 "simulator": sim.name, "simulator_version": reg.entry("simulator",
                                                                       sim.name).version,
                 "params": {k: v for k, v in cl.items() if k != "simulator"},
-                "n_checks": int(len(ok)), "violation_hours": int(len(viol)),
+                "n_checks": int(n_checks), "violation_hours": int(len(viol)),
                 "unchecked_hours": int(len(unchecked)), "converged": bool(converged),
                 "n_hours_of_interest": int(len(hours)), "prev_mae_hz": mae,
                 "prev_bias_hz": bias, "wall_s": time.perf_counter() - t0, "seed": s.seed}

@@ -216,3 +216,12 @@ def test_a_case_without_a_loop_keeps_its_keys(tmp_path):
     path.write_text(TINY.read_text() + "\n[closed_loop]\nneighbours = 3\n")
     a, b = load_study(TINY, reg), load_study(path, reg)
     assert plan(a, reg).keys == plan(b, reg).keys and a.hash == b.hash
+
+
+def test_a_rounds_check_counts_the_schedules_trips(loop_run):
+    _, db, _ = loop_run
+    for n_checks, item in _rows(db, "SELECT n_checks, item FROM current_loop_rounds"):
+        r = int(item.split("#")[1])
+        prev = "opt" if r == 1 else f"opt#{r - 1}"
+        assert n_checks == _rows(db, "SELECT n_checks FROM current_validations WHERE item = ?",
+                                 [f"{prev}@swing"])[0][0]
