@@ -29,6 +29,8 @@ VARIANTS = {
     "mae": (None, "weight = 4"),
     "mae-margin90": (None, 'weight = 4, margin = { kind = "conformal", coverage = 0.9 }'),
     "linlin3": ('loss = { name = "linlin", c_plus = 3.0, c_minus = 1.0 }', "weight = 4"),
+    "linlin3-m03": ('loss = { name = "linlin", c_plus = 3.0, c_minus = 1.0 }',
+                    'weight = 4, margin = { kind = "constant", hz = 0.03 }'),
 }
 
 
@@ -55,7 +57,8 @@ def study_text(rounds: int, names: list[str], andes: bool) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--only", nargs="*", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--only", nargs="*", choices=list(VARIANTS),
+                    default=["mae", "mae-margin90", "linlin3"])
     ap.add_argument("--andes", action="store_true", help="validate with ANDES too")
     args = ap.parse_args()
     reg = load_registry()
