@@ -107,15 +107,7 @@ def main(argv=None) -> int:
 
 def _print_row(criterion, net, shape, form, bname, lim, sol, target, scaled, viol) -> None:
     gap = sol.gap
-    if scaled:
-        verdict = "(scaled: not judged)"
-    elif gap is None:
-        verdict = "NOT met (no incumbent)"
-    elif gap <= target + 1e-12 and sol.wall_s <= lim * 1.05 and \
-            (sol.exactness_err or 0.0) <= 1e-6:
-        verdict = "met"
-    else:
-        verdict = "NOT met"
+    verdict = bm.verdict(sol, target, lim, scaled, exact=True)
     fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
     print(f"{criterion:17} {net:4} {shape:16} {sol.info.get('formulation', form):5} "
           f"{bname:6} {lim:6.0f} {sol.status:9} {sol.wall_s:7.1f} "

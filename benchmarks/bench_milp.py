@@ -49,6 +49,19 @@ def selected(targets, only: str):
             yield CRITERION[crit], net, limit, target
 
 
+def verdict(sol, target: float, limit_s: float, scaled: bool, exact: bool = False) -> str:
+    """Whether one solve meets its gap target within its time limit (5 % slack; with
+    ``exact``, also the 1e-6 Hz exactness); a scaled limit is not judged."""
+    if scaled:
+        return "(scaled: not judged)"
+    if sol.gap is None:
+        return "NOT met (no incumbent)"
+    met = sol.gap <= target + 1e-12 and sol.wall_s <= limit_s * 1.05
+    if exact:
+        met = met and (sol.exactness_err or 0.0) <= 1e-6
+    return "met" if met else "NOT met"
+
+
 def ieee39_day():
     """The ``ieee39-wind`` case and its default UC day."""
     system = load_system({"case": "ieee39-wind"}, Path("."))

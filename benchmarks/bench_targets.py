@@ -61,14 +61,7 @@ def main(argv=None) -> int:
                            bname)
             gap = sol.gap
             want = "optimal" if target <= 1e-4 else f"gap<={100 * target:g}%"
-            if args.scale != 1.0:
-                verdict = "(scaled: not judged)"
-            elif gap is None:
-                verdict = "NOT met (no incumbent)"
-            elif gap <= target + 1e-12 and sol.wall_s <= lim * 1.05:
-                verdict = "met"
-            else:
-                verdict = "NOT met"
+            verdict = bm.verdict(sol, target, lim, args.scale != 1.0)
             fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
             print(f"{criterion:17} {net:6} {form:5} {bname:6} {lim:7.0f} {want:>12} {sol.status:9} "
                   f"{sol.wall_s:7.1f} {fmt(None if gap is None else 100 * gap, '7.3f'):>7} "

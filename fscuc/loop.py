@@ -85,29 +85,14 @@ def _shift(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, de
 def _redispatch(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray,
                 rng: np.random.Generator) -> np.ndarray:
     """A random feasible dispatch of the same units and output, mixed with ``p``."""
-    total = p[on].sum()
-    q = np.where(on, pmin, 0.0)
+    from fscuc.system.sampler import random_fill
+
+    pmin_on = np.where(on, pmin, 0.0)
     w = rng.uniform(size=len(p)) ** 2  # uneven splits: some units near a limit
     head = np.where(on, pmax - pmin, 0.0)
-    q, _ = _shift_weighted(q, head, w, total - q.sum())
+    q = pmin_on + random_fill(head[None], np.array([p[on].sum() - pmin_on.sum()]), w[None])[0]
     alpha = rng.uniform(0.1, 1.0)
     return np.where(on, (1.0 - alpha) * p + alpha * q, 0.0)
-
-
-def _shift_weighted(q: np.ndarray, head: np.ndarray, w: np.ndarray, amount: float
-                    ) -> tuple[np.ndarray, float]:
-    add = np.zeros_like(q)
-    left = amount
-    for _ in range(len(q) + 1):
-        room = head - add
-        wr = np.where(room > 1e-12, w * head, 0.0)
-        s = wr.sum()
-        if left <= 1e-9 or s <= 0:
-            break
-        step = np.minimum(wr / s * left, room)
-        add += step
-        left -= step.sum()
-    return q + add, left
 
 
 def _switch(u: np.ndarray, p: np.ndarray, pmin: np.ndarray, pmax: np.ndarray,
@@ -159,7 +144,7 @@ def neighbour_points(system: System, base: OperatingPoints, hours: np.ndarray, n
     the trips the criterion secures.  Returns ``(points, hour, kind)``; ``kind`` indexes
     :data:`KINDS`."""
     units = system.units
-    us, ps, ws, ls, hs, ks = [], [], [], [], [], []
+    us, ps, ws, hs, ks = [], [], [], [], []
     for t in hours:
         u, p = base.commitment[t], base.dispatch_mw[t]
         for _ in range(n):
@@ -171,7 +156,6 @@ def neighbour_points(system: System, base: OperatingPoints, hours: np.ndarray, n
             us.append(moved[0])
             ps.append(moved[1])
             ws.append(base.wind_mw[t])
-            ls.append(base.load_mw[t])
             hs.append(t)
             ks.append(kind)
     g, n_w = units.count, len(system.wind.name)
@@ -180,9 +164,8 @@ def neighbour_points(system: System, base: OperatingPoints, hours: np.ndarray, n
                                 np.zeros((0, n_w)), np.zeros(0), np.zeros(0, np.int64),
                                 np.zeros(0, np.int64)),
                 np.zeros(0, np.int64), np.zeros(0, np.int64))
-    u, p = np.asarray(us, dtype=np.int8), np.asarray(ps)
+    u, p, w = np.asarray(us, dtype=np.int8), np.asarray(ps), np.asarray(ws)
     # the load is what the units and the scheduled wind supply (shedding kept as scheduled)
-    w, load = np.asarray(ws), np.asarray(ls)
     load = p.sum(axis=1) + w.sum(axis=1)
     rows, trips = secured_trips(u, p, criterion, tie_mw if criterion == "largest-unit" else None)
     pts = OperatingPoints(u[rows], p[rows], w[rows], load[rows], trips, rows)

@@ -8,6 +8,7 @@ back here.  A failing item is recorded in ``failures`` and the study goes on.
 """
 from __future__ import annotations
 
+import functools
 import time
 import traceback
 import uuid
@@ -27,7 +28,7 @@ from fscuc.store import Store
 from fscuc.store import records
 from fscuc.study import ComponentRef, Study, content_hash
 from fscuc.system.features import features, largest_unit
-from fscuc.types import Labels, OperatingPoints, Solution, System, TrainedModel
+from fscuc.types import Day, Labels, OperatingPoints, Solution, System, TrainedModel
 
 # -- keys ----------------------------------------------------------------------------------
 
@@ -444,6 +445,13 @@ class Runner:
                 return True
         return False
 
+    @functools.cached_property
+    def day(self) -> Day:
+        """The study's 24-h UC day (every solve, validation and closed-loop round's)."""
+        from fscuc.system.day import make_day
+
+        return make_day(self.study.system, self.study.day)
+
     def _in_process(self) -> bool:
         return self.options.jobs <= 1 and self.options.executor == "local"
 
@@ -685,9 +693,7 @@ class Runner:
         """Solve ``(item, case, key, model_key)`` UCs; ``added[item]``: a round's closed-loop
         points (in its model's support, for coverage).  Returns the items that failed."""
         s, reg = self.study, self.registry
-        from fscuc.system.day import make_day
-
-        day = make_day(s.system, s.day)
+        day = self.day
         tasks = [{"system": s.system, "day": day, "uc": case.uc, "backend": case.backend.name,
                   "model": self._model(m_key) if m_key else None} for _, case, _, m_key in todo]
         labels = [f"solving {item} ({case.backend.name})" for item, case, _, _ in todo]
@@ -752,9 +758,8 @@ class Runner:
         if not s.validation_enabled:
             return
         from fscuc.closedloop import schedule_points
-        from fscuc.system.day import make_day
 
-        day = make_day(s.system, s.day)
+        day = self.day
         criterion = case.uc.get("criterion", "largest-unit")
         for sim, label in zip(s.validation_simulators, s.validation_labels):
             item = f"{item_base}@{label}"
@@ -848,7 +853,7 @@ class Runner:
                 not self._compute_loop_round(case, r, item, key, parent_solve):
             return None
         with self.store.transaction() as con:
-            row, pts, y, conv, _ = records.read_loop_round(con, key)
+            row, pts, y, conv = records.read_loop_round(con, key)
         ok = np.flatnonzero(conv & np.isfinite(y))
         return row, _take(pts, ok), y[ok]
 
@@ -857,7 +862,6 @@ class Runner:
         """Compute and store round ``r``'s check and points; False when it failed or had no
         schedule (then the rest of the chain is skipped)."""
         from fscuc import loop
-        from fscuc.system.day import make_day
         from fscuc.system.sampler import check_points
 
         s, reg = self.study, self.registry
@@ -870,7 +874,7 @@ class Runner:
         cl = case.closed_loop
         sim = ComponentRef(**cl["simulator"])
         crit = case.uc.get("criterion", "largest-unit")
-        day = make_day(s.system, s.day)
+        day = self.day
         t0 = time.perf_counter()
         try:
             hour, points, base = loop.schedule_base(s.system, day, sched, crit, s.tie_mw)

@@ -414,10 +414,8 @@ def write_loop_round(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
 
 
 def read_loop_round(con: duckdb.DuckDBPyConnection, key: str
-                    ) -> tuple[dict[str, Any], OperatingPoints, np.ndarray, np.ndarray,
-                               np.ndarray]:
-    """``(row, points, nadir_hz, converged, prev_predicted_hz)`` of a stored round (points
-    ordered as added)."""
+                    ) -> tuple[dict[str, Any], OperatingPoints, np.ndarray, np.ndarray]:
+    """``(row, points, nadir_hz, converged)`` of a stored round (points ordered as added)."""
     cur = con.execute("SELECT * FROM loop_rounds WHERE loop_key = ?", [key])
     cols = [d[0] for d in cur.description]
     row = dict(zip(cols, cur.fetchone()))
@@ -428,12 +426,11 @@ def read_loop_round(con: duckdb.DuckDBPyConnection, key: str
         g = 0
         empty = OperatingPoints(np.zeros((0, g), np.int8), np.zeros((0, g)), np.zeros((0, g)),
                                 np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        return row, empty, np.zeros(0), np.zeros(0, bool), np.zeros(0)
+        return row, empty, np.zeros(0), np.zeros(0, bool)
     points = OperatingPoints(
         commitment=_stack(r["commitment"], np.int8), dispatch_mw=_stack(r["dispatch_mw"], float),
         wind_mw=_stack(r["wind_mw"], float), load_mw=np.asarray(r["load_mw"], dtype=float),
         tripped=np.asarray(r["tripped"], dtype=np.int64),
         group=np.asarray(r["hour"], dtype=np.int64))
     return (row, points, np.asarray(r["nadir_hz"], dtype=float),
-            np.asarray(r["converged"], dtype=bool),
-            np.asarray(r["prev_predicted_hz"], dtype=float))
+            np.asarray(r["converged"], dtype=bool))

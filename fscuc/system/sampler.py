@@ -166,7 +166,6 @@ def sample_operating_points(system: System, n: int, seed: int,
 def _dispatch(u: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, total: np.ndarray,
               merit: np.ndarray, merit_idx: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Split ``total`` over online units within [Pmin, Pmax]: merit-order fill or random."""
-    n, g = u.shape
     base = u * pmin[None, :]
     head = u * (pmax - pmin)[None, :]
     rest = np.maximum(total - base.sum(axis=1), 0.0)
@@ -177,9 +176,16 @@ def _dispatch(u: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, total: np.ndarr
     fill = np.clip(rest[:, None] - before, 0.0, h_sorted)
     merit_add = np.zeros_like(head)
     merit_add[:, merit_idx] = fill
-    # Random: proportional to random weights of the headroom, redistributing what overflows.
+    out += np.where(merit[:, None], merit_add, random_fill(head, rest, weights))
+    return out * u
+
+
+def random_fill(head: np.ndarray, amount: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``amount`` (MW per row) split over each row's ``head``room in proportion to
+    ``weights · head``, what overflows a unit's headroom passed on to the others."""
+    g = head.shape[1]
     rand_add = np.zeros_like(head)
-    left = rest.copy()
+    left = np.array(amount, dtype=np.float64)
     w = weights * head
     for _ in range(g + 1):
         room = head - rand_add
@@ -191,8 +197,7 @@ def _dispatch(u: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, total: np.ndarr
         left = left - add.sum(axis=1)
         if np.all(left <= 1e-9):
             break
-    out += np.where(merit[:, None], merit_add, rand_add)
-    return out * u
+    return rand_add
 
 
 def expand_contingencies(points: OperatingPoints, mode: str) -> OperatingPoints:
