@@ -16,7 +16,7 @@ from typing import Any
 import mip
 import numpy as np
 
-from fscuc.errors import FscucError, ParamError, check_keys, choice, number
+from fscuc.errors import FscucError, ParamError
 from fscuc.milp import embed as em
 from fscuc.milp.start import heuristic_start, predicted
 from fscuc.milp.uc import UCModel, build_uc
@@ -24,69 +24,7 @@ from fscuc.protocols import Progress, no_progress
 from fscuc.system.features import features, largest_unit, row_inputs
 from fscuc.types import Day, Solution, System, TrainedModel
 
-FORMULATIONS = ("tight", "paper", "check")
-CRITERIA = ("largest-unit", "every-online-unit")
-
-#: key -> (default, kind, range) ; kind "bool", "num", "int" or a tuple of choices.
-UC_SETTINGS: dict[str, tuple] = {
-    # branch-and-check; "tight" where it cannot be exact (context features, > 12 units)
-    "formulation": ("check", FORMULATIONS, None),
-    "criterion": ("largest-unit", CRITERIA, None),
-    "time_limit_s": (60.0, "num", (0.0, 1e6)),
-    "mip_gap": (1e-4, "num", (0.0, 1.0)),
-    "threads": (2, "int", (0, 256)),
-    "reserve_frac": (0.0, "num", (0.0, 1.0)),
-    "reserve_largest_unit": (False, "bool", None),
-    "line_limits": (True, "bool", None),
-    "shedding": (True, "bool", None),
-    "voll_per_mwh": (10000.0, "num", (0.0, 1e7)),
-    "curtailment": (True, "bool", None),
-    "curtail_cost_per_mwh": (0.0, "num", (0.0, 1e5)),
-    "min_up_down": (True, "bool", None),
-    "ramps": (True, "bool", None),
-    "initial_state": (True, "bool", None),
-    "bound_tightening": (True, "bool", None),
-    "bounds": ("enumerate", ("enumerate", "lp"), None),
-    "mip_start": (True, "bool", None),
-    "start_time_frac": (0.25, "num", (0.0, 0.9)),
-    "root_lp": (True, "bool", None),
-    "polish": (True, "bool", None),
-    "cut_rounds": (5, "int", (0, 100)),
-    # check, every-online-unit: root rounds of per-hour hull cuts (0: envelope cuts instead)
-    "hull_rounds": (8, "int", (0, 100)),
-    # check, largest-unit, limits >= 100 s: start from the every-online-unit schedule
-    "stricter_start": (True, "bool", None),
-    # largest-unit: also secure every online unit within this of the hour's largest output
-    # (near ties; check-lazy only so far).  Written only when not 0, so the cache keys of
-    # existing solves did not change.
-    "tie_mw": (0.0, "num", (0.0, 1e4)),
-}
-
-
-def check_uc_settings(params: dict) -> dict:
-    """Validate and normalise the study's ``[uc]`` table (defaults filled in).
-
-    Unknown key -> ParamError with the closest name; out of range -> ParamError with the range.
-    """
-    params = dict(params or {})
-    check_keys(params, UC_SETTINGS)
-    out: dict[str, Any] = {}
-    for key, (default, kind, rng) in UC_SETTINGS.items():
-        if isinstance(kind, tuple):
-            out[key] = choice(params, key, kind, default)
-        elif kind == "bool":
-            value = params.get(key, default)
-            if not isinstance(value, bool):
-                raise ParamError(key, f"expected true or false, got {value!r}")
-            out[key] = value
-        else:
-            lo, hi = rng
-            lo_open = key in ("time_limit_s", "voll_per_mwh")
-            out[key] = number(params, key, default, lo=lo, hi=hi, lo_open=lo_open,
-                              integer=kind == "int")
-    if out["tie_mw"] == 0.0:
-        del out["tie_mw"]
-    return out
+from fscuc.milp.settings import CRITERIA, FORMULATIONS, UC, check_uc_settings  # noqa: F401
 
 
 @contextlib.contextmanager

@@ -1,0 +1,74 @@
+"""The ``[uc]`` settings of one UC solve, declared once (type, default, range, meaning).
+
+Pure data: no solver import, so the study loader reads it without loading python-mip.
+:func:`check_uc_settings` returns the normalised plain dict every stored key is computed
+from (its layout is part of the cache keys: ``tie_mw`` is left out when 0, as it always was).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from fscuc.config import Key, Section
+
+FORMULATIONS = ("tight", "paper", "check")
+CRITERIA = ("largest-unit", "every-online-unit")
+
+UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}` overrides "
+             "single keys).", (
+    Key("formulation", FORMULATIONS, "check",
+        "how the predictor enters the MILP: branch-and-check (`check`; copies at visited "
+        "commitments for multi-input features), the network embedded with interval/LP bounds "
+        "(`tight`), or the paper's big-M (`paper`)"),
+    Key("criterion", CRITERIA, "largest-unit",
+        "which trips must be predicted secure: the hour's largest unit (eq. 3) or every online "
+        "unit"),
+    Key("time_limit_s", "num", 60.0, "wall-clock limit of the whole solve, seconds",
+        range=(0.0, 1e6), lo_open=True),
+    Key("mip_gap", "num", 1e-4, "relative optimality gap at which the solve stops",
+        range=(0.0, 1.0)),
+    Key("threads", "int", 2, "solver threads (0: the solver's choice)", range=(0, 256)),
+    Key("reserve_frac", "num", 0.0, "spinning reserve as a share of the hour's load",
+        range=(0.0, 1.0)),
+    Key("reserve_largest_unit", "bool", False,
+        "spinning reserve of at least the hour's largest output (n-1)"),
+    Key("line_limits", "bool", True, "DC line-flow limits (PTDF)"),
+    Key("shedding", "bool", True, "allow load shedding at `voll_per_mwh`"),
+    Key("voll_per_mwh", "num", 10000.0, "value of lost load, $/MWh", range=(0.0, 1e7),
+        lo_open=True),
+    Key("curtailment", "bool", True, "allow wind curtailment"),
+    Key("curtail_cost_per_mwh", "num", 0.0, "price of curtailed wind, $/MWh",
+        range=(0.0, 1e5)),
+    Key("min_up_down", "bool", True, "minimum up and down times"),
+    Key("ramps", "bool", True, "ramp limits"),
+    Key("initial_state", "bool", True, "the case's initial commitment and hours in state"),
+    Key("bound_tightening", "bool", True,
+        "LP/enumeration bounds on every neuron (`tight`) and the proven shed cap"),
+    Key("bounds", ("enumerate", "lp"), "enumerate",
+        "neuron bounds by enumerating commitments (<= 12 units) or by LPs"),
+    Key("mip_start", "bool", True, "a heuristic secure schedule as the MIP start"),
+    Key("start_time_frac", "num", 0.25, "share of the limit the heuristic start may use",
+        range=(0.0, 0.9)),
+    Key("root_lp", "bool", True, "solve the root LP for a valid bound"),
+    Key("polish", "bool", True,
+        "fix the binaries and re-solve the LP (network equations to LP precision)"),
+    Key("cut_rounds", "int", 5, "root rounds of envelope cuts", range=(0, 100)),
+    Key("hull_rounds", "int", 8,
+        "check, every-online-unit: root rounds of per-hour hull cuts (0: envelope cuts)",
+        range=(0, 100)),
+    Key("stricter_start", "bool", True,
+        "check, largest-unit, limits >= 100 s: start from the every-online-unit schedule"),
+    Key("tie_mw", "num", 0.0,
+        "largest-unit: also secure every online unit within this of the hour's largest "
+        "output (near ties; check-lazy only so far)", range=(0.0, 1e4)),
+))
+
+
+def check_uc_settings(params: dict | None) -> dict[str, Any]:
+    """Validate and normalise a ``[uc]`` table (defaults filled in).
+
+    Unknown key -> ParamError with the closest name; out of range -> ParamError with the range.
+    """
+    out = UC.read(params)
+    if out["tie_mw"] == 0.0:  # written only when set: existing solves keep their keys
+        del out["tie_mw"]
+    return out
