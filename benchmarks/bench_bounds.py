@@ -18,7 +18,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import bench_milp as bm  # noqa: E402
 
-from fscuc.milp import solve as sv  # noqa: E402
+from fscuc.milp.backend import relax  # noqa: E402
+from fscuc.milp.build import build  # noqa: E402
+from fscuc.milp.incumbent import shed_cap  # noqa: E402
+from fscuc.milp.rounds import separate_envelopes  # noqa: E402
+from fscuc.milp.settings import UCSettings  # noqa: E402
 from fscuc.milp.start import heuristic_start  # noqa: E402
 from fscuc.system.case import load_system  # noqa: E402
 from fscuc.system.day import make_day  # noqa: E402
@@ -44,17 +48,19 @@ def main(argv=None) -> int:
         data = bm.dataset(system, criterion, 3000)
         for net in args.nets.split(","):
             model = bm.train_mlp(*data, [int(h) for h in net.split("-")])
-            cfg0 = sv.check_uc_settings({"criterion": criterion})
+            cfg0 = UCSettings.of({"criterion": criterion})
             start = heuristic_start(system, day, model, cfg0, backend, 15.0)
-            cap = sv.shed_cap(system, day, cfg0, backend, start["objective"])
+            cap = shed_cap(system, day, cfg0, backend, start["objective"])
             for label, extra in VARIANTS:
-                cfg = sv.check_uc_settings({"criterion": criterion, **extra})
+                cfg = UCSettings.of({"criterion": criterion, **extra})
                 t0 = time.perf_counter()
-                uc, emb, _ = sv.build(system, day, model, cfg, backend, shed_cap_mw=cap)
+                uc, emb, _ = build(system, day, model, cfg, backend, shed_cap_mw=cap)
                 build_s = time.perf_counter() - t0
+                lp_fn = lambda m, s: relax(backend, m, time_limit_s=s,  # noqa: E731
+                                           threads=cfg.threads)
                 if emb.envelopes:
-                    sv._separate(uc.model, emb, cfg, 30.0)
-                root = sv._relax(uc.model, 60.0)
+                    separate_envelopes(uc.model, emb, cfg.cut_rounds, 30.0, lp_fn)
+                root = lp_fn(uc.model, 60.0)
                 lp = uc.model.objective_value if root.name == "OPTIMAL" else float("nan")
                 nn = sum(1 for c in emb.copies for layer in c.layers for kind, _, _ in layer
                          if kind == "relu")

@@ -26,8 +26,8 @@ from __future__ import annotations
 from fscuc import hookimpl
 from fscuc.checks import MIN_TRAIN_SAMPLES, check_training_data
 from fscuc.errors import FscucError, ParamError, check_keys, choice, number
-from fscuc.protocols import (Backend, Component, Executor, Loss, Predictor, Progress, Simulator,
-                             no_progress)
+from fscuc.protocols import (Backend, Component, Executor, Loss, Predictor, Progress,
+                             RelaxingBackend, Simulator, no_progress)
 from fscuc.system.features import FEATURE_SETS, features, largest_unit, n_features
 from fscuc.system.sampler import check_points
 from fscuc.types import (TIE_TOL_MW, Day, Labels, Layer, Network, OperatingPoints, System,
@@ -37,8 +37,8 @@ __all__ = [
     # hooks
     "hookimpl",
     # component Protocols
-    "Component", "Simulator", "Loss", "Predictor", "Backend", "Executor", "Progress",
-    "no_progress",
+    "Component", "Simulator", "Loss", "Predictor", "Backend", "RelaxingBackend", "Executor",
+    "Progress", "no_progress",
     # data types
     "System", "Units", "WindFarms", "Network", "OperatingPoints", "Labels", "Layer",
     "TrainedModel", "Day",

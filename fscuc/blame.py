@@ -18,6 +18,8 @@ import types
 from dataclasses import dataclass
 from typing import Any
 
+from fscuc.plugin_info import Entry, PluginInfo
+
 DEBUG_ENV = "FSCUC_DEBUG"
 _debug = False  # set by the CLI for ``--debug``
 
@@ -56,8 +58,6 @@ def traceback_text(exc: BaseException) -> str:
 
 def _module_names(plugin: Any) -> list[str]:
     """Modules whose top-level package holds the plugin's code."""
-    from fscuc.plugins import Entry, PluginInfo
-
     if isinstance(plugin, str):
         return [plugin]
     if isinstance(plugin, types.ModuleType):
@@ -71,8 +71,6 @@ def _module_names(plugin: Any) -> list[str]:
 
 def label(plugin: Any) -> str:
     """How a message names the plugin: ``plugin 'sfr'`` (or ``component 'x'``)."""
-    from fscuc.plugins import Entry, PluginInfo
-
     if isinstance(plugin, Entry):
         plugin = plugin.plugin
     if isinstance(plugin, PluginInfo):

@@ -7,10 +7,10 @@ are hooks below.  Distributions register plugins through the ``fscuc`` entry-poi
     my_sim = "my_package.plugin"
 
 Each hook hands the plugin a ``register`` callback (the style of simonw/llm): call it once per
-component.  A component is an object satisfying the matching Protocol in
-:mod:`fscuc.protocols`.  All hooks are called for every plugin; none is ``firstresult`` because
-every plugin may contribute components.  Two components of one kind with the same name are an
-error naming both plugins.
+component (or, in :func:`fscuc_add_run_options`, once per option).  A component is an object
+satisfying the matching Protocol in :mod:`fscuc.protocols`.  All hooks are called for every
+plugin, one plugin at a time; none is ``firstresult`` because every plugin may contribute.  Two
+components of one kind with the same name are an error naming both plugins.
 
 What the host checks when it loads a plugin (``fscuc plugins`` shows the result): every
 ``fscuc_*`` hookimpl whose name is not a hook below is reported, each with its file and line
@@ -31,6 +31,8 @@ import pluggy
 hookspec = pluggy.HookspecMarker("fscuc")
 
 Register = Callable[[Any], None]
+#: ``register(*param_decls, **attrs)``: the arguments of a ``click.Option``.
+RegisterOption = Callable[..., None]
 
 # -- simulators ---------------------------------------------------------------------------
 
@@ -91,7 +93,10 @@ def fscuc_register_backends(register: Register) -> None:
         :class:`fscuc.protocols.Backend`: ``name``, ``version``, ``check_params(params)``,
         ``new_model(name) -> mip.Model`` and ``optimize(model, *, time_limit_s, mip_gap,
         threads, progress) -> dict`` with status, objective, best bound, gap, wall seconds,
-        time to first incumbent and nodes.
+        time to first incumbent and nodes; every call's time limit counts from that call.
+        Optionally ``relax(model, *, time_limit_s, threads) -> mip.OptimizationStatus``
+        (:class:`fscuc.protocols.RelaxingBackend`), the LP relaxation solved in place;
+        without it fscuc runs the LP through python-mip itself.
     :return: nothing; results are passed through ``register``.
     """
 
@@ -109,4 +114,34 @@ def fscuc_register_executors(register: Register) -> None:
         finish (an exception object as the result of a failed task).  Executors never touch
         the store: the runner alone writes results.
     :return: nothing; results are passed through ``register``.
+    """
+
+
+# -- options of ``fscuc run`` -------------------------------------------------------------
+
+
+@hookspec
+def fscuc_add_run_options(register: RegisterOption) -> None:
+    """Add options to ``fscuc run`` for an executor (as tox's ``tox_add_option``), e.g. the
+    ``dask`` executor's ``--address`` and ``--workers``.
+
+    :param register: call ``register(*param_decls, **attrs)`` once per option, with the
+        arguments of :class:`click.Option`: the flags and, optionally, the parameter name
+        (``register("--workers", "n_workers", type=click.IntRange(1, 4096), help=...)``;
+        without one, click's: ``--address`` gives ``address``), then attributes such as
+        ``type``, ``metavar``, ``help`` or ``is_flag``.  An option may not have a
+        ``default``, be ``required`` or ``prompt``: a run that does not use the plugin must
+        not notice it.  When the user gives the option, its value goes to ``check_params`` of
+        the executor chosen with ``--executor`` (whichever plugin added the option), under
+        the parameter name; an option not given is left out, so the executor's own default
+        applies.  ``check_params`` validates the value; its ``ParamError`` is reported
+        against ``--executor`` before anything runs.
+    :return: nothing; options are passed through ``register``.
+
+    Not ``firstresult``: called for every plugin, each time the host builds its registry
+    (``fscuc run --help`` lists the options).  An option click refuses, one with a flag or
+    parameter name that ``fscuc run`` or another plugin already has, or a hook that raises
+    fails the plugin like any registration hook: it is listed as failed in ``fscuc plugins``
+    with the reason and contributes nothing, and every other command and option keeps
+    working.
     """

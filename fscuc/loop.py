@@ -25,18 +25,38 @@ from typing import Any
 import numpy as np
 
 from fscuc.closedloop import schedule_points, secured_trips
-from fscuc.errors import ParamError, check_keys, number
+from fscuc.config import Derived, Key, Ref, Section, Table
+from fscuc.margins import MARGIN, check_margin_params
 from fscuc.types import Day, Labels, OperatingPoints, System
 
-#: ``[closed_loop]`` keys and defaults (``simulator`` defaults to the dataset's).
-DEFAULTS: dict[str, Any] = {"rounds": 0, "neighbours": 8, "band_hz": 0.2,
-                            "commitment_share": 0.25, "weight": 1}
-#: ``margin``: a margin table (``fscuc.margins``) for every round's model instead of the
-#: predictor's own, calibrated on the closed-loop points added so far: the model's own
-#: over-prediction where the optimiser went (in sample: the points are in its training data;
-#: the previous models' out-of-sample errors gave 0.09-5 Hz margins that left the MILP
-#: without a secure schedule, see the session-7 note).
-KEYS = (*DEFAULTS, "margin", "simulator")
+
+def _round_margin(table: Mapping[str, Any]) -> dict[str, Any] | None:
+    return check_margin_params(table) if table else None
+
+
+LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `closed_loop = "
+               "{…}` overrides single keys): re-simulate its schedule, add points where the "
+               "UC went, retrain, re-solve (`fscuc/loop.py`).", (
+    Key("rounds", "int", 0, "rounds at most (0: no closed loop)", range=(0, 50)),
+    Key("neighbours", "int", 8, "perturbed copies of each hour of interest (a nadir below "
+        "`limit + band_hz`)", range=(0, 1000)),
+    Key("band_hz", "num", 0.2, "an hour is of interest when its nadir is below the limit plus "
+        "this (Hz)", range=(0.0, 5.0)),
+    Key("commitment_share", "num", 0.25, "share of the neighbours with one unit switched on or "
+        "off (the others redispatched)", range=(0.0, 1.0)),
+    Key("weight", "int", 1, "the added points count this many times in training",
+        range=(1, 100)),
+    # calibrated in sample on the points added so far (the model's own over-prediction where
+    # the optimiser went): the previous models' out-of-sample errors gave 0.09-5 Hz margins
+    # that left the MILP without a secure schedule (session-7 note)
+    Key("margin", Table(MARGIN, _round_margin), None, "a margin for every round's model "
+        "instead of the predictor's own, calibrated on the closed-loop points added so far",
+        optional=True),
+    Key("simulator", Ref("simulator"), Derived("the dataset's simulator",
+                                               lambda v: v["simulator"]),
+        "labels the added points (read only when there are rounds)"),
+))
+KEYS = LOOP.names
 
 #: Point kinds stored in ``loop_points.kind``.
 KINDS = ("schedule", "redispatch", "commitment")
@@ -44,22 +64,7 @@ KINDS = ("schedule", "redispatch", "commitment")
 
 def check_loop_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
     """Normalise a ``[closed_loop]`` table (``simulator`` is resolved by the study loader)."""
-    from fscuc.margins import check_margin_params
-
-    p = dict(params or {})
-    check_keys(p, [k for k in KEYS if k != "simulator"])
-    margin = p.get("margin")
-    if margin is not None and not isinstance(margin, dict):
-        raise ParamError("margin", f"expected a margin table, e.g. {{kind = \"conformal\", "
-                                   f"coverage = 0.9}}, got {margin!r}")
-    return {"margin": check_margin_params(margin) if margin else None,
-            "rounds": number(p, "rounds", DEFAULTS["rounds"], lo=0, hi=50, integer=True),
-            "neighbours": number(p, "neighbours", DEFAULTS["neighbours"], lo=0, hi=1000,
-                                 integer=True),
-            "band_hz": number(p, "band_hz", DEFAULTS["band_hz"], lo=0.0, hi=5.0),
-            "commitment_share": number(p, "commitment_share", DEFAULTS["commitment_share"],
-                                       lo=0.0, hi=1.0),
-            "weight": number(p, "weight", DEFAULTS["weight"], lo=1, hi=100, integer=True)}
+    return LOOP.read(params, only=[k for k in KEYS if k != "simulator"])
 
 
 def _shift(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, delta: float

@@ -17,36 +17,36 @@ from typing import Any
 
 import numpy as np
 
-from fscuc.errors import ParamError, check_keys, choice, number
+from fscuc.config import REQUIRED, Key, Section
+from fscuc.errors import ParamError, check_keys, number
 from fscuc.types import TrainedModel
 
 KINDS = ("none", "constant", "conformal")
 
+MARGIN = Section("margin", "A security margin on a nadir predictor's bound (`fscuc/margins.py`): "
+                 "an hour is secure iff the prediction >= limit + margin.  No `margin` key, or "
+                 "`{}`: none.", (
+    Key("kind", KINDS, REQUIRED, "`constant`: `hz`; `conformal`: the split-conformal "
+        "`coverage` quantile of the over-prediction on the calibration split"),
+    Key("hz", "num", REQUIRED, "constant: the margin (Hz)", range=(0.0, None)),
+    Key("coverage", "num", 0.95, "conformal: P(true nadir >= prediction - margin)",
+        range=(0.0, 1.0), lo_open=True, hi_open=True),
+    Key("allow_negative", "bool", False, "conformal: keep a negative quantile (the margin may "
+        "then loosen the limit); false: clipped at 0"),
+), form="inline")
+#: The keys each kind takes.
+KIND_KEYS = {"none": ("kind",), "constant": ("kind", "hz"),
+             "conformal": ("kind", "coverage", "allow_negative")}
+
 
 def check_margin_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Normalise a study's ``margin`` table (``None`` or ``{}`` means no margin).
-
-    ``allow_negative`` (conformal only, default false): keep a negative quantile (a model that
-    already under-predicts may then call hours secure below the limit); by default the margin
-    is clipped at 0 so a margin never loosens the limit.
-    """
+    """Normalise a study's ``margin`` table (``None`` or ``{}`` means no margin)."""
     p = dict(params or {})
     if not p:
         return {"kind": "none"}
-    kind = choice(p, "kind", KINDS)
-    if kind == "none":
-        check_keys(p, ["kind"])
-        return {"kind": "none"}
-    if kind == "constant":
-        check_keys(p, ["kind", "hz"])
-        return {"kind": "constant", "hz": number(p, "hz", lo=0.0)}
-    check_keys(p, ["kind", "coverage", "allow_negative"])
-    allow = p.get("allow_negative", False)
-    if not isinstance(allow, bool):
-        raise ParamError("allow_negative", f"expected true or false, got {allow!r}")
-    return {"kind": "conformal",
-            "coverage": number(p, "coverage", 0.95, lo=0.0, hi=1.0, lo_open=True, hi_open=True),
-            "allow_negative": allow}
+    names = KIND_KEYS[MARGIN.key("kind").read(p)]
+    check_keys(p, names)
+    return MARGIN.read(p, only=names)
 
 
 def min_calibration_samples(coverage: float) -> int:

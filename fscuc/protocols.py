@@ -82,7 +82,13 @@ class Predictor(Component, Protocol):
 
 @runtime_checkable
 class Backend(Component, Protocol):
-    """A MILP solver reached through python-mip."""
+    """A MILP solver reached through python-mip.
+
+    fscuc solves one model several times (root rounds, branch-and-check masters, polish
+    LPs): every call's ``time_limit_s`` counts from that call, and the backend hides any
+    solver quirk that says otherwise.  A backend may also implement ``relax`` (see
+    :class:`RelaxingBackend`); without it fscuc solves LP relaxations through python-mip
+    itself (``model.threads = threads; model.optimize(relax=True, max_seconds=...)``)."""
 
     def new_model(self, name: str) -> Any:
         """Return an empty ``mip.Model`` bound to this solver."""
@@ -96,9 +102,24 @@ class Backend(Component, Protocol):
         threads: int,
         progress: Progress = no_progress,
     ) -> dict[str, Any]:
-        """Solve ``model`` and return ``{"status", "objective", "best_bound", "gap", "wall_s",
-        "first_incumbent_s", "nodes"}``; ``status`` is one of ``optimal``, ``feasible``,
+        """Solve ``model`` with ``threads`` threads and at most ``time_limit_s`` seconds
+        from this call, and return ``{"status", "objective", "best_bound", "gap", "wall_s",
+        "first_incumbent_s", "nodes"}`` (optionally ``"message"`` and ``"log"``, a list of
+        ``(wall s, bound, incumbent)``); ``status`` is one of ``optimal``, ``feasible``,
         ``no_incumbent``, ``infeasible``, ``unbounded``, ``error``."""
+
+
+@runtime_checkable
+class RelaxingBackend(Backend, Protocol):
+    """A backend that also solves LP relaxations itself (both built-in backends do).
+    Optional: registration checks only :class:`Backend`; fscuc calls ``relax`` when the
+    backend has it (:func:`fscuc.milp.backend.relax`)."""
+
+    def relax(self, model: Any, *, time_limit_s: float, threads: int) -> Any:
+        """Solve the LP relaxation of ``model`` in place (its variable values and
+        ``objective_value`` then hold the LP optimum) with ``threads`` threads and at most
+        ``time_limit_s`` seconds from this call; return python-mip's
+        ``OptimizationStatus``.  May raise: fscuc records the fault."""
 
 
 @runtime_checkable

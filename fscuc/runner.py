@@ -214,23 +214,113 @@ def recompute_slots(p: Plan, specs: Iterable[str]) -> set[Slot]:
 
 # -- worker-side task functions (picklable; they never touch the store) ---------------------
 
-_WORKER_REGISTRY: Registry | None = None
+@dataclass(frozen=True)
+class RegistrySpec:
+    """How another process rebuilds a study's registry: picklable, and the key of that
+    process's cache (:func:`_rebuilt`).  ``extra_modules``: the in-process plugins that are
+    importable modules, ``(name, module)`` in registration order."""
+    entry_points: bool = True
+    extra_modules: tuple[tuple[str, str], ...] = ()
+
+    def load(self) -> Registry:
+        return _rebuilt(self)
 
 
-def _registry() -> Registry:
-    global _WORKER_REGISTRY
-    if _WORKER_REGISTRY is None:
-        from fscuc.plugins import load_registry
+def _build(spec: RegistrySpec) -> Registry:
+    import importlib
 
-        _WORKER_REGISTRY = load_registry()
-    return _WORKER_REGISTRY
+    from fscuc.plugins import load_registry
+
+    return load_registry(entry_points=spec.entry_points,
+                         extra={n: importlib.import_module(m) for n, m in spec.extra_modules})
 
 
-def call_plugin(kind: str, name: str, during: str, fn, *args, **kwargs):
-    """``fn(*args, **kwargs)`` of component ``name`` of the worker's registry: an exception
-    from the plugin's code becomes a PluginError naming the plugin, its file and line.  Made
-    here, in the worker: a traceback does not cross a process boundary, its message does."""
-    return _blamed(_registry(), kind, name, during, fn, *args, **kwargs)
+#: Once per process and spec: a pool or cluster worker runs many tasks.
+_rebuilt = functools.lru_cache(maxsize=8)(_build)
+
+
+def _components(registry: Registry, plugin: str) -> set[tuple[str, str, str]]:
+    return {(kind, name, e.version) for kind, table in registry.entries.items()
+            for name, e in table.items() if e.plugin.name == plugin}
+
+
+def _why_local(registry: Registry, info) -> str | None:
+    """Why no other process can rebuild in-process plugin ``info`` (None: its module, loaded
+    again, registers the same components)."""
+    what = f"in-process plugin {info.name!r}"
+    if not info.module or info.module == "__main__":
+        return f"{what} is defined in __main__, which another process cannot import"
+    try:
+        # uncached: the module as it is now (a notebook may have reloaded it)
+        again = _components(_build(RegistrySpec(False, ((info.name, info.module),))),
+                            info.name)
+    except Exception as exc:
+        return f"{what}: its module {info.module} does not load again ({exc})"
+    if again != _components(registry, info.name):
+        return f"{what} is an object, not an importable module ({info.module} does not " \
+               f"register its components)"
+    return None
+
+
+class TaskRegistry:
+    """The registry a task looks its plugins up in.  In this process it is the study's own;
+    pickled (to a pool or cluster worker, or an isolated solve's child) only its spec
+    travels, and the receiving process rebuilds the registry from it.  ``local``: the
+    components of in-process plugins no other process can load, with why."""
+
+    def __init__(self, spec: RegistrySpec, registry: Registry | None = None,
+                 local: dict[tuple[str, str], str] | None = None):
+        self.spec, self._registry, self.local = spec, registry, dict(local or {})
+
+    def __reduce__(self):  # the live registry (modules, plugin objects) stays here
+        return (TaskRegistry, (self.spec, None, self.local))
+
+    @classmethod
+    def of(cls, registry: Registry) -> TaskRegistry:
+        modules, local = [], {}
+        for info in registry.plugins:
+            if info.origin != "in-process" or not info.ok:
+                continue
+            why = _why_local(registry, info)
+            if why is None:
+                modules.append((info.name, info.module))
+            else:
+                local.update({(kind, name): why for kind, name, _ in
+                              _components(registry, info.name)})
+        entry_points = any(p.origin != "in-process" for p in registry.plugins)
+        return cls(RegistrySpec(entry_points, tuple(modules)), registry, local)
+
+    @property
+    def registry(self) -> Registry:
+        return self._registry if self._registry is not None else self.spec.load()
+
+    def unportable(self, kind: str, name: str) -> str | None:
+        """Why component ``name`` cannot run in another process (None: it can)."""
+        return self.local.get((kind, name))
+
+    def entry(self, kind: str, name: str):
+        why = self.unportable(kind, name)
+        if why is not None and self._registry is None:
+            raise FscucError(f"{kind} {name!r} cannot run in a worker process: {why}; run "
+                             f"it in-process (jobs = 1, local executor)")
+        return self.registry.entry(kind, name)
+
+    def get(self, kind: str, name: str):
+        return self.entry(kind, name).component
+
+    def call(self, kind: str, name: str, during: str, fn, *args, **kwargs):
+        """``fn(*args, **kwargs)`` of component ``name``: an exception from the plugin's code
+        becomes a PluginError naming the plugin, its file and line.  Made here, in the
+        worker: a traceback does not cross a process boundary, its message does."""
+        return _blamed(self.registry, kind, name, during, fn, *args, **kwargs)
+
+
+#: Tasks built without a registry (tests, benchmarks): the installed plugins.
+ENTRY_POINTS = TaskRegistry(RegistrySpec())
+
+
+def _task_registry(task: dict) -> TaskRegistry:
+    return task.get("registry") or ENTRY_POINTS
 
 
 def _blamed(registry: Registry, kind: str, name: str, during: str, fn, *args, **kwargs):
@@ -247,8 +337,8 @@ class _BlamedBackend:
     """A backend whose own methods blame it for their exceptions (the MILP code around them
     is fscuc's, its errors stay fscuc's)."""
 
-    def __init__(self, backend):
-        self._backend = backend
+    def __init__(self, registry: TaskRegistry, name: str):
+        self._registry, self._backend = registry, registry.get("backend", name)
 
     def __getattr__(self, attr):
         value = getattr(self._backend, attr)
@@ -257,14 +347,16 @@ class _BlamedBackend:
         name = self._backend.name
 
         def blamed(*args, **kwargs):
-            return call_plugin("backend", name, attr, value, *args, **kwargs)
+            return self._registry.call("backend", name, attr, value, *args, **kwargs)
         return blamed
 
 
 def simulate_task(task: tuple) -> Labels:
-    name, params, system, points = task
-    sim = _registry().get("simulator", name)
-    labels = call_plugin("simulator", name, "simulate", sim.simulate, system, points, params)
+    """``(simulator, params, system, points[, registry])``: a batch of points simulated."""
+    name, params, system, points = task[:4]
+    reg = task[4] if len(task) > 4 else ENTRY_POINTS
+    sim = reg.get("simulator", name)
+    labels = reg.call("simulator", name, "simulate", sim.simulate, system, points, params)
     return check_labels(labels, len(points), name)
 
 
@@ -273,19 +365,19 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
     from fscuc.margins import apply_margin
     from fscuc.metrics import model_metrics
 
-    reg = _registry()
+    reg = _task_registry(task)
     x, y, splits = task["x"], task["y"], task["splits"]
     loss = task["loss"]
-    loss_fn = call_plugin("loss", loss.name, "make", reg.get("loss", loss.name).make,
-                          loss.params) if loss else None
+    loss_fn = reg.call("loss", loss.name, "make", reg.get("loss", loss.name).make,
+                       loss.params) if loss else None
     progress = task.get("progress") or (lambda *a, **k: None)
     tr, va, cal = splits["train"], splits["val"], splits["calibration"]
     t0 = time.perf_counter()
     pname = task["predictor"].name
-    model = call_plugin("predictor", pname, "fit", reg.get("predictor", pname).fit,
-                        x[tr], y[tr], x[va], y[va], params=task["predictor"].params,
-                        loss=loss_fn, limit_hz=task["limit_hz"], system=task["system"],
-                        seed=task["seed"], progress=progress)
+    model = reg.call("predictor", pname, "fit", reg.get("predictor", pname).fit,
+                     x[tr], y[tr], x[va], y[va], params=task["predictor"].params,
+                     loss=loss_fn, limit_hz=task["limit_hz"], system=task["system"],
+                     seed=task["seed"], progress=progress)
     check_model(model, x.shape[1], task["predictor"].name)
     model.info.setdefault("train_s", time.perf_counter() - t0)
     model.feature_set = task["feature_set"]
@@ -298,21 +390,22 @@ def train_task(task: dict) -> tuple[TrainedModel, dict[str, dict[str, float]]]:
 def _solve_here(task: dict, progress) -> Solution:
     from fscuc.milp.solve import solve_uc
 
-    backend = _BlamedBackend(_registry().get("backend", task["backend"]))
+    backend = _BlamedBackend(_task_registry(task), task["backend"])
     return solve_uc(task["system"], task["day"], task["model"], task["uc"], backend,
                     progress=progress)
 
 
 def solve_task(task: dict):
-    """One UC solve, in a child process when the backend can be loaded there by name (an
-    entry-point plugin): a native solver crash then becomes a stored ``error`` status and the
-    study goes on (see :mod:`fscuc.isolate`)."""
-    from fscuc.milp.solve import _fail, check_uc_settings
+    """One UC solve, in a child process when the backend can be loaded there (an entry-point
+    plugin or an importable in-process module): a native solver crash then becomes a stored
+    ``error`` status and the study goes on (see :mod:`fscuc.isolate`)."""
+    from fscuc.milp.record import failed_solution
+    from fscuc.milp.settings import check_uc_settings
 
     progress = task.get("progress") or (lambda *a, **k: None)
     name = task["backend"]
-    origin = _registry().entry("backend", name).plugin.origin
-    if not task.get("isolate", True) or origin == "in-process" or not isolate.can_isolate():
+    unportable = _task_registry(task).unportable("backend", name)
+    if not task.get("isolate", True) or unportable or not isolate.can_isolate():
         sol = _solve_here(task, progress)
     else:
         limit = check_uc_settings(task["uc"])["time_limit_s"]
@@ -322,7 +415,8 @@ def solve_task(task: dict):
                                progress=progress, timeout_s=3.0 * limit + 300.0,
                                what=f"the {name} solve process")
         except isolate.ChildDied as exc:
-            sol = _fail("error", str(exc), time.perf_counter() - t0, info={"isolated": True})
+            sol = failed_solution("error", str(exc), time.perf_counter() - t0,
+                                  info={"isolated": True})
     return check_solution(sol, task["day"].hours, task["system"].units.count, name)
 
 
@@ -373,6 +467,8 @@ class Runner:
         self.executor = registry.get("executor", options.executor)
         self.summary = RunSummary(run_id=uuid.uuid4().hex[:12], study_hash=study.hash)
         self.plan = plan(study, registry)
+        # What every task carries to find its plugins, in this process or another.
+        self.tasks_registry = TaskRegistry.of(registry)
         # What --recompute names and everything computed from it: their inputs are new even
         # where their keys are not.
         self.force = self.plan.closure(recompute_slots(self.plan, options.recompute))
@@ -390,25 +486,18 @@ class Runner:
 
     def _start(self, argv: str) -> None:
         s = self.study
-        with self.store.transaction() as con:
-            con.execute("INSERT OR REPLACE INTO studies (study_hash, name, path, toml, seed, "
-                        "limit_hz) VALUES (?,?,?,?,?,?)",
-                        [s.hash, s.name, str(s.path), s.text, s.seed, s.limit_hz])
-            pv = self._plugin_versions()
-            con.execute("INSERT INTO runs (run_id, study_hash, started_at, status, "
-                        "fscuc_version, plugin_versions, argv) VALUES (?,?,now(),'running',?,"
-                        "MAP(?, ?),?)", [self.summary.run_id, s.hash, fscuc.__version__,
-                                         list(pv), list(pv.values()), argv])
-            # Every item the study expects, so a report can say what is still missing; a slot
-            # holding an older key is cleared now, not when (or if) this run reaches it.
-            records.start_slots(con, s.hash, self.plan.keys, self.summary.run_id)
+        records.start_run(
+            self.store, study=records.StudyMeta(study_hash=s.hash, name=s.name, path=str(s.path),
+                                                toml=s.text, seed=s.seed, limit_hz=s.limit_hz),
+            run=records.RunMeta(run_id=self.summary.run_id, study_hash=s.hash,
+                                fscuc_version=fscuc.__version__,
+                                plugin_versions=self._plugin_versions(), argv=argv),
+            expected=self.plan.keys)
 
     def finish(self, status: str) -> None:
         sm = self.summary
-        with self.store.transaction() as con:
-            con.execute("UPDATE runs SET finished_at = now(), status = ?, computed = ?, "
-                        "reused = ?, failed = ? WHERE run_id = ?",
-                        [status, sm.computed, sm.reused, sm.failed, sm.run_id])
+        records.finish_run(self.store, run_id=sm.run_id, status=status, computed=sm.computed,
+                           reused=sm.reused, failed=sm.failed)
 
     def _fail(self, stage: str, item: str, key: str, plugin: str, exc: BaseException) -> None:
         # A PluginError's message names the plugin and its file and line already.
@@ -461,11 +550,9 @@ class Runner:
         In-process runs get a live progress bar per task (epochs, incumbent and gap); tasks
         sent to workers report completion only.
         """
-        global _WORKER_REGISTRY
         if not tasks:
             return
         if self._in_process():
-            _WORKER_REGISTRY = self.registry
             for i, (task, label) in enumerate(zip(tasks, labels)):
                 with self.ui.task(label, total=None) as advance:
                     task["progress"] = self.ui.progress_fn(advance)
@@ -533,12 +620,13 @@ class Runner:
                 raise  # a configuration problem (missing extra, unreachable cluster): stop
             self._fail("dataset", "dataset", key, s.simulator.name, exc)
             return None
-        meta = {"run_id": self.summary.run_id, "system_hash": system_hash(s.system),
-                "system_name": s.system.name, "simulator": s.simulator.name,
-                "simulator_version": reg.entry("simulator", s.simulator.name).version,
-                "simulator_params": s.simulator.params, "sampler_params": s.sampler,
-                "contingencies": s.contingencies, "seed": s.seed,
-                "wall_s": time.perf_counter() - t0, "unit_names": s.system.units.name}
+        meta = records.DatasetMeta(
+            run_id=self.summary.run_id, system_hash=system_hash(s.system),
+            system_name=s.system.name, simulator=s.simulator.name,
+            simulator_version=reg.entry("simulator", s.simulator.name).version,
+            simulator_params=s.simulator.params, sampler_params=s.sampler,
+            contingencies=s.contingencies, seed=s.seed, wall_s=time.perf_counter() - t0,
+            unit_names=s.system.units.name)
         records.write_dataset(self.store, key=key, meta=meta, points=points, labels=labels,
                               study_hash=s.hash, item="dataset",
                               replace=self._replace("dataset", "dataset"))
@@ -551,10 +639,8 @@ class Runner:
         jobs = max(1, self.options.jobs)
         n_chunks = 1 if jobs == 1 else min(n, jobs * 4)
         order = np.array_split(np.arange(n), n_chunks)
-        tasks = [(ref.name, ref.params, self.study.system, _take(points, idx)) for idx in order]
-        if jobs == 1:
-            global _WORKER_REGISTRY
-            _WORKER_REGISTRY = self.registry
+        tasks = [(ref.name, ref.params, self.study.system, _take(points, idx),
+                  self.tasks_registry) for idx in order]
         parts: list[Labels | None] = [None] * len(tasks)
         with self.ui.task(label, total=n) as advance:
             for i, res in self._map(simulate_task, tasks, jobs):
@@ -636,7 +722,7 @@ class Runner:
             tasks.append({"predictor": spec.predictor, "loss": spec.loss, "x": x, "y": y,
                           "splits": splits, "limit_hz": s.limit_hz, "system": s.system,
                           "seed": derive_seed(key), "feature_set": spec.feature_set,
-                          "margin": margin or spec.margin})
+                          "margin": margin or spec.margin, "registry": self.tasks_registry})
         failed = []
         for i, res in self._dispatch(train_task, tasks,
                                      [f"training {item}" for item, *_ in todo]):
@@ -646,13 +732,13 @@ class Runner:
                 failed.append(item)
                 continue
             model, metrics = res
-            meta = {"dataset_key": ds_key, "run_id": self.summary.run_id,
-                    "predictor_version": reg.entry("predictor", spec.predictor.name).version,
-                    "loss": spec.loss.name if spec.loss else None,
-                    "loss_version": reg.entry("loss", spec.loss.name).version if spec.loss
-                    else None, "loss_params": spec.loss.params if spec.loss else {},
-                    "limit_hz": s.limit_hz, "margin_kind": model.info.get("margin_kind", "none"),
-                    "seed": derive_seed(key)}
+            meta = records.ModelMeta(
+                dataset_key=ds_key, run_id=self.summary.run_id,
+                predictor_version=reg.entry("predictor", spec.predictor.name).version,
+                loss=spec.loss.name if spec.loss else None,
+                loss_version=reg.entry("loss", spec.loss.name).version if spec.loss else None,
+                loss_params=spec.loss.params if spec.loss else {}, limit_hz=s.limit_hz,
+                margin_kind=model.info.get("margin_kind", "none"), seed=derive_seed(key))
             if round_:
                 model.info["closed_loop_round"] = round_
             records.write_model(self.store, key=key, meta=meta, model=model, metrics=metrics,
@@ -695,7 +781,8 @@ class Runner:
         s, reg = self.study, self.registry
         day = self.day
         tasks = [{"system": s.system, "day": day, "uc": case.uc, "backend": case.backend.name,
-                  "model": self._model(m_key) if m_key else None} for _, case, _, m_key in todo]
+                  "model": self._model(m_key) if m_key else None,
+                  "registry": self.tasks_registry} for _, case, _, m_key in todo]
         labels = [f"solving {item} ({case.backend.name})" for item, case, _, _ in todo]
         failed = []
         for i, sol in self._dispatch(solve_task, tasks, labels):
@@ -706,14 +793,15 @@ class Runner:
                 continue
             ke = (sol.commitment @ s.system.units.kinetic_energy_mws
                   if sol.commitment is not None else None)
-            meta = {"run_id": self.summary.run_id, "model_key": m_key,
-                    "backend": case.backend.name,
-                    "backend_version": reg.entry("backend", case.backend.name).version,
-                    # what ran: "check" falls back to "tight" where it cannot be exact
-                    "formulation": (sol.info or {}).get("formulation",
-                                                        case.uc.get("formulation")),
-                    "criterion": case.uc.get("criterion"), "settings": case.uc, "seed": s.seed,
-                    "coverage": self._coverage(m_key, case, sol, day, added.get(item, []))}
+            meta = records.SolveMeta(
+                run_id=self.summary.run_id, model_key=m_key, backend=case.backend.name,
+                backend_version=reg.entry("backend", case.backend.name).version,
+                formulation=(sol.info or {}).get("formulation", case.uc.get("formulation")),
+                criterion=case.uc.get("criterion"), settings=case.uc,
+                # the seed is in the model's key; a solve without a model takes none
+                seed=s.seed if m_key else None,
+                coverage=self._coverage(m_key, case, sol, day, added.get(item, [])),
+                not_isolated=self.tasks_registry.unportable("backend", case.backend.name))
             records.write_solve(self.store, key=key, meta=meta, sol=sol, day=day,
                                 unit_names=s.system.units.name, kinetic_energy=ke,
                                 study_hash=s.hash, item=item,
@@ -780,9 +868,11 @@ class Runner:
             except Exception as exc:
                 self._fail("validate", item, key, sim.name, exc)
                 continue
-            meta = {"run_id": self.summary.run_id, "solve_key": s_key, "simulator": sim.name,
-                    "simulator_version": reg.entry("simulator", sim.name).version,
-                    "criterion": criterion, "wall_s": time.perf_counter() - t0, "seed": s.seed}
+            meta = records.ValidationMeta(
+                run_id=self.summary.run_id, solve_key=s_key, simulator=sim.name,
+                simulator_version=reg.entry("simulator", sim.name).version,
+                criterion=criterion, wall_s=time.perf_counter() - t0,
+                seed=s.seed if case.predictor else None)  # its solve's seed
             records.write_validation(self.store, key=key, meta=meta, hour=hour,
                                      points=points, labels=labels, limit_hz=s.limit_hz,
                                      study_hash=s.hash, item=item,
@@ -929,15 +1019,14 @@ class Runner:
             keep = np.zeros(0, dtype=np.int64)
             points, labels, hour, kind = _take(points, keep), _take_labels(labels, keep), \
                 hour[keep], kind[keep]
-        meta = {"run_id": self.summary.run_id, "case_name": case.name, "round": r,
-                "parent_solve_key": parent_solve, "prev_model_key": prev_model,
-                "simulator": sim.name, "simulator_version": reg.entry("simulator",
-                                                                      sim.name).version,
-                "params": {k: v for k, v in cl.items() if k != "simulator"},
-                "n_checks": int(n_checks), "violation_hours": int(len(viol)),
-                "unchecked_hours": int(len(unchecked)), "converged": bool(converged),
-                "n_hours_of_interest": int(len(hours)), "prev_mae_hz": mae,
-                "prev_bias_hz": bias, "wall_s": time.perf_counter() - t0, "seed": s.seed}
+        meta = records.LoopRoundMeta(
+            run_id=self.summary.run_id, case_name=case.name, round=r,
+            parent_solve_key=parent_solve, prev_model_key=prev_model, simulator=sim.name,
+            simulator_version=reg.entry("simulator", sim.name).version,
+            params={k: v for k, v in cl.items() if k != "simulator"}, n_checks=int(n_checks),
+            violation_hours=int(len(viol)), unchecked_hours=int(len(unchecked)),
+            converged=bool(converged), n_hours_of_interest=int(len(hours)), prev_mae_hz=mae,
+            prev_bias_hz=bias, wall_s=time.perf_counter() - t0, seed=s.seed)
         records.write_loop_round(self.store, key=key, meta=meta, hour=hour, kind=kind,
                                  points=points, labels=labels, prev_predicted=prev_pred,
                                  study_hash=s.hash, item=item,
@@ -971,9 +1060,10 @@ class Runner:
             except Exception as exc:
                 self._fail("fidelity", item, key, sim.name, exc)
                 continue
-            meta = {"run_id": self.summary.run_id, "dataset_key": ds_key, "simulator": sim.name,
-                    "simulator_version": reg.entry("simulator", sim.name).version,
-                    "wall_s": time.perf_counter() - t0, "seed": s.seed}
+            meta = records.FidelityMeta(
+                run_id=self.summary.run_id, dataset_key=ds_key, simulator=sim.name,
+                simulator_version=reg.entry("simulator", sim.name).version,
+                wall_s=time.perf_counter() - t0, seed=s.seed)
             records.write_fidelity(self.store, key=key, meta=meta, sample_idx=idx, labels=lab,
                                    reference=ref, study_hash=s.hash, item=item,
                                    replace=self._replace("fidelity", item))

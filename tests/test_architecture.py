@@ -7,11 +7,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
-# Until the rebuild (issue 19) lands; remove as each passes.
-PENDING = pytest.mark.xfail(strict=True, reason="the MILP wing rebuild is in progress")
-
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LINES = 100
 
@@ -122,7 +117,6 @@ def test_scan_sees_the_code():
         d.startswith("fscuc.store") for d in graph["fscuc.runner"])
 
 
-@PENDING
 def test_no_import_cycles():
     graph, _, _ = _scan()
     assert _cycles(graph) == []
@@ -133,13 +127,11 @@ def test_cycle_detection_works():
     assert _cycles({"a": {"b"}, "b": set()}) == []
 
 
-@PENDING
 def test_no_private_names_across_modules():
     _, private, _ = _scan()
     assert private == []
 
 
-@PENDING
 def test_no_function_over_100_lines():
     _, _, long = _scan()
     assert long == []

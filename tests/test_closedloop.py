@@ -79,8 +79,9 @@ def test_the_store_keeps_the_wind_per_farm(tmp_path):
                    shed_mw=shed)
     store = Store(tmp_path / "s.duckdb")
     store.open_for_run()
-    meta = {"run_id": "r", "model_key": None, "backend": "cbc", "backend_version": "1",
-            "formulation": "check", "criterion": "largest-unit", "settings": {}, "seed": 1}
+    meta = records.SolveMeta(run_id="r", model_key=None, backend="cbc", backend_version="1",
+                             formulation="check", criterion="largest-unit", settings={},
+                             seed=None)
     records.write_solve(store, key="k", meta=meta, sol=sol, day=day,
                         unit_names=system.units.name, kinetic_energy=None, study_hash="h",
                         item="a")

@@ -174,3 +174,33 @@ def test_params_and_missing_dask(monkeypatch):
         ex.check_params({})
     with pytest.raises(FscucError, match="needs dask.distributed"):
         list(ex.map(flaky, [(0, "ok", "/tmp")], jobs=1))
+
+
+def test_cli_options_reach_the_executor(monkeypatch, tmp_path, capsys):
+    """--address and --workers come from the plugin (fscuc_add_run_options) and reach the
+    runner as the executor's normalised parameters."""
+    import fscuc.runner
+    from fscuc.cli import main
+
+    seen = []
+
+    def run_study(study, reg, db_path, *, options, **kw):
+        seen.append(options)
+        return fscuc.runner.RunSummary(run_id="-", study_hash=study.hash)
+
+    monkeypatch.setattr(fscuc.runner, "run_study", run_study)
+    run = ["run", str(TINY), "--db", str(tmp_path / "s.duckdb"), "--no-report", "-q",
+           "--executor", "dask"]
+    for args in (["--workers", "3"], ["--address", "tcp://h:8786"], []):
+        with pytest.raises(SystemExit) as exc:
+            main(run + args)
+            raise SystemExit(0)
+        assert exc.value.code == 0, capsys.readouterr().err
+    assert [(o.jobs, o.executor, o.executor_params) for o in seen] == [
+        (3, "dask", {"address": None, "n_workers": 3, "retries": 2, "timeout_s": 30.0}),
+        (2, "dask", {"address": "tcp://h:8786", "n_workers": None, "retries": 2,
+                     "timeout_s": 30.0}),
+        (2, "dask", {"address": None, "n_workers": 2, "retries": 2, "timeout_s": 30.0})]
+    main(["run", "--help"])
+    help_text = capsys.readouterr().out
+    assert "--address TEXT" in help_text and "--workers INTEGER RANGE" in help_text

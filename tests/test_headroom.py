@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from fscuc.milp import embed as em
+from fscuc.milp import embed_tight
+from fscuc.milp.shared_neurons import shared_neurons
 from fscuc.milp.solve import solve_uc
+from fscuc.milp.trips import insecure
 from fscuc.system.features import feature_layout, features, largest_unit, n_features
 from fscuc.types import Layer, TrainedModel
 from fscuc_mip.plugin import CbcBackend
@@ -250,7 +253,7 @@ def physical_concave_net(G: int, seed: int = 5) -> TrainedModel:
 
 
 def test_fill_min_up_down_only_turns_units_on():
-    from fscuc.milp.lazy import fill_min_up_down
+    from fscuc.milp.repair import fill_min_up_down
 
     system = small_system()  # G0: min up 3, min down 2 (on initially); G2, G3: 1 h
     G = system.units.count
@@ -273,8 +276,8 @@ def test_fill_min_up_down_only_turns_units_on():
 
 @pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
 def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
-    from fscuc.milp import lazy
-    from fscuc.milp.solve import check_uc_settings
+    from fscuc.milp.repair import repair
+    from fscuc.milp.settings import check_uc_settings
     from fscuc.milp.uc import forced_status
 
     system, day = small_system(), small_day(6)
@@ -286,13 +289,13 @@ def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
     x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
                  load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
     net.bound = float(np.quantile(net.forward(x), 0.4))
-    assert lazy.insecure(net, system, day, sched, criterion)
+    assert insecure(net, system, day, sched, criterion)
     import time
-    rep = lazy.repair(system, day, net, cfg, CbcBackend(), sched, None,
-                      time.perf_counter() + 30, forced_status(system, day.hours, True))
+    rep = repair(system, day, net, cfg, CbcBackend(), sched, None,
+                 time.perf_counter() + 30, forced_status(system, day.hours, True))
     assert rep is not None
     fixed, objective = rep
-    assert not lazy.insecure(net, system, day, fixed, criterion)
+    assert not insecure(net, system, day, fixed, criterion)
     assert (fixed["commitment"] >= free.commitment).all()  # units only added
     assert objective >= free.objective - 1e-6 and fixed["shed_mw"].sum() == 0.0
 
@@ -301,8 +304,6 @@ def test_near_ties_are_secured_with_tie_mw():
     """``tie_mw`` > 0: every online unit within it of the hour's largest output is secured
     (check-lazy); the eq. (3)-only optimum leaves some near-tie trip insecure, and securing
     them costs no less."""
-    from fscuc.milp import lazy
-
     system, day = small_system(), small_day(6)
     G = system.units.count
     net = physical_concave_net(G)
@@ -318,8 +319,8 @@ def test_near_ties_are_secured_with_tie_mw():
     assert plain.status == ties.status == "optimal", ties.message
     as_sched = lambda sol: {"commitment": sol.commitment, "dispatch_mw": sol.dispatch_mw,  # noqa: E731
                             "wind_used_mw": sol.wind_used_mw, "shed_mw": sol.shed_mw}
-    assert lazy.insecure(net, system, day, as_sched(plain), "largest-unit", tie)
-    assert not lazy.insecure(net, system, day, as_sched(ties), "largest-unit", tie)
+    assert insecure(net, system, day, as_sched(plain), "largest-unit", tie)
+    assert not insecure(net, system, day, as_sched(ties), "largest-unit", tie)
     assert ties.objective > plain.objective + 1.0  # securing them costs here
 
 
@@ -344,7 +345,7 @@ def test_shared_commitment_neurons_keep_the_tight_optimum(criterion, monkeypatch
     net = physical_concave_net(system.units.count)
     net.layers[0].bias[:2] = [-0.25, -0.35]  # unstable over the commitments: binaries
     lay = em.layout_of(net, system)
-    assert em.shared_neurons(net, lay) == [0, 1]
+    assert shared_neurons(net, lay) == [0, 1]
     free = solve_uc(system, day, None, {"time_limit_s": 30, "criterion": criterion},
                     CbcBackend())
     x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
@@ -352,7 +353,7 @@ def test_shared_commitment_neurons_keep_the_tight_optimum(criterion, monkeypatch
     net.bound = float(np.quantile(net.forward(x), 0.5))
     cfg = {"time_limit_s": 60, "criterion": criterion, "formulation": "tight", "mip_gap": 0.0}
     shared = solve_uc(system, day, net, cfg, CbcBackend())
-    monkeypatch.setattr(em, "shared_neurons", lambda net, lay: [])
+    monkeypatch.setattr(embed_tight, "shared_neurons", lambda net, lay: [])
     per_copy = solve_uc(system, day, net, cfg, CbcBackend())
     for sol in (shared, per_copy):
         assert sol.status == "optimal", sol.message

@@ -1,17 +1,28 @@
-"""One test per hookspec: an in-process plugin registers a component through the hook and
-the host uses it (the datasette convention: each hook has a test named after it)."""
+"""One test per hookspec: an in-process plugin registers a component (or an option) through
+the hook and the host uses it (the datasette convention: each hook has a test named after it)."""
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
+import click
 import numpy as np
 
 import fscuc
+from fscuc import hookspecs, plugins
+from fscuc.cli import main
+from fscuc.errors import ParamError
 from fscuc.plugins import load_registry
+from fscuc.protocols import conformance, no_progress
 from fscuc.study import load_study
 from fscuc.types import Layer, TrainedModel
 
 TINY = Path(__file__).parent / "data" / "tiny.toml"
+
+
+def test_every_hook_has_a_test_here():
+    hooks = [n for n in dir(hookspecs) if n.startswith("fscuc_")]
+    assert [h for h in hooks if f"test_{h}" not in globals()] == []
 
 
 def test_fscuc_register_simulators(fscuc_system, fscuc_points):
@@ -119,19 +130,64 @@ def test_fscuc_register_executors():
     class Plugin:
         @fscuc.hookimpl
         def fscuc_register_executors(self, register):
-            class Reversed:
-                """Runs tasks in reverse order: results must not depend on order."""
-                name, version = "reversed", "0.1"
-
-                def check_params(self, params):
-                    return dict(params)
-
-                def map(self, fn, tasks, *, jobs=1, params=None, progress=None):
-                    tasks = list(tasks)
-                    for i in reversed(range(len(tasks))):
-                        yield i, fn(tasks[i])
             register(Reversed())
 
     reg = load_registry(extra={"p": Plugin()})
-    out = dict(reg.get("executor", "reversed").map(lambda t: t * t, [1, 2, 3], jobs=1))
+    executor = reg.get("executor", "reversed")
+    assert conformance(executor, "executor") is None  # the Protocol's signature, exactly
+    out = dict(executor.map(lambda t: t * t, [1, 2, 3], jobs=1, params={}))
     assert out == {0: 1, 1: 4, 2: 9}
+
+
+class Reversed:
+    """Runs tasks in reverse order: results must not depend on order."""
+    name, version = "reversed", "0.1"
+
+    def check_params(self, params):
+        return dict(params)
+
+    def map(self, fn, tasks, *, jobs, params=None, progress=no_progress):
+        tasks = list(tasks)
+        for i in reversed(range(len(tasks))):
+            yield i, fn(tasks[i])
+
+
+def _cli(args: list[str]) -> int:
+    try:
+        main(args)
+    except SystemExit as exc:
+        return exc.code
+    return 0
+
+
+def test_fscuc_add_run_options(monkeypatch, capsys, tmp_path):
+    seen = []
+
+    class Echo(Reversed):
+        name = "echo"
+
+        def check_params(self, params):
+            seen.append(dict(params))
+            raise ParamError("level", "seen")  # stops before the run: the options are the point
+
+    class Plugin:
+        @fscuc.hookimpl
+        def fscuc_register_executors(self, register):
+            register(Echo())
+
+        @fscuc.hookimpl
+        def fscuc_add_run_options(self, register):
+            register("--echo-level", "level", type=click.IntRange(0, 9), help="How loud.")
+
+    monkeypatch.setattr(plugins, "load_registry", partial(load_registry, extra={"p": Plugin()}))
+    assert _cli(["run", "--help"]) == 0
+    assert "--echo-level INTEGER RANGE  How loud." in capsys.readouterr().out
+    run = ["run", str(TINY), "--db", str(tmp_path / "s.duckdb"), "--executor", "echo"]
+    for extra, params in (([], {}), (["--echo-level", "3"], {"level": 3})):
+        assert _cli(run + extra) == 2
+        assert capsys.readouterr().err == (
+            "fscuc run: error: Invalid value for --executor: level: seen\n")
+        assert seen.pop() == params  # only what was given, under the parameter name
+    assert _cli(run + ["--echo-level", "12"]) == 2 and not seen  # click checks the type
+    assert "'--echo-level': 12 is not in the range 0<=x<=9" in capsys.readouterr().err
+    assert not (tmp_path / "s.duckdb").exists()

@@ -1,14 +1,19 @@
 """Solves run in a child process: a native crash or a hang becomes a stored error status."""
 from __future__ import annotations
 
+import json
 import os
+import pickle
 import time
 
 import numpy as np
 import pytest
 
+import fscuc
 from fscuc import isolate
-from fscuc.runner import solve_task
+from fscuc.errors import FscucError
+from fscuc.plugins import load_registry
+from fscuc.runner import RegistrySpec, TaskRegistry, solve_task
 from fscuc.system.case import load_system
 from fscuc.system.day import make_day
 
@@ -123,3 +128,111 @@ def test_the_child_dies_with_its_parent(tmp_path):
     else:
         os.kill(pid, signal.SIGKILL)
         raise AssertionError("the child outlived its killed parent")
+
+
+# -- in-process plugins: isolated when another process can load them again ---------------------
+
+class _HereCbc:
+    """CBC under another name, registered by an object (no module registers it)."""
+    name, version = "cbc-here", "1.0"
+
+    def __init__(self):
+        from fscuc_mip.plugin import CbcBackend
+
+        self._cbc = CbcBackend()
+
+    def check_params(self, params):
+        return self._cbc.check_params(params)
+
+    def new_model(self, name):
+        return self._cbc.new_model(name)
+
+    def optimize(self, model, **kw):
+        return self._cbc.optimize(model, **kw)
+
+
+class _ObjectPlugin:
+    @fscuc.hookimpl
+    def fscuc_register_backends(self, register):
+        register(_HereCbc())
+
+
+def _module_registry():
+    import fscuc_mip.plugin
+
+    return load_registry(entry_points=False, extra={"mip": fscuc_mip.plugin})
+
+
+def _lookup(tasks_registry, progress):
+    backend = tasks_registry.get("backend", "cbc")
+    return type(backend).__name__, [p.origin for p in tasks_registry.registry.plugins]
+
+
+def test_the_task_registry_travels_as_its_spec_and_is_rebuilt_once_per_process():
+    tr = TaskRegistry.of(_module_registry())
+    spec = RegistrySpec(False, (("mip", "fscuc_mip.plugin"),))
+    assert tr.spec == spec and tr.local == {}
+    assert TaskRegistry.of(load_registry()).spec == RegistrySpec()
+    back = pickle.loads(pickle.dumps(tr))  # what a worker receives: the spec, no registry
+    assert back.registry is tr.spec.load() is spec.load()  # one per process and spec
+    assert back.registry is not tr.registry  # the study's own stays in this process
+    assert isolate.call(_lookup, tr) == ("CbcBackend", ["in-process"])
+
+
+def test_an_in_process_module_backend_is_isolated():
+    """The solve ran in a child: unpickling the model there aborted it, and the study goes
+    on with an error status (in-process plugins used to be run here, unprotected)."""
+    task = {**_task(_AbortWhenLoaded()), "registry": TaskRegistry.of(_module_registry())}
+    sol = solve_task(task)
+    assert sol.status == "error" and "killed by SIGABRT" in sol.message
+    assert sol.info["isolated"] is True
+
+
+def test_an_in_process_object_backend_runs_here_and_says_why():
+    tr = TaskRegistry.of(load_registry(extra={"here": _ObjectPlugin()}))
+    why = tr.unportable("backend", "cbc-here")
+    assert "in-process plugin 'here' is an object, not an importable module" in why
+    assert tr.unportable("backend", "cbc") is None and "here" not in dict(tr.spec.extra_modules)
+    sol = solve_task({**_task(None), "backend": "cbc-here", "registry": tr})
+    assert sol.status == "optimal"  # solved in this process
+    with pytest.raises(FscucError, match="backend 'cbc-here' cannot run in a worker process: "
+                                         "in-process plugin 'here' is an object"):
+        pickle.loads(pickle.dumps(tr)).get("backend", "cbc-here")
+
+
+def test_the_store_says_a_solve_was_not_isolated(tmp_path):
+    import duckdb
+
+    from fscuc.runner import run_study
+    from fscuc.study import load_study
+
+    study = tmp_path / "here.toml"
+    study.write_text(_HERE_STUDY)
+    reg = load_registry(extra={"here": _ObjectPlugin()})
+    run_study(load_study(study, reg), reg, tmp_path / "s.duckdb")
+    con = duckdb.connect(str(tmp_path / "s.duckdb"), read_only=True)
+    (info,) = con.execute("SELECT info FROM solves").fetchone()
+    con.close()
+    info = json.loads(info)
+    assert info["isolated"] is False
+    assert info["not_isolated"].startswith("in-process plugin 'here' is an object")
+
+
+_HERE_STUDY = """
+[study]
+name = "here"
+seed = 1
+[system]
+case = "ieee39-wind"
+[dataset]
+samples = 40
+simulator = "swing"
+[uc]
+backend = "cbc-here"
+time_limit_s = 10
+[uc.day]
+hours = 2
+[[cases]]
+name = "a"
+predictor = "none"
+"""

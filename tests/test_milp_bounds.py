@@ -9,9 +9,11 @@ import itertools
 import numpy as np
 import pytest
 
-from fscuc.milp import bounds as bd
 from fscuc.milp import embed as em
-from fscuc.milp.solve import build, check_uc_settings
+from fscuc.milp import kinks
+from fscuc.milp.build import build
+from fscuc.milp.copy_bounds import gated_copy_bounds
+from fscuc.milp.settings import check_uc_settings
 from fscuc.system.features import features
 from fscuc.types import Layer
 from fscuc_mip.plugin import HighsBackend
@@ -29,7 +31,7 @@ def _net(seed: int, hidden: list[int]) -> list[Layer]:
 def _dense(layers, z0, ws, lo, hi, n=20001):
     """Brute force: every layer's pre-activation on a dense grid of each row's segment."""
     s = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n)[None, :]
-    return s, [bd._pts_forward(layers, z0, ws, s, l) for l in range(len(layers))]
+    return s, [kinks.pts_forward(layers, z0, ws, s, l) for l in range(len(layers))]
 
 
 @pytest.mark.parametrize("hidden", [[5], [4, 6], [3, 4, 3]])
@@ -43,7 +45,7 @@ def test_max_secure_output_matches_brute_force(hidden):
     hi = lo + rng.uniform(0, 3, rows)
     hi[0] = lo[0]  # a one-point segment
     lo[1], hi[1] = np.inf, 1.0  # an empty row (as an unreachable commitment gives)
-    got = bd.max_secure_1d(layers, z0, ws, lo, hi, 0.0)
+    got = kinks.max_secure_1d(layers, z0, ws, lo, hi, 0.0)
     lo_d, hi_d = np.where(np.isfinite(lo), lo, 0.0), np.where(np.isfinite(lo), hi, 0.0)
     s, z = _dense(layers, z0, ws, lo_d, hi_d)
     y = z[-1][..., 0]
@@ -70,14 +72,14 @@ def test_enumerated_bounds_contain_and_attain(hidden):
     lo = rng.uniform(-1, 0, rows)
     hi = lo + rng.uniform(0, 2, rows)
     hi[:3] = lo[:3] - 1.0  # empty rows are ignored
-    got = bd.enum_bounds(layers, z0, ws, lo, hi)
+    got = kinks.enum_bounds(layers, z0, ws, lo, hi)
     keep = lo <= hi
     _, z = _dense(layers, z0[keep], ws, lo[keep], hi[keep])
     for (b_lo, b_hi), zl in zip(got, z):
         assert np.all(zl.min(axis=(0, 1)) >= b_lo) and np.all(zl.max(axis=(0, 1)) <= b_hi)
         assert np.allclose(zl.min(axis=(0, 1)), b_lo, atol=1e-3)  # exact, not just valid
         assert np.allclose(zl.max(axis=(0, 1)), b_hi, atol=1e-3)
-    assert bd.enum_bounds(layers, z0[:3], ws, lo[:3], hi[:3]) is None
+    assert kinks.enum_bounds(layers, z0[:3], ws, lo[:3], hi[:3]) is None
 
 
 @pytest.mark.parametrize("bounds", ["enumerate", "lp"])
@@ -138,7 +140,7 @@ def test_gated_copy_bounds_hold_on_the_enumerated_region():
     poly = em.hour_polytopes(uc)[2]
     need = net.bound + em.FEAS_EPS_HZ
     for g in range(G):
-        cb = bd.gated_copy_bounds(net.layers, poly, g, need, largest=False,
+        cb = gated_copy_bounds(net.layers, poly, g, need, largest=False,
                                   tie_mw=em.TIE_BELOW)
         if cb.on is None:
             continue

@@ -1,4 +1,4 @@
-"""Branch-and-check (``[uc] formulation = "check"``, fscuc.milp.check): the exact secure
+"""Branch-and-check (``[uc] formulation = "check"``, fscuc.milp.branch_check): the exact secure
 interval per commitment, the cuts it adds, and that its optimum is the embedded network's."""
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from fscuc.errors import ParamError
-from fscuc.milp import bounds as bd
-from fscuc.milp import check
-from fscuc.milp.solve import check_uc_settings, solve_uc
+from fscuc.milp import branch_check, kinks
+from fscuc.milp.cap_table import fit_at
+from fscuc.milp.settings import check_uc_settings
+from fscuc.milp.solve import solve_uc
 from fscuc.milp.start import predicted
 from fscuc_mip.plugin import CbcBackend, HighsBackend
 
@@ -31,8 +32,8 @@ def test_secure_span_matches_brute_force(hidden):
     s, z = _dense(layers, z0, ws, lo_d, hi_d)
     y = z[-1][..., 0]
     need = float(np.median(y[2:]))  # a level the outputs cross often: gaps appear
-    a, b, one = bd.secure_span_1d(layers, z0, ws, lo, hi, need)
-    intervals = bd.secure_intervals_1d(layers, z0, ws, lo, hi, need)
+    a, b, one = kinks.secure_span_1d(layers, z0, ws, lo, hi, need)
+    intervals = kinks.secure_intervals_1d(layers, z0, ws, lo, hi, need)
     assert a[1] == b[1] == -np.inf and intervals[1] == []
     seen_gaps = 0
     step = (hi_d - lo_d).max() / 20000
@@ -76,7 +77,7 @@ def test_fitted_cut_is_exact_at_its_commitment_and_valid_elsewhere():
     us = np.unique(us, axis=0)
     vals = rng.uniform(50, 300, len(us))
     for i in (0, len(us) // 2, len(us) - 1):
-        alpha, beta = check._fit_at(us, vals, us[i], float(vals[i]))
+        alpha, beta = fit_at(us, vals, us[i], float(vals[i]))
         lhs = alpha + us @ beta
         assert (lhs >= vals - 1e-9).all()
         assert abs(lhs[i] - vals[i]) <= 1e-4 * (1 + abs(vals[i]))
@@ -99,7 +100,7 @@ def test_check_finds_the_embedded_networks_optimum(criterion, backend, monkeypat
     schedule), every accepted schedule secure by the float64 forward pass, and the cut
     rounds exercised.  Every-online-unit alternates the hull cuts (fscuc.milp.hull) on and
     off: both paths must reach the same optimum."""
-    monkeypatch.setattr(check, "STRICTER_MIN_LIMIT_S", 10.0)  # the 30 s solves get it
+    monkeypatch.setattr(branch_check, "STRICTER_MIN_LIMIT_S", 10.0)  # the 30 s solves get it
     system, day = small_system(), small_day(4)
     G = system.units.count
     free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, backend())

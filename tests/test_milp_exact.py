@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from fscuc.milp import bounds as bd
-from fscuc.milp.solve import build, check_uc_settings, solve_uc
+from fscuc.milp.build import build, embed_network
+from fscuc.milp.envelopes import largest_envelope, secure_envelope
+from fscuc.milp.settings import check_uc_settings
+from fscuc.milp.solve import solve_uc
 from fscuc.system.features import features, largest_unit
 from fscuc.types import TIE_TOL_MW, Day, Layer, Network, System, TrainedModel, Units, WindFarms
 from fscuc_mip.plugin import CbcBackend, HighsBackend
@@ -62,13 +65,11 @@ def random_net(n_in: int, hidden: list[int], seed: int, g: int) -> TrainedModel:
 def embedded_uc(system, day, net, criterion: str, tighten: bool):
     """The UC of ``day`` with every copy of ``net`` embedded (tight, no presolve), for tests
     that fix a schedule and read the copies; returns ``(uc, embedding, backend)``."""
-    from fscuc.milp import embed as em
-
     cfg = check_uc_settings({"criterion": criterion, "bound_tightening": tighten,
                              "min_up_down": False, "ramps": False, "root_lp": False})
     be = HighsBackend()
     uc, _, _ = build(system, day, None, cfg, be)
-    return uc, em.embed(uc, net, criterion, "tight", tighten, presolve=False), be
+    return uc, embed_network(uc, net, criterion, "tight", tighten, presolve=False), be
 
 
 def solve_fixed(uc, be, u: np.ndarray, p: np.ndarray) -> None:
@@ -245,7 +246,7 @@ def test_envelope_cuts_keep_every_secure_point(seed):
     need = net.bound + em.FEAS_EPS_HZ
     thermal = day.load_mw[2] - np.linspace(0, day.wind_mw[2, 0], 5)
     for g in range(G):
-        env = bd.secure_envelope(net.layers, poly.with_status(g, True), g, False, need)
+        env = secure_envelope(net.layers, poly.with_status(g, True), g, False, need)
         if env is None:
             continue
         alpha, beta, _ = env
@@ -262,7 +263,7 @@ def test_envelope_cuts_keep_every_secure_point(seed):
                               & (thermal - p_g <= rest_hi + poly.shed_max_mw + 1e-9))
                 if fits and net.forward(x) >= need:
                     assert p_g <= alpha + beta @ u + 1e-6, (g, bits, p_g)
-    top = bd.largest_envelope(net.layers, poly, False, need, em.TIE_BELOW)
+    top = largest_envelope(net.layers, poly, False, need, em.TIE_BELOW)
     if top is not None:
         alpha, beta, _ = top
         for _ in range(300):  # random dispatches of random commitments

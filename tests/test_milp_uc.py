@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from fscuc.errors import ParamError
-from fscuc.milp.solve import check_uc_settings, export_model, solve_uc
+from fscuc.milp.settings import check_uc_settings
+from fscuc.milp.solve import export_model, solve_uc
 from fscuc.types import Day, Layer, Network, System, TrainedModel
 from fscuc_mip.plugin import CbcBackend, HighsBackend
 from test_milp_exact import random_net, small_day, small_system
@@ -227,7 +228,7 @@ def test_start_is_returned_when_the_solver_finds_nothing():
 def test_a_fault_in_the_start_or_shed_cap_does_not_end_the_solve(monkeypatch):
     """The heuristic start and the shed cap only help the solver: if either raises, the
     solve goes on without it and the error is kept in the solve's info."""
-    import fscuc.milp.solve as sv
+    import fscuc.milp.incumbent as sv
     system, day = small_system(), small_day(4)
     net = random_net(2 * system.units.count, [5], 3, system.units.count)
 

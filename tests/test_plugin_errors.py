@@ -396,3 +396,106 @@ def test_describe_blames_the_plugin_for_a_runtime_error():
         f"ValueError: diverged")
     assert blame.describe(exc.value, entry) == (
         f"plugin 'buggy' ({HERE.name}:{line} in _helper): ValueError: diverged")
+
+
+# -- options of fscuc run (fscuc_add_run_options) ---------------------------------------------
+
+class Ray:
+    name, version = "ray", "0.1"
+
+    def check_params(self, params):
+        return dict(params)
+
+    def map(self, fn, tasks, *, jobs, params=None, progress=None):
+        yield from enumerate(map(fn, tasks))
+
+
+def _options_plugin(add):
+    """A plugin with the ``ray`` executor whose options hook adds ``--ray-address``, then
+    calls ``add(register)``."""
+    def options(self, register):
+        register("--ray-address")
+        add(register)
+    return type("RayPlugin", (), {
+        "fscuc_register_executors": fscuc.hookimpl(lambda self, register: register(Ray())),
+        "fscuc_add_run_options": fscuc.hookimpl(options)})()
+
+
+def _raise(register):
+    raise RuntimeError("boom in options")  # options marker: raise
+
+
+def _default(register):
+    register("--ray-port", type=int, default=1)  # options marker: default
+
+
+def _typo(register):
+    register("--ray-port", typo=1)  # options marker: typo
+
+
+RAISED = f"fscuc_add_run_options raised ({HERE.name}:"
+
+
+@pytest.mark.parametrize("add,error", [
+    (_raise, f"{RAISED}{_line('options marker: raise')} in _raise): RuntimeError: boom in "
+             f"options"),
+    (_default, f"{RAISED}{_line('options marker: default')} in _default): ValueError: run "
+               f"option ['--ray-port']: 'default' is not allowed (an option reaches the "
+               f"executor only when given, and never stops a run)"),
+    (_typo, f"{RAISED}{_line('options marker: typo')} in _typo): TypeError: "
+            f"Parameter.__init__() got an unexpected keyword argument 'typo'"),
+    (lambda register: register("--address", "dask_address"),
+     "fscuc_add_run_options: option '--address' is already added by plugin 'dask'"),
+    (lambda register: register("--threads", "jobs"),
+     "fscuc_add_run_options: option 'jobs' is one of fscuc run's own"),
+    (lambda register: register("-q"), "fscuc_add_run_options: option '-q' is one of fscuc "
+                                      "run's own"),
+], ids=["raises", "default", "click-refuses", "another-plugins", "run-own-name", "run-own-flag"])
+def test_a_broken_run_option_fails_its_plugin_only(add, error, monkeypatch, capsys, tmp_path):
+    from functools import partial
+
+    from fscuc import plugins
+
+    monkeypatch.setattr(plugins, "load_registry",
+                        partial(load_registry, extra={"ray": _options_plugin(add)}))
+
+    def cli(*args):
+        with pytest.raises(SystemExit) as exc:
+            main(list(args))
+            raise SystemExit(0)
+        out = capsys.readouterr()
+        return exc.value.code, out.out, out.err
+
+    code, out, _ = cli("plugins", "--json")
+    rows = {(r["plugin"], r["kind"]): r["status"] for r in json.loads(out)}
+    assert code == 0 and rows[("ray", "-")] == f"failed: {error}"
+    assert ("ray", "executor") not in rows and rows[("dask", "executor")] == "ok"
+    code, out, _ = cli("run", "--help")
+    assert code == 0 and "--ray-address" not in out
+    assert out.count("--address") == out.count("--jobs") == out.count("--quiet") == 1
+    code, _, err = cli("run", str(HERE.parent / "data" / "tiny.toml"), "--db",
+                       str(tmp_path / "s.duckdb"), "--ray-address", "x")
+    assert code == 2 and err == ("fscuc run: error: No such option '--ray-address'. Did you "
+                                 "mean '--address'? (failed plugins: ray; see `fscuc "
+                                 "plugins`)\n")
+    assert not (tmp_path / "s.duckdb").exists()
+
+
+def test_an_unusable_registry_is_reported_not_a_missing_option(monkeypatch, capsys):
+    from functools import partial
+
+    from fscuc import plugins
+
+    class Duplicate:
+        @fscuc.hookimpl
+        def fscuc_register_executors(self, register):
+            register(type("Local", (Ray,), {"name": "local"})())
+
+    monkeypatch.setattr(plugins, "load_registry",
+                        partial(load_registry, extra={"dup": Duplicate()}))
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "study.toml", "--address", "tcp://h:8786"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err == (
+        "fscuc: error: duplicate executor name 'local': registered by plugin 'local' (fscuc) "
+        "and by plugin 'dup' (-); disable one with FSCUC_DISABLE_PLUGINS\n")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +13,8 @@ import pytest
 import fscuc
 from fscuc import hookspecs
 from fscuc.errors import FscucError
-from fscuc.plugins import HOOK_OF_KIND, build_registry, load_registry, make_plugin_manager
+from fscuc.plugins import (HOOK_OF_KIND, RUN_OPTIONS_HOOK, TRACE_ENV, build_registry,
+                           load_registry, make_plugin_manager)
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILTIN_KINDS = {
@@ -111,6 +113,43 @@ def test_failing_plugins_are_reported_not_fatal():
     assert {r["plugin"] for r in failed} == {"raiser", "junk", "typo"}
 
 
+class EchoPlugin:
+    @fscuc.hookimpl
+    def fscuc_register_losses(self, register):
+        register(EchoLoss())
+
+
+def test_trace_plugins_prints_every_hook_call(monkeypatch, capsys):
+    monkeypatch.setenv(TRACE_ENV, "1")
+    reg = load_registry(entry_points=False, extra={"echo": EchoPlugin(), "raiser": RaisingPlugin()})
+    assert reg.names("loss") == ["echo"]  # tracing changes nothing
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2, lines
+    assert re.fullmatch(r"fscuc: trace: fscuc_register_simulators \[raiser\] \d+\.\d\d ms "
+                        r"raised RuntimeError: boom in registration", lines[0]), lines[0]
+    assert re.fullmatch(r"fscuc: trace: fscuc_register_losses \[echo\] \d+\.\d\d ms ok",
+                        lines[1]), lines[1]
+    for off in ("0", ""):
+        monkeypatch.setenv(TRACE_ENV, off)
+        load_registry(entry_points=False, extra={"echo": EchoPlugin()})
+        assert capsys.readouterr().err == ""
+
+
+def test_trace_plugins_in_the_cli():
+    env = {**os.environ, TRACE_ENV: "1"}
+    out = subprocess.run([sys.executable, "-m", "fscuc", "plugins", "--json"], env=env,
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    calls = [re.match(r"fscuc: trace: (\w+) \[([\w-]+)\] \d+\.\d\d ms ok$", line)
+             for line in out.stderr.splitlines()]
+    assert all(calls), out.stderr
+    called = {(m[1], m[2]) for m in calls}
+    assert {("fscuc_register_simulators", "swing"), ("fscuc_register_executors", "dask"),
+            (RUN_OPTIONS_HOOK, "dask")} <= called
+    assert len(called) == len(calls)  # each plugin's hook once
+    assert json.loads(out.stdout)  # stdout stays clean JSON
+
+
 def test_plugin_manager_factory_gives_fresh_managers():
     pm1, _ = make_plugin_manager()
     pm2, _ = make_plugin_manager()
@@ -121,16 +160,17 @@ def test_plugin_manager_factory_gives_fresh_managers():
 
 def test_every_hookspec_is_documented_and_exercised():
     readme = (ROOT / "README.md").read_text()
+    guide = (ROOT / "docs" / "plugins.md").read_text()
     tests = "\n".join(p.read_text() for p in (ROOT / "tests").glob("test_*.py"))
     specs = [n for n in dir(hookspecs) if n.startswith("fscuc_")]
-    assert len(specs) == 5
+    assert set(specs) == {*HOOK_OF_KIND.values(), RUN_OPTIONS_HOOK}
     for name in specs:
         fn = getattr(hookspecs, name)
         doc = fn.__doc__ or ""
         assert ":param register:" in doc and ":return:" in doc, name
-        assert name in readme, f"{name} missing from the README's plugin docs"
-        assert name in tests, f"{name} is not exercised by a test"
-    assert set(HOOK_OF_KIND.values()) == set(specs)
+        assert name in guide, f"{name} missing from docs/plugins.md"
+        assert name in readme, f"{name} missing from the README"
+        assert f"def test_{name}(" in tests, f"{name} has no test named after it"
 
 
 # -- a real third-party distribution -------------------------------------------------------

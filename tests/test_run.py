@@ -58,10 +58,18 @@ def test_run_fills_the_store(tiny_store):
     run = con.execute("SELECT status, plugin_versions['simulator:swing'], computed "
                       "FROM runs").fetchone()
     assert run[0] == "done" and run[1] and len(run[2]) >= 6
-    # Every stored result names the study hash and seed it came from.
+    # Every stored result names the study hash and seed it came from; a solve without a
+    # model (and its validation) comes from no seed.
     for table in ("datasets", "models", "solves", "validations"):
-        assert con.execute(f"SELECT count(*) FROM {table} WHERE study_hash IS NULL OR "
-                           f"seed IS NULL").fetchone()[0] == 0, table
+        assert con.execute(f"SELECT count(*) FROM {table} WHERE study_hash IS NULL"
+                           ).fetchone()[0] == 0, table
+    for table in ("datasets", "models"):
+        assert con.execute(f"SELECT count(*) FROM {table} WHERE seed IS NULL").fetchone()[0] \
+            == 0, table
+    assert con.execute("SELECT count(*) FROM solves WHERE (seed IS NULL) <> (model_key IS NULL)"
+                       ).fetchone()[0] == 0
+    assert con.execute("SELECT count(*) FROM validations v JOIN solves s USING (solve_key) "
+                       "WHERE v.seed IS DISTINCT FROM s.seed").fetchone()[0] == 0
     con.close()
 
 
@@ -173,3 +181,28 @@ def test_every_online_unit_case_runs_validates_and_reports(tmp_path, capsys):
     code, out, err = cli(["report", "--db", str(db)], capsys)
     assert code == 0, err
     assert "b-eou" in out
+
+
+def test_a_solve_shared_by_studies_of_two_seeds_records_no_seed(tmp_path, capsys):
+    """A case without a model has no seed in its key: studies of any seed share its solve
+    and validation, which record no seed (not the first study's); learned ones keep theirs."""
+    db = tmp_path / "seeds.duckdb"
+    for seed in (3, 4):
+        study = tmp_path / f"seed{seed}.toml"
+        study.write_text(TINY.read_text().replace('name = "tiny"', f'name = "seeds-{seed}"')
+                         .replace("seed = 3", f"seed = {seed}").replace("hours = 6", "hours = 2"))
+        code, _, err = cli(["run", str(study), "--db", str(db), "-q", "--no-report"], capsys)
+        assert code == 0, err
+    con = duckdb.connect(str(db), read_only=True)
+    try:
+        current = con.execute("SELECT study, item, seed FROM current_solves ORDER BY ALL"
+                              ).fetchall()
+        shared = con.execute("SELECT count(*), count(seed) FROM solves WHERE case_name = 'a'"
+                             ).fetchone()
+        checks = con.execute("SELECT DISTINCT v.seed FROM validations v JOIN solves s "
+                             "USING (solve_key) WHERE s.case_name = 'a'").fetchall()
+    finally:
+        con.close()
+    assert current == [(f"seeds-{seed}", item, None if item == "a" else seed)
+                       for seed in (3, 4) for item in ("a", "b", "floor")]
+    assert shared == (1, 0) and checks == [(None,)]

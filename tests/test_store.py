@@ -12,6 +12,7 @@ import pytest
 
 from fscuc.cli import main
 from fscuc.store import Store, insert_columns, migrate
+from fscuc.store import records
 from fscuc.store.records import fidelity_stats
 from fscuc.store.schema import LATEST, MIGRATIONS
 
@@ -47,6 +48,52 @@ def test_old_store_is_upgraded_in_place_keeping_data(tmp_path):
     assert con.execute("SELECT max(step) FROM schema_migrations").fetchone()[0] == LATEST
     assert con.execute("SELECT count(*) FROM fidelity").fetchone()[0] == 0
     con.close()
+
+
+def test_a_solve_without_a_model_keeps_no_study_seed_after_the_upgrade(tmp_path):
+    """Step 0006: a model-less solve (and its validations) is shared by studies of any
+    seed, so the seed of whichever came first goes; a learned one keeps its study's."""
+    path = tmp_path / "old.duckdb"
+    con = duckdb.connect(str(path))
+    con.execute("CREATE TABLE schema_migrations (step INTEGER PRIMARY KEY, name VARCHAR, "
+                "applied_at TIMESTAMP DEFAULT current_timestamp)")
+    step = [name for name, _ in MIGRATIONS].index("0006_solve_seed_of_its_model")
+    for i, (name, sql) in enumerate(MIGRATIONS[:step], start=1):
+        con.execute(sql)
+        con.execute("INSERT INTO schema_migrations (step, name) VALUES (?, ?)", [i, name])
+    con.execute("INSERT INTO solves (solve_key, model_key, seed) VALUES ('s0', NULL, 7), "
+                "('s1', 'm', 7)")
+    con.execute("INSERT INTO validations (validation_key, solve_key, seed) VALUES "
+                "('v0', 's0', 7), ('v1', 's1', 7)")
+    con.close()
+    store = Store(path)
+    store.open_for_run()
+    store.close()
+    con = duckdb.connect(str(path), read_only=True)
+    assert con.execute("SELECT solve_key, seed FROM solves ORDER BY 1").fetchall() == [
+        ("s0", None), ("s1", 7)]
+    assert con.execute("SELECT validation_key, seed FROM validations ORDER BY 1").fetchall() \
+        == [("v0", None), ("v1", 7)]
+    con.close()
+
+
+def test_a_meta_record_is_checked_where_it_is_built(tmp_path):
+    fields = dict(run_id="r", model_key=None, backend="cbc", backend_version="1",
+                  formulation="check", criterion="largest-unit", settings={}, seed=None)
+    records.SolveMeta(**fields)
+    with pytest.raises(TypeError, match="sed"):  # misspelt
+        records.SolveMeta(**{k: v for k, v in fields.items() if k != "seed"}, sed=1)
+    with pytest.raises(TypeError, match="solve_key"):  # missing
+        records.ValidationMeta(run_id="r", simulator="swing", simulator_version="1",
+                               criterion="largest-unit", wall_s=0.0, seed=None)
+    store = Store(tmp_path / "s.duckdb")
+    store.open_for_run()
+    with pytest.raises(TypeError, match="meta must be a SolveMeta, got dict"):
+        records.write_solve(store, key="k", meta=fields, sol=None, day=None, unit_names=[],
+                            kinetic_energy=None, study_hash="h", item="a")
+    with store.reader() as con:
+        assert con.execute("SELECT count(*) FROM study_items").fetchone()[0] == 0
+    store.close()
 
 
 def test_insert_columns_round_trips_lists(tmp_path):

@@ -31,7 +31,11 @@ def print_plugins(console, rows: list[dict[str, Any]], *, wide: bool = False) ->
                                           "blocks.")
 def command(as_json: bool, wide: bool) -> None:
     """List plugins and their components; failed plugins show their error."""
-    rows = registry().rows()
+    from fscuc.cli.run import run_options
+
+    reg = registry()
+    run_options(reg)  # a plugin whose fscuc run option clashes is failed, as fscuc run sees it
+    rows = reg.rows()
     if as_json:
         click.echo(json.dumps(rows, indent=1))
         return

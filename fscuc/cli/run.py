@@ -5,11 +5,75 @@ import shlex
 import sys
 
 import click
+from click.core import ParameterSource
 
 from fscuc.cli.common import db_option, registry
+from fscuc.errors import FscucError
+
+_OPTIONS = "fscuc.run_options"
+_REGISTRY_ERROR = "fscuc.registry_error"
 
 
-@click.command("run")
+class RunCommand(click.Command):
+    """``fscuc run`` with the options plugins add (hook ``fscuc_add_run_options``), after
+    ``--executor``.  They come from the registry, so ``fscuc run --help`` lists them; a plugin
+    that failed adds none, and its options are then unknown with a hint naming it."""
+
+    def get_params(self, ctx: click.Context) -> list[click.Parameter]:
+        own = super().get_params(ctx)
+        at = [p.name for p in own].index("executor") + 1
+        return own[:at] + _plugin_options(ctx) + own[at:]
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        try:
+            return super().parse_args(ctx, args)
+        except click.NoSuchOption as exc:
+            error = ctx.meta.get(_REGISTRY_ERROR)
+            if error is not None:  # why the plugins' options are missing, not "no such option"
+                raise error from None
+            hint = registry().hint()  # " (failed plugins: dask; see `fscuc plugins`)"
+            if hint:  # after click's "Did you mean ...?", which is folded into the message
+                text = exc.format_message()
+                exc.message, exc.possibilities = text.removesuffix(".") + hint, None
+            raise
+
+
+def _plugin_options(ctx: click.Context) -> list[click.Option]:
+    """The plugins' run options, made once per invocation (click asks for its parameters
+    several times).  A registry that cannot load (duplicate component names) adds none here:
+    the command reports that error itself."""
+    if _OPTIONS not in ctx.meta:
+        try:
+            reg = registry()
+        except FscucError as exc:
+            ctx.meta[_REGISTRY_ERROR] = exc
+            ctx.meta[_OPTIONS] = []
+        else:
+            ctx.meta[_OPTIONS] = run_options(reg)
+    return ctx.meta[_OPTIONS]
+
+
+def run_options(reg) -> list[click.Option]:
+    """``click.Option``s of the registry's run options; a plugin whose option takes a flag or
+    name of ``fscuc run``'s own is recorded as failed (``fscuc plugins`` calls this too, to
+    list it so) and adds none."""
+    own = {name for p in command.params for name in (p.name, *p.opts, *p.secondary_opts)}
+    own |= {"help", "--help", "-h"}
+    for opt in list(reg.run_options):  # reg.fail drops a plugin's options
+        clash = sorted({opt.name, *opt.flags} & own)
+        if clash and opt.plugin.ok:
+            reg.fail(opt.plugin, f"fscuc_add_run_options: option {clash[0]!r} is one of "
+                                 f"fscuc run's own")
+    return [opt.click_option() for opt in reg.run_options]
+
+
+def given(ctx: click.Context, values: dict) -> dict:
+    """The plugin options the user gave (command line or environment), by parameter name."""
+    return {k: v for k, v in values.items()
+            if ctx.get_parameter_source(k) not in (None, ParameterSource.DEFAULT)}
+
+
+@click.command("run", cls=RunCommand)
 @click.argument("study_path", metavar="STUDY.toml", type=click.Path(dir_okay=False))
 @db_option
 @click.option("--jobs", "-j", default=None, type=click.IntRange(1, 4096),
@@ -17,10 +81,6 @@ from fscuc.cli.common import db_option, registry
                    "number of workers).")
 @click.option("--executor", default="local", show_default=True,
               help="Executor plugin that runs units of work.")
-@click.option("--address", default=None,
-              help="Scheduler address for a cluster executor (e.g. tcp://host:8786).")
-@click.option("--workers", "n_workers", type=click.IntRange(1, 4096), default=None,
-              help="Workers for a local cluster executor.")
 @click.option("--time-limit", "time_limit_s", type=click.FloatRange(min=0, min_open=True),
               default=None, help="Override every case's UC time limit (seconds).")
 @click.option("--recompute", "recompute", multiple=True, metavar="STAGE[:ITEM]",
@@ -31,13 +91,13 @@ from fscuc.cli.common import db_option, registry
 @click.option("--wide", is_flag=True, help="The report with every column of every table.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 @click.option("--debug", is_flag=True, help="Print tracebacks of failing components.")
-def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_s, recompute,
-            no_report, wide, quiet, debug):
+def command(study_path, db_path, jobs, executor, time_limit_s, recompute, no_report, wide,
+            quiet, debug, **plugin_options):
     """Run STUDY.toml: dataset → train → solve → validate, reusing stored results.
 
     Exit status 0 when every item was computed or reused, 1 when any failed (the rest still
     runs; the last line names them), 2 for bad input, 130 when interrupted."""
-    from fscuc.errors import FscucError, ParamError
+    from fscuc.errors import ParamError
     from fscuc.runner import RunOptions, plan, recompute_slots, run_study
     from fscuc.study import load_study
     from fscuc.ui import UI
@@ -45,7 +105,7 @@ def command(study_path, db_path, jobs, executor, address, n_workers, time_limit_
     reg = registry()
     study = load_study(study_path, reg, time_limit_s=time_limit_s)
 
-    raw = {k: v for k, v in (("address", address), ("n_workers", n_workers)) if v is not None}
+    raw = given(click.get_current_context(), plugin_options)  # e.g. dask's --address
     try:  # unknown executor or bad options: one line before anything runs
         executor_params = reg.get("executor", executor).check_params(raw)
     except ParamError as exc:

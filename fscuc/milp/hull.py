@@ -1,8 +1,9 @@
 """Per-hour hull cuts for the every-online-unit branch-and-check master.
 
-For one hour, the commitments the hour allows are enumerated (``check.CapTable``), and with
-each commitment ``c`` every online unit's output is confined to its exact secure interval
-``[L_cg, H_cg]`` (``L`` and ``H`` also hold Pmin and Pmax).  The hour's secure set is the union
+For one hour, the commitments the hour allows are enumerated
+(:class:`fscuc.milp.cap_table.CapTable`), and with each commitment ``c`` every online unit's
+output is confined to its exact secure interval ``[L_cg, H_cg]`` (``L`` and ``H`` also hold
+Pmin and Pmax).  The hour's secure set is the union
 over ``c`` of ``{u = c, L_c <= P <= H_c}``; its convex hull is the projection of
 
     u = sum_c lambda_c c,   sum_c lambda_c H_c >= P >= sum_c lambda_c L_c,
@@ -64,7 +65,7 @@ def hour_sets(table) -> dict[int, HourSet]:
             if key not in table.rows:  # no row: the unit cannot be online here
                 ok &= ~on
                 continue
-            b, a = table._b_up(key), table._a_dn(key)  # rows[on] is table.rows[key], in order
+            b, a = table.b_up(key), table.a_dn(key)  # rows[on] is table.rows[key], in order
             fin = np.isfinite(b)
             idx = np.flatnonzero(on)
             ok[idx[~fin]] = False
@@ -134,7 +135,7 @@ def separate(uc, sets: dict[int, HourSet], max_rounds: int, budget_s: float,
              rounds) -> dict:
     """Root rounds: solve the master's LP, add every hour's hull cut the LP point violates,
     repeat while the bound rises by >= 1e-5 (relative), at most ``max_rounds``.  ``rounds``
-    is the shared loop (``solve.root_rounds``)."""
+    is the shared loop (:func:`fscuc.milp.rounds.root_rounds`)."""
     t0 = time.perf_counter()
     m, G = uc.model, uc.system.units.count
     pmax = np.asarray(uc.system.units.pmax_mw, float)

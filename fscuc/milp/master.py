@@ -1,4 +1,4 @@
-"""The master problem both branch-and-check variants start from (:mod:`fscuc.milp.check`,
+"""The master problem both branch-and-check variants start from (:mod:`fscuc.milp.branch_check`,
 :mod:`fscuc.milp.lazy`): the UC without a frequency constraint, the hours' polytopes and,
 for largest-unit, the eq. (3) ``mu`` tie rule."""
 from __future__ import annotations
@@ -7,6 +7,8 @@ import time
 from dataclasses import dataclass
 
 from fscuc.milp import embed as em
+from fscuc.milp.build import build
+from fscuc.milp.settings import UCSettings
 from fscuc.milp.uc import UCModel
 
 
@@ -19,16 +21,16 @@ class Master:
     build_s: float
 
 
-def build_master(system, day, cfg: dict, backend, shed_cap_mw: float | None) -> Master:
-    from fscuc.milp.solve import build
-
-    uc, _, binfo = build(system, day, None, {**cfg, "formulation": "tight"}, backend,
+def build_master(system, day, cfg, backend, shed_cap_mw: float | None) -> Master:
+    """The master on a fresh model of ``backend`` (``cfg``: the solve's settings)."""
+    cfg = UCSettings.of(cfg)
+    uc, _, binfo = build(system, day, None, cfg.replace(formulation="tight"), backend,
                          shed_cap_mw=shed_cap_mw)
     tb = time.perf_counter()
     polys = em.hour_polytopes(uc)
     emb = em.Embedding()
     mu = None
-    if cfg["criterion"] == "largest-unit":  # mu_g = 1 iff g is the largest by eq. (3)
+    if cfg.criterion == "largest-unit":  # mu_g = 1 iff g is the largest by eq. (3)
         for t in range(uc.hours):
             em.mu_tie_rule(uc, emb, t, polys[t])
         mu = emb.mu

@@ -2,10 +2,13 @@
 
 Pure data: no solver import, so the study loader reads it without loading python-mip.
 :func:`check_uc_settings` returns the normalised plain dict every stored key is computed
-from (its layout is part of the cache keys: ``tie_mw`` is left out when 0, as it always was).
+from (its layout is part of the cache keys: ``tie_mw`` is left out when 0, as it always was);
+:class:`UCSettings` is the same table as one frozen, typed object, which a solve passes down.
 """
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from typing import Any
 
 from fscuc.config import Key, Section
@@ -72,3 +75,53 @@ def check_uc_settings(params: dict | None) -> dict[str, Any]:
     if out["tie_mw"] == 0.0:  # written only when set: existing solves keep their keys
         del out["tie_mw"]
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class UCSettings:
+    """One solve's ``[uc]`` table, validated once (the fields are the keys of :data:`UC`, in
+    its order; ``tests/test_milp_settings.py`` keeps them in step)."""
+
+    formulation: str
+    criterion: str
+    time_limit_s: float
+    mip_gap: float
+    threads: int
+    reserve_frac: float
+    reserve_largest_unit: bool
+    line_limits: bool
+    shedding: bool
+    voll_per_mwh: float
+    curtailment: bool
+    curtail_cost_per_mwh: float
+    min_up_down: bool
+    ramps: bool
+    initial_state: bool
+    bound_tightening: bool
+    bounds: str
+    mip_start: bool
+    start_time_frac: float
+    root_lp: bool
+    polish: bool
+    cut_rounds: int
+    hull_rounds: int
+    stricter_start: bool
+    tie_mw: float = 0.0
+
+    @classmethod
+    def of(cls, params: "UCSettings | Mapping[str, Any] | None") -> "UCSettings":
+        """``params`` validated (a ``[uc]`` table) or as it is (already settings)."""
+        if isinstance(params, cls):
+            return params
+        return cls(**UC.read(params))
+
+    def replace(self, **changes: Any) -> "UCSettings":
+        """The same settings with ``changes`` (validated again)."""
+        return UCSettings.of({**self.as_dict(), **changes})
+
+    def as_dict(self) -> dict[str, Any]:
+        """Exactly :func:`check_uc_settings`'s dict (``tie_mw`` only when set)."""
+        out = dataclasses.asdict(self)
+        if out["tie_mw"] == 0.0:
+            del out["tie_mw"]
+        return out

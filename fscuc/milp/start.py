@@ -24,6 +24,8 @@ from typing import Any
 import mip
 import numpy as np
 
+from fscuc.milp.deadline import SHARES
+from fscuc.milp.settings import UCSettings
 from fscuc.milp.uc import build_uc
 from fscuc.system.features import features, row_inputs
 from fscuc.types import Day, System, TrainedModel
@@ -75,12 +77,14 @@ def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: flo
     return None if not len(ok) else float(grid[ok[-1]])
 
 
-def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[str, Any],
+def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
                     backend: Any, budget_s: float, max_rounds: int = 10) -> dict[str, Any]:
     """Return ``{"schedule": dict | None, "base": dict | None, "objective", "wall_s",
-    "rounds", "log"}``; ``base`` is the case (a) schedule (no frequency constraint)."""
+    "rounds", "log"}``; ``base`` is the case (a) schedule (no frequency constraint).
+    ``settings``: the ``[uc]`` table (a dict or :class:`~fscuc.milp.settings.UCSettings`)."""
     t0 = time.perf_counter()
-    criterion = settings["criterion"]
+    settings = UCSettings.of(settings)
+    criterion = settings.criterion
     un = system.units
     T, G = day.hours, un.count
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
@@ -141,12 +145,13 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings: dict[
     uc = build_uc(m, system, day, settings)
     added = {"caps": np.tile(pmax, (T, 1)), "n_on": np.zeros(T, dtype=int)}
     for rnd in range(max_rounds + 1):
-        budget = min(0.5 * budget_s, left()) if rnd == 0 else left() / 2
+        budget = min(SHARES["start_case_a"] * budget_s, left()) if rnd == 0 \
+            else SHARES["start_round"] * left()
         if left() < 0.5 or budget < 0.3:
             break
         _tighten(m, uc, caps, n_on, added)
         res = backend.optimize(m, time_limit_s=max(0.3, budget), mip_gap=1e-2,
-                               threads=settings["threads"])
+                               threads=settings.threads)
         out["rounds"] = rnd
         if res["objective"] is None:
             out["log"].append(f"round {rnd}: {res['status']}")
@@ -183,7 +188,7 @@ def _all_online(system, day, net, settings, backend, caps, out, repair, accept, 
     for rnd in range(8):
         _tighten(m, uc, caps, np.zeros(T, dtype=int), added)
         res = backend.optimize(m, time_limit_s=max(1.0, left()), mip_gap=1e-2,
-                               threads=settings["threads"])
+                               threads=settings.threads)
         if res["objective"] is None:
             out["log"].append(f"all-online {rnd}: {res['status']}")
             return
@@ -209,4 +214,4 @@ def _tighten(m, uc, caps, n_on, added) -> None:
 
 
 def _bad(net, settings, day, sched, pmax_mw):
-    return insecure_hours(net, settings["criterion"], day, sched, pmax_mw)
+    return insecure_hours(net, settings.criterion, day, sched, pmax_mw)

@@ -3,7 +3,7 @@
 Decision variables per hour t and unit g: commitment ``u`` (binary), output ``p`` (MW),
 start-up ``v`` and shut-down ``w`` (continuous in [0, 1]; integral whenever ``u`` is, by the
 transition equation), injected wind per farm and, optionally, shed load.  Every constraint
-family can be switched off from the ``[uc]`` settings (see :mod:`fscuc.milp.solve`).
+family can be switched off from the ``[uc]`` settings (see :mod:`fscuc.milp.settings`).
 """
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from typing import Any
 import mip
 import numpy as np
 
+from fscuc.milp.settings import UCSettings
 from fscuc.types import Day, Network, System
 
 
@@ -23,7 +24,7 @@ class UCModel:
     model: mip.Model
     system: System
     day: Day
-    settings: dict[str, Any]
+    settings: UCSettings
     u: list[list[mip.Var]]
     p: list[list[mip.Var]]
     v: list[list[mip.Var]]
@@ -68,7 +69,7 @@ class UCModel:
         return out
 
     def _u0(self, u: np.ndarray) -> np.ndarray:
-        if self.settings["initial_state"]:
+        if self.settings.initial_state:
             return np.asarray(self.system.units.init_on, dtype=np.float64)[None, :]
         return u[:1]  # no transition into the first hour (eq. 1 counts starts from t = 2)
 
@@ -103,19 +104,39 @@ def forced_status(system: System, hours: int, use_initial: bool) -> np.ndarray:
     return forced
 
 
-def build_uc(model: mip.Model, system: System, day: Day, settings: dict[str, Any]) -> UCModel:
+def build_uc(model: mip.Model, system: System, day: Day, settings) -> UCModel:
     """Add the UC of eq. (1) to ``model`` (empty) and return its variables.
 
-    ``settings`` is the normalised ``[uc]`` table from :func:`fscuc.milp.solve.check_uc_settings`.
+    ``settings``: the ``[uc]`` table (:class:`fscuc.milp.settings.UCSettings`, or a dict it
+    is validated from).  Rows are added in a fixed order (the solvers' paths depend on it).
     """
-    un, wf = system.units, system.wind
-    T, G, W = day.hours, un.count, len(wf.name)
-    load = np.asarray(day.load_mw, dtype=np.float64)
+    cfg = UCSettings.of(settings)
+    wf = system.wind
+    T, W = day.hours, len(wf.name)
     avail = np.minimum(np.asarray(day.wind_mw, dtype=np.float64).reshape(T, W),
                        np.asarray(wf.capacity_mw, dtype=np.float64)[None, :])
-    forced = forced_status(system, T, settings["initial_state"])
-    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    forced = forced_status(system, T, cfg.initial_state)
+    uc = _add_variables(model, system, day, cfg, forced, avail)
+    _add_balance(uc)
+    _add_transitions(uc)
+    if cfg.min_up_down:
+        _add_min_up_down(uc)
+    if cfg.ramps:
+        _add_ramps(uc)
+    if cfg.reserve_frac > 0 or cfg.reserve_largest_unit:
+        _add_reserve(uc)
+    n_lines = _add_lines(uc) if cfg.line_limits else 0
+    _set_cost(uc, avail)
+    uc.info.update({"line_constraints": n_lines, "wind_avail_mw": avail})
+    return uc
 
+
+def _add_variables(model, system, day, cfg, forced, avail) -> UCModel:
+    """u (binary, fixed where the initial state forces it), p, v, w, wind and shed."""
+    un = system.units
+    T, G, W = day.hours, un.count, avail.shape[1]
+    load = np.asarray(day.load_mw, dtype=np.float64)
+    pmax = np.asarray(un.pmax_mw, float)
     u = [[model.add_var(f"u_{t}_{g}", var_type=mip.BINARY,
                         lb=1.0 if forced[t, g] > 0 else 0.0,
                         ub=0.0 if forced[t, g] < 0 else 1.0) for g in range(G)] for t in range(T)]
@@ -123,28 +144,38 @@ def build_uc(model: mip.Model, system: System, day: Day, settings: dict[str, Any
          for t in range(T)]
     v = [[model.add_var(f"v_{t}_{g}", lb=0.0, ub=1.0) for g in range(G)] for t in range(T)]
     w = [[model.add_var(f"w_{t}_{g}", lb=0.0, ub=1.0) for g in range(G)] for t in range(T)]
-    curtail = settings["curtailment"]
+    curtail = cfg.curtailment
     wind = [[model.add_var(f"wind_{t}_{k}", lb=0.0 if curtail else float(avail[t, k]),
                            ub=float(avail[t, k])) for k in range(W)] for t in range(T)]
     shed: list[mip.Var | None] = [
-        model.add_var(f"shed_{t}", lb=0.0, ub=float(load[t])) if settings["shedding"] else None
+        model.add_var(f"shed_{t}", lb=0.0, ub=float(load[t])) if cfg.shedding else None
         for t in range(T)]
+    return UCModel(model, system, day, cfg, u, p, v, w, wind, shed, forced)
 
-    for t in range(T):
-        # Power balance: thermal + injected wind + shed load = load.
-        model.add_constr(mip.xsum(p[t]) + mip.xsum(wind[t])
+
+def _add_balance(uc: UCModel) -> None:
+    """Power balance (thermal + injected wind + shed load = load) and Pmin u <= p <= Pmax u."""
+    model, un = uc.model, uc.system.units
+    load = np.asarray(uc.day.load_mw, dtype=np.float64)
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    u, p, shed = uc.u, uc.p, uc.shed
+    for t in range(uc.hours):
+        model.add_constr(mip.xsum(p[t]) + mip.xsum(uc.wind[t])
                          + (shed[t] if shed[t] is not None else 0.0) == float(load[t]),
                          name=f"balance_{t}")
-        for g in range(G):
+        for g in range(un.count):
             model.add_constr(p[t][g] >= float(pmin[g]) * u[t][g], name=f"pmin_{t}_{g}")
             model.add_constr(p[t][g] <= float(pmax[g]) * u[t][g], name=f"pmax_{t}_{g}")
 
-    # Start-up / shut-down logic (u_t - u_{t-1} = v_t - w_t).
-    init_on = np.asarray(un.init_on, dtype=np.float64)
-    for t in range(T):
-        for g in range(G):
+
+def _add_transitions(uc: UCModel) -> None:
+    """Start-up / shut-down logic: u_t - u_{t-1} = v_t - w_t."""
+    model, u, v, w = uc.model, uc.u, uc.v, uc.w
+    init_on = np.asarray(uc.system.units.init_on, dtype=np.float64)
+    for t in range(uc.hours):
+        for g in range(uc.system.units.count):
             if t == 0:
-                if settings["initial_state"]:
+                if uc.settings.initial_state:
                     model.add_constr(u[0][g] - float(init_on[g]) == v[0][g] - w[0][g])
                 else:
                     v[0][g].ub = 0.0
@@ -152,72 +183,95 @@ def build_uc(model: mip.Model, system: System, day: Day, settings: dict[str, Any
             else:
                 model.add_constr(u[t][g] - u[t - 1][g] == v[t][g] - w[t][g])
 
-    if settings["min_up_down"]:
-        for g in range(G):
-            up, down = int(un.min_up_h[g]), int(un.min_down_h[g])
-            for t in range(T):
-                if up > 1:
-                    model.add_constr(mip.xsum(v[k][g] for k in range(max(0, t - up + 1), t + 1))
-                                     <= u[t][g])
-                if down > 1:
-                    model.add_constr(mip.xsum(w[k][g] for k in range(max(0, t - down + 1), t + 1))
-                                     <= 1 - u[t][g])
 
-    if settings["ramps"]:
-        init_p = np.asarray(un.init_p_mw, dtype=np.float64) * init_on
-        for g in range(G):
-            ru = float(un.ramp_mw_per_h[g])
-            if not (0 < ru < pmax[g]):
-                continue  # the ramp cannot bind
-            su = max(float(un.startup_ramp_mw[g]), float(pmin[g]))
-            sd = max(float(un.shutdown_ramp_mw[g]), float(pmin[g]))
-            for t in range(T):
-                if t == 0 and not settings["initial_state"]:
-                    continue
-                p_prev = p[t - 1][g] if t else float(init_p[g])
-                u_prev = u[t - 1][g] if t else float(init_on[g])
-                model.add_constr(p[t][g] - p_prev <= ru * u_prev + su * v[t][g])
-                model.add_constr(p_prev - p[t][g] <= ru * u[t][g] + sd * w[t][g])
+def _add_min_up_down(uc: UCModel) -> None:
+    model, un, u, v, w = uc.model, uc.system.units, uc.u, uc.v, uc.w
+    for g in range(un.count):
+        up, down = int(un.min_up_h[g]), int(un.min_down_h[g])
+        for t in range(uc.hours):
+            if up > 1:
+                model.add_constr(mip.xsum(v[k][g] for k in range(max(0, t - up + 1), t + 1))
+                                 <= u[t][g])
+            if down > 1:
+                model.add_constr(mip.xsum(w[k][g] for k in range(max(0, t - down + 1), t + 1))
+                                 <= 1 - u[t][g])
 
-    if settings["reserve_frac"] > 0 or settings["reserve_largest_unit"]:
-        for t in range(T):
-            head = mip.xsum(float(pmax[g]) * u[t][g] - p[t][g] for g in range(G))
-            if settings["reserve_frac"] > 0:
-                model.add_constr(head >= settings["reserve_frac"] * float(load[t]),
-                                 name=f"reserve_{t}")
-            if settings["reserve_largest_unit"]:
-                for g in range(G):  # cover the loss of any online unit's output
-                    model.add_constr(head - (float(pmax[g]) * u[t][g] - p[t][g]) >= p[t][g])
 
-    n_lines = 0
-    net = system.network
+def _add_ramps(uc: UCModel) -> None:
+    """Ramp limits, with start-up and shut-down ramps (at least Pmin)."""
+    model, un, u, p, v, w = uc.model, uc.system.units, uc.u, uc.p, uc.v, uc.w
+    initial = uc.settings.initial_state
+    init_on = np.asarray(un.init_on, dtype=np.float64)
+    init_p = np.asarray(un.init_p_mw, dtype=np.float64) * init_on
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    for g in range(un.count):
+        ru = float(un.ramp_mw_per_h[g])
+        if not (0 < ru < pmax[g]):
+            continue  # the ramp cannot bind
+        su = max(float(un.startup_ramp_mw[g]), float(pmin[g]))
+        sd = max(float(un.shutdown_ramp_mw[g]), float(pmin[g]))
+        for t in range(uc.hours):
+            if t == 0 and not initial:
+                continue
+            p_prev = p[t - 1][g] if t else float(init_p[g])
+            u_prev = u[t - 1][g] if t else float(init_on[g])
+            model.add_constr(p[t][g] - p_prev <= ru * u_prev + su * v[t][g])
+            model.add_constr(p_prev - p[t][g] <= ru * u[t][g] + sd * w[t][g])
+
+
+def _add_reserve(uc: UCModel) -> None:
+    """Spinning reserve: a share of the load and/or the hour's largest output (n-1)."""
+    model, un, u, p, cfg = uc.model, uc.system.units, uc.u, uc.p, uc.settings
+    load = np.asarray(uc.day.load_mw, dtype=np.float64)
+    pmax = np.asarray(un.pmax_mw, float)
+    G = un.count
+    for t in range(uc.hours):
+        head = mip.xsum(float(pmax[g]) * u[t][g] - p[t][g] for g in range(G))
+        if cfg.reserve_frac > 0:
+            model.add_constr(head >= cfg.reserve_frac * float(load[t]), name=f"reserve_{t}")
+        if cfg.reserve_largest_unit:
+            for g in range(G):  # cover the loss of any online unit's output
+                model.add_constr(head - (float(pmax[g]) * u[t][g] - p[t][g]) >= p[t][g])
+
+
+def _add_lines(uc: UCModel) -> int:
+    """DC line-flow limits through the PTDF; returns the number of rows added."""
+    model, un, wf, net = uc.model, uc.system.units, uc.system.wind, uc.system.network
+    p, wind, shed = uc.p, uc.wind, uc.shed
+    G, W = un.count, len(wf.name)
+    load = np.asarray(uc.day.load_mw, dtype=np.float64)
     rating = np.asarray(net.branch_rating_mw, dtype=np.float64)
-    if settings["line_limits"] and len(rating) and np.any(rating > 0):
-        sf = ptdf(net)
-        bus_index = {int(b): i for i, b in enumerate(net.bus)}
-        gb = np.array([bus_index[int(b)] for b in un.bus])
-        wb = np.array([bus_index[int(b)] for b in wf.bus], dtype=int)
-        load_sf = sf @ np.asarray(net.load_share, dtype=np.float64)
-        for ln in np.flatnonzero(rating > 0):
-            cg, cw = sf[ln, gb], sf[ln, wb] if W else np.zeros(0)
-            for t in range(T):
-                terms = [float(cg[g]) * p[t][g] for g in range(G) if abs(cg[g]) > 1e-9]
-                terms += [float(cw[k]) * wind[t][k] for k in range(W) if abs(cw[k]) > 1e-9]
-                flow = mip.xsum(terms) - float(load_sf[ln]) * float(load[t])
-                if shed[t] is not None and abs(load_sf[ln]) > 1e-9:
-                    flow = flow + float(load_sf[ln]) * shed[t]
-                model.add_constr(flow <= float(rating[ln]), name=f"line_{ln}_{t}_up")
-                model.add_constr(flow >= -float(rating[ln]), name=f"line_{ln}_{t}_dn")
-                n_lines += 2
+    if not (len(rating) and np.any(rating > 0)):
+        return 0
+    n_lines = 0
+    sf = ptdf(net)
+    bus_index = {int(b): i for i, b in enumerate(net.bus)}
+    gb = np.array([bus_index[int(b)] for b in un.bus])
+    wb = np.array([bus_index[int(b)] for b in wf.bus], dtype=int)
+    load_sf = sf @ np.asarray(net.load_share, dtype=np.float64)
+    for ln in np.flatnonzero(rating > 0):
+        cg, cw = sf[ln, gb], sf[ln, wb] if W else np.zeros(0)
+        for t in range(uc.hours):
+            terms = [float(cg[g]) * p[t][g] for g in range(G) if abs(cg[g]) > 1e-9]
+            terms += [float(cw[k]) * wind[t][k] for k in range(W) if abs(cw[k]) > 1e-9]
+            flow = mip.xsum(terms) - float(load_sf[ln]) * float(load[t])
+            if shed[t] is not None and abs(load_sf[ln]) > 1e-9:
+                flow = flow + float(load_sf[ln]) * shed[t]
+            model.add_constr(flow <= float(rating[ln]), name=f"line_{ln}_{t}_up")
+            model.add_constr(flow >= -float(rating[ln]), name=f"line_{ln}_{t}_dn")
+            n_lines += 2
+    return n_lines
 
-    # Eq. (1): no-load, energy and start-up costs, plus lost load and curtailment.
+
+def _set_cost(uc: UCModel, avail: np.ndarray) -> None:
+    """Eq. (1): no-load, energy and start-up costs, plus lost load and curtailment."""
+    un, cfg, u, p, v, wind = uc.system.units, uc.settings, uc.u, uc.p, uc.v, uc.wind
+    T, G, W = uc.hours, un.count, avail.shape[1]
     cost = mip.xsum(float(un.cost_noload_per_h[g]) * u[t][g] + float(un.cost_per_mwh[g]) * p[t][g]
                     + float(un.cost_startup[g]) * v[t][g] for t in range(T) for g in range(G))
-    if settings["shedding"]:
-        cost = cost + settings["voll_per_mwh"] * mip.xsum(shed)
-    if curtail and settings["curtail_cost_per_mwh"] > 0:
-        cost = cost + settings["curtail_cost_per_mwh"] * mip.xsum(
+    if cfg.shedding:
+        cost = cost + cfg.voll_per_mwh * mip.xsum(uc.shed)
+    if cfg.curtailment and cfg.curtail_cost_per_mwh > 0:
+        cost = cost + cfg.curtail_cost_per_mwh * mip.xsum(
             float(avail[t, k]) - wind[t][k] for t in range(T) for k in range(W))
-    model.objective = mip.minimize(cost)
-    return UCModel(model, system, day, settings, u, p, v, w, wind, shed, forced,
-                   info={"line_constraints": n_lines, "wind_avail_mw": avail})
+    uc.model.objective = mip.minimize(cost)

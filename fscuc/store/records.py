@@ -1,9 +1,15 @@
-"""Reading and writing each stage's results.  Every ``write_*`` runs in ONE transaction."""
+"""Reading and writing each stage's results.  Every ``write_*`` runs in ONE transaction.
+
+What the runner hands over besides the arrays is a typed, frozen record per table
+(:class:`DatasetMeta`, :class:`ModelMeta`, ...): a missing or misspelt field is a TypeError
+where the record is built, not a KeyError in the middle of a write.
+"""
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import duckdb
@@ -23,6 +29,123 @@ CHILD_TABLES = {"datasets": ("samples",), "models": ("model_layers", "metrics"),
 SLOT_STAGE = {"dataset": "dataset", "train": "model", "solve": "solve", "validate": "validation",
               "fidelity": "fidelity", "loop": "loop"}
 RUN_STAGE = {v: k for k, v in SLOT_STAGE.items()}
+
+
+# -- what the runner records with each item ------------------------------------------------
+# kw_only: a field is always named at the call, so two swapped values cannot pass unseen.
+
+@dataclass(frozen=True, kw_only=True)
+class StudyMeta:
+    """A ``studies`` row: the normalised study, its TOML text kept."""
+    study_hash: str
+    name: str
+    path: str
+    toml: str
+    seed: int
+    limit_hz: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunMeta:
+    """A ``runs`` row as the run starts (its outcome is added by :func:`finish_run`)."""
+    run_id: str
+    study_hash: str
+    fscuc_version: str
+    plugin_versions: Mapping[str, str]
+    argv: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class DatasetMeta:
+    run_id: str
+    system_hash: str
+    system_name: str
+    simulator: str  # used where the labels do not name their simulator
+    simulator_version: str
+    simulator_params: Mapping[str, Any]
+    sampler_params: Mapping[str, Any]
+    contingencies: str
+    seed: int
+    wall_s: float
+    unit_names: Sequence[str]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelMeta:
+    run_id: str
+    dataset_key: str
+    predictor_version: str
+    loss: str | None
+    loss_version: str | None
+    loss_params: Mapping[str, Any]
+    limit_hz: float
+    margin_kind: str
+    seed: int  # the seed the predictor's fit was given
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolveMeta:
+    run_id: str
+    model_key: str | None
+    backend: str
+    backend_version: str
+    formulation: str | None  # what ran ("check" falls back to "tight" where not exact)
+    criterion: str | None
+    settings: Mapping[str, Any]
+    #: The study seed the schedule derives from (through its model's key); None for a case
+    #: without a model, whose solve no seed enters and studies of any seed share.
+    seed: int | None
+    coverage: float | None = None
+    #: Why the solve ran in this process, not in a child (kept in the stored ``info``).
+    not_isolated: str | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValidationMeta:
+    run_id: str
+    solve_key: str
+    simulator: str
+    simulator_version: str
+    criterion: str
+    wall_s: float
+    seed: int | None  # its solve's (see SolveMeta.seed)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FidelityMeta:
+    run_id: str
+    dataset_key: str
+    simulator: str
+    simulator_version: str
+    wall_s: float
+    seed: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopRoundMeta:
+    run_id: str
+    case_name: str
+    round: int
+    parent_solve_key: str
+    prev_model_key: str
+    simulator: str
+    simulator_version: str
+    params: Mapping[str, Any]
+    n_checks: int
+    violation_hours: int
+    unchecked_hours: int
+    converged: bool
+    n_hours_of_interest: int
+    prev_mae_hz: float | None
+    prev_bias_hz: float | None
+    wall_s: float
+    seed: int
+
+
+#: The record each item table is written from.
+META_OF = {"datasets": DatasetMeta, "models": ModelMeta, "solves": SolveMeta,
+           "validations": ValidationMeta, "fidelity": FidelityMeta,
+           "loop_rounds": LoopRoundMeta}
 
 
 def _json(obj: Any) -> str:
@@ -70,6 +193,34 @@ def start_slots(con: duckdb.DuckDBPyConnection, study_hash: str, expected: dict,
             mark(con, study_hash, stage, item, "pending", run_id)
 
 
+def start_run(store: Store, *, study: StudyMeta, run: RunMeta,
+              expected: Mapping[tuple[str, str], str]) -> None:
+    """The study's row (replaced: same hash, same content), the run's row (``running``) and
+    every slot the study expects (see :func:`start_slots`), in one transaction."""
+    with store.transaction() as con:
+        con.execute("INSERT OR REPLACE INTO studies (study_hash, name, path, toml, seed, "
+                    "limit_hz) VALUES (?,?,?,?,?,?)",
+                    [study.study_hash, study.name, study.path, study.toml, study.seed,
+                     study.limit_hz])
+        pv = dict(run.plugin_versions)
+        con.execute("INSERT INTO runs (run_id, study_hash, started_at, status, fscuc_version, "
+                    "plugin_versions, argv) VALUES (?,?,now(),'running',?,MAP(?, ?),?)",
+                    [run.run_id, run.study_hash, run.fscuc_version, list(pv),
+                     list(pv.values()), run.argv])
+        # A report can say what is still missing; a slot holding an older key is cleared
+        # now, not when (or if) this run reaches it.
+        start_slots(con, study.study_hash, dict(expected), run.run_id)
+
+
+def finish_run(store: Store, *, run_id: str, status: str, computed: Sequence[str],
+               reused: Sequence[str], failed: Sequence[str]) -> None:
+    """The run's outcome: ``done``, ``failed`` or ``interrupted``, and its items."""
+    with store.transaction() as con:
+        con.execute("UPDATE runs SET finished_at = now(), status = ?, computed = ?, "
+                    "reused = ?, failed = ? WHERE run_id = ?",
+                    [status, list(computed), list(reused), list(failed), run_id])
+
+
 def _delete_item(con: duckdb.DuckDBPyConnection, table: str, key: str) -> None:
     col = KEY_COLUMN[table]
     for t in (table, *CHILD_TABLES[table]):
@@ -78,31 +229,35 @@ def _delete_item(con: duckdb.DuckDBPyConnection, table: str, key: str) -> None:
 
 @contextmanager
 def _new_item(store: Store, table: str, stage: str, key: str, study_hash: str, item: str,
-              run_id: str, replace: bool = False):
+              meta: Any, replace: bool = False):
     """One transaction that writes an item once: yields a connection to insert it with
     (and links it to the study after), or None when the key is stored already (then it is
     only linked).  ``replace`` (``--recompute``) deletes the rows stored under the key first,
     in the same transaction: a reader sees the old rows or the new ones, never neither.
     Every ``write_*`` goes through here."""
+    want = META_OF[table]
+    if not isinstance(meta, want):  # e.g. a dict: the contract is the record's fields
+        raise TypeError(f"{table}: meta must be a {want.__name__}, got "
+                        f"{type(meta).__name__}")
     with store.transaction() as con:
         if replace:
             _delete_item(con, table, key)
         elif exists(con, table, key):
-            link(con, study_hash, stage, item, key, run_id)
+            link(con, study_hash, stage, item, key, meta.run_id)
             yield None
             return
         yield con
-        link(con, study_hash, stage, item, key, run_id)
+        link(con, study_hash, stage, item, key, meta.run_id)
 
 
 # -- datasets ------------------------------------------------------------------------------
 
-def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: OperatingPoints,
+def write_dataset(store: Store, *, key: str, meta: DatasetMeta, points: OperatingPoints,
                   labels: Labels, study_hash: str, item: str, replace: bool = False) -> None:
     n = len(points)
     group = points.group if points.group is not None else np.arange(n)
     lost = points.dispatch_mw[np.arange(n), points.tripped]
-    with _new_item(store, "datasets", "dataset", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "datasets", "dataset", key, study_hash, item, meta,
                    replace) as con:
         if con is None:  # stored already (another study): just linked
             return
@@ -111,12 +266,12 @@ def write_dataset(store: Store, *, key: str, meta: dict[str, Any], points: Opera
             "simulator, simulator_version, simulator_params, sampler_params, contingencies, seed,"
             " n_points, n_samples, n_converged, wall_s, unit_names) VALUES "
             "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, study_hash, meta["run_id"], meta["system_hash"], meta["system_name"],
-             labels.simulator or meta["simulator"], labels.simulator_version or
-             meta["simulator_version"], _json(meta["simulator_params"]),
-             _json(meta["sampler_params"]), meta["contingencies"], meta["seed"],
-             int(len(np.unique(group))), n, int(np.sum(labels.converged)), meta["wall_s"],
-             list(meta["unit_names"])])
+            [key, study_hash, meta.run_id, meta.system_hash, meta.system_name,
+             labels.simulator or meta.simulator, labels.simulator_version or
+             meta.simulator_version, _json(meta.simulator_params),
+             _json(meta.sampler_params), meta.contingencies, meta.seed,
+             int(len(np.unique(group))), n, int(np.sum(labels.converged)), meta.wall_s,
+             list(meta.unit_names)])
         insert_columns(con, "samples", {
             "dataset_key": key, "sample_idx": np.arange(n, dtype=np.int64),
             "point_idx": np.asarray(group, dtype=np.int64),
@@ -156,10 +311,10 @@ def read_dataset(con: duckdb.DuckDBPyConnection, key: str) -> tuple[OperatingPoi
 
 # -- models --------------------------------------------------------------------------------
 
-def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedModel,
+def write_model(store: Store, *, key: str, meta: ModelMeta, model: TrainedModel,
                 metrics: dict[str, dict[str, float]], study_hash: str, item: str,
                 replace: bool = False) -> None:
-    with _new_item(store, "models", "model", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "models", "model", key, study_hash, item, meta,
                    replace) as con:
         if con is None:  # stored already (another study): just linked
             return
@@ -168,12 +323,12 @@ def write_model(store: Store, *, key: str, meta: dict[str, Any], model: TrainedM
             "predictor_version, loss, loss_version, params, loss_params, feature_set, output, "
             "bound, limit_hz, margin_kind, margin_hz, hidden, n_parameters, train_s, info, seed)"
             " VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, meta["dataset_key"], study_hash, meta["run_id"], item, model.predictor,
-             meta["predictor_version"], meta["loss"], meta["loss_version"],
-             _json(model.params), _json(meta["loss_params"]), model.feature_set, model.output,
-             float(model.bound), meta["limit_hz"], meta["margin_kind"], float(model.margin_hz),
+            [key, meta.dataset_key, study_hash, meta.run_id, item, model.predictor,
+             meta.predictor_version, meta.loss, meta.loss_version,
+             _json(model.params), _json(meta.loss_params), model.feature_set, model.output,
+             float(model.bound), meta.limit_hz, meta.margin_kind, float(model.margin_hz),
              model.hidden, model.n_parameters, float(model.info.get("train_s", float("nan"))),
-             _json(model.info), meta["seed"]])
+             _json(model.info), meta.seed])
         for i, layer in enumerate(model.layers):
             con.execute("INSERT INTO model_layers VALUES (?,?,?,?,?,?)",
                         [key, i, int(layer.weight.shape[0]), int(layer.weight.shape[1]),
@@ -204,13 +359,13 @@ def read_model(con: duckdb.DuckDBPyConnection, key: str) -> TrainedModel:
 
 # -- solves --------------------------------------------------------------------------------
 
-def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, day,
+def write_solve(store: Store, *, key: str, meta: SolveMeta, sol: Solution, day,
                 unit_names, kinetic_energy, study_hash: str, item: str,
                 replace: bool = False) -> None:
     def num(v):
         return None if v is None or (isinstance(v, float) and not np.isfinite(v)) else float(v)
 
-    with _new_item(store, "solves", "solve", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "solves", "solve", key, study_hash, item, meta,
                    replace) as con:
         if con is None:  # stored already (another study): just linked
             return
@@ -220,15 +375,15 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
             "gap, wall_s, first_incumbent_s, nodes, root_lp, n_vars, n_binaries, n_constraints,"
             " neurons_total, neurons_folded, exactness_err, kinetic_energy_mws, message, seed, "
             "info, coverage) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, study_hash, meta["run_id"], item, meta["model_key"], meta["backend"],
-             meta["backend_version"], meta["formulation"], meta["criterion"],
-             _json(meta["settings"]), sol.status, num(sol.objective), num(sol.best_bound),
+            [key, study_hash, meta.run_id, item, meta.model_key, meta.backend,
+             meta.backend_version, meta.formulation, meta.criterion,
+             _json(meta.settings), sol.status, num(sol.objective), num(sol.best_bound),
              num(sol.gap), num(sol.wall_s), num(sol.first_incumbent_s),
              None if sol.nodes is None else int(sol.nodes), num(sol.root_lp), int(sol.n_vars),
              int(sol.n_binaries), int(sol.n_constraints), int(sol.neurons_total),
              int(sol.neurons_folded), num(sol.exactness_err),
              None if kinetic_energy is None else [float(v) for v in kinetic_energy],
-             sol.message, meta["seed"], _json(sol.info), num(meta.get("coverage"))])
+             sol.message, meta.seed, _json(_solve_info(sol, meta)), num(meta.coverage)])
         if sol.commitment is not None:
             t_n, g_n = sol.commitment.shape
             hours = np.repeat(np.arange(t_n), g_n)
@@ -249,6 +404,13 @@ def write_solve(store: Store, *, key: str, meta: dict[str, Any], sol: Solution, 
             if sol.wind_used_mw is not None:
                 cols["wind_farm_mw"] = np.asarray(sol.wind_used_mw, dtype=float).reshape(t_n, -1)
             insert_columns(con, "solve_hours", cols)
+
+
+def _solve_info(sol: Solution, meta: SolveMeta) -> dict[str, Any]:
+    """The solve's info, and why it was not isolated where that was the runner's choice."""
+    if meta.not_isolated is None:
+        return sol.info
+    return {**(sol.info or {}), "isolated": False, "not_isolated": meta.not_isolated}
 
 
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
@@ -272,7 +434,7 @@ def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
 
 # -- validations ---------------------------------------------------------------------------
 
-def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.ndarray,
+def write_validation(store: Store, *, key: str, meta: ValidationMeta, hour: np.ndarray,
                      points: OperatingPoints, labels: Labels, limit_hz: float,
                      study_hash: str, item: str, replace: bool = False) -> None:
     n = len(points)
@@ -280,7 +442,7 @@ def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
     margin = labels.nadir_hz - limit_hz
     # An unconverged check is unchecked, not secure: stored with violation NULL below.
     violation = labels.converged & (labels.nadir_hz < limit_hz)
-    with _new_item(store, "validations", "validation", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "validations", "validation", key, study_hash, item, meta,
                    replace) as con:
         if con is None:  # stored already (another study): just linked
             return
@@ -289,12 +451,12 @@ def write_validation(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
             "INSERT INTO validations (validation_key, solve_key, study_hash, run_id, simulator, "
             "simulator_version, criterion, limit_hz, n_checks, violations, violation_hours, "
             "min_nadir_hz, n_unconverged, wall_s, seed) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, meta["solve_key"], study_hash, meta["run_id"], labels.simulator or
-             meta["simulator"], labels.simulator_version or meta["simulator_version"],
-             meta["criterion"], limit_hz, n, int(violation.sum()),
+            [key, meta.solve_key, study_hash, meta.run_id, labels.simulator or
+             meta.simulator, labels.simulator_version or meta.simulator_version,
+             meta.criterion, limit_hz, n, int(violation.sum()),
              int(len(np.unique(hour[violation]))),
              float(np.min(labels.nadir_hz[conv])) if conv.any() else None,
-             int((~conv).sum()), meta["wall_s"], meta["seed"]])
+             int((~conv).sum()), meta.wall_s, meta.seed])
         insert_columns(con, "validation_checks", {
             "validation_key": key, "hour": hour.astype(np.int64),
             "tripped": points.tripped.astype(np.int64), "lost_mw": lost,
@@ -346,12 +508,12 @@ def fidelity_stats(nadir_hz: np.ndarray, reference_hz: np.ndarray, ok: np.ndarra
             "max_abs_err_hz": float(np.max(np.abs(err))), "corr": corr}
 
 
-def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: np.ndarray,
+def write_fidelity(store: Store, *, key: str, meta: FidelityMeta, sample_idx: np.ndarray,
                    labels: Labels, reference: Labels, study_hash: str, item: str,
                    replace: bool = False) -> None:
     ok = labels.converged & reference.converged
     stats = fidelity_stats(labels.nadir_hz, reference.nadir_hz, ok)
-    with _new_item(store, "fidelity", "fidelity", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "fidelity", "fidelity", key, study_hash, item, meta,
                    replace) as con:
         if con is None:  # stored already (another study): just linked
             return
@@ -360,11 +522,11 @@ def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: 
             "reference_version, simulator, simulator_version, n_points, n_both_converged, "
             "mae_hz, bias_hz, max_abs_err_hz, corr, wall_s, seed) VALUES "
             "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, meta["dataset_key"], study_hash, meta["run_id"], reference.simulator,
-             reference.simulator_version, labels.simulator or meta["simulator"],
-             labels.simulator_version or meta["simulator_version"], int(len(sample_idx)),
+            [key, meta.dataset_key, study_hash, meta.run_id, reference.simulator,
+             reference.simulator_version, labels.simulator or meta.simulator,
+             labels.simulator_version or meta.simulator_version, int(len(sample_idx)),
              int(ok.sum()), stats["mae_hz"], stats["bias_hz"], stats["max_abs_err_hz"],
-             stats["corr"], meta["wall_s"], meta["seed"]])
+             stats["corr"], meta.wall_s, meta.seed])
         insert_columns(con, "fidelity_points", {
             "fidelity_key": key, "sample_idx": sample_idx.astype(np.int64),
             "nadir_hz": labels.nadir_hz, "reference_nadir_hz": reference.nadir_hz,
@@ -373,7 +535,7 @@ def write_fidelity(store: Store, *, key: str, meta: dict[str, Any], sample_idx: 
 
 # -- closed-loop rounds --------------------------------------------------------------------
 
-def write_loop_round(store: Store, *, key: str, meta: dict[str, Any], hour: np.ndarray,
+def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.ndarray,
                      kind: np.ndarray, points: OperatingPoints, labels: Labels,
                      prev_predicted: np.ndarray | None, study_hash: str, item: str,
                      replace: bool = False) -> None:
@@ -381,7 +543,7 @@ def write_loop_round(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
     from fscuc.loop import KINDS
 
     n = len(points)
-    with _new_item(store, "loop_rounds", "loop", key, study_hash, item, meta["run_id"],
+    with _new_item(store, "loop_rounds", "loop", key, study_hash, item, meta,
                    replace) as con:
         if con is None:
             return
@@ -391,13 +553,13 @@ def write_loop_round(store: Store, *, key: str, meta: dict[str, Any], hour: np.n
             " violation_hours, unchecked_hours, converged, n_hours_of_interest, n_points, "
             "prev_mae_hz, prev_bias_hz, wall_s, seed) VALUES "
             "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-            [key, study_hash, meta["run_id"], meta["case_name"], meta["round"],
-             meta["parent_solve_key"], meta["prev_model_key"],
-             labels.simulator or meta["simulator"],
-             labels.simulator_version or meta["simulator_version"], _json(meta["params"]),
-             meta["n_checks"], meta["violation_hours"], meta["unchecked_hours"],
-             meta["converged"], meta["n_hours_of_interest"], n, meta["prev_mae_hz"],
-             meta["prev_bias_hz"], meta["wall_s"], meta["seed"]])
+            [key, study_hash, meta.run_id, meta.case_name, meta.round,
+             meta.parent_solve_key, meta.prev_model_key,
+             labels.simulator or meta.simulator,
+             labels.simulator_version or meta.simulator_version, _json(meta.params),
+             meta.n_checks, meta.violation_hours, meta.unchecked_hours,
+             meta.converged, meta.n_hours_of_interest, n, meta.prev_mae_hz,
+             meta.prev_bias_hz, meta.wall_s, meta.seed])
         if n == 0:
             return
         insert_columns(con, "loop_points", {

@@ -139,6 +139,16 @@ MIGRATIONS: list[tuple[str, str]] = [
         EXCLUDE (study_hash) FROM study_items i JOIN studies s USING (study_hash)
         JOIN loop_rounds t ON t.loop_key = i.key WHERE i.stage = 'loop';
     """),
+    ("0006_solve_seed_of_its_model", """
+    -- solves.seed / validations.seed: the study seed the result derives from, through its
+    -- model (whose key holds the seed).  A case without a model takes no seed: its solve key
+    -- has none, so studies of any seed share one solve and its validations; they kept the
+    -- seed of whichever study came first.  Now NULL (a study's own seed: join study_items
+    -- and studies).
+    UPDATE validations SET seed = NULL
+        WHERE solve_key IN (SELECT solve_key FROM solves WHERE model_key IS NULL);
+    UPDATE solves SET seed = NULL WHERE model_key IS NULL;
+    """),
 ]
 
 LATEST = len(MIGRATIONS)

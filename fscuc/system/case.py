@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -208,6 +208,7 @@ def _get(table: dict, field: str, key: str, kind: str) -> Any:
 
 
 def _build(data: dict, source: str) -> System:
+    """The System of a case file's data, validated section by section in file order."""
     case = _section(data, "case")
     f_nom = _get(case, "f_nominal_hz", "f_nominal_hz", "f")
     _check_range(f_nom, "f_nominal_hz", (0.0, None, True))
@@ -215,8 +216,17 @@ def _build(data: dict, source: str) -> System:
     _check_range(base_mva, "base_mva", (0.0, None, True))
     d_load = _get(case, "load_damping_pu", "load_damping_pu", "f")
     _check_range(d_load, "load_damping_pu", (0.0, None, False))
+    network = _network(_section(data, "network"), base_mva)
+    known = set(network.bus.tolist())
+    units = _units(_section(data, "units"), known)
+    wind = _wind(data.get("wind", {}) or {}, known)
+    return System(name=str(case.get("name", Path(source).stem)), f_nominal_hz=float(f_nom),
+                  units=units, wind=wind, network=network, load_damping_pu=float(d_load),
+                  source=source, meta={"base_mva": float(base_mva)})
 
-    net = _section(data, "network")
+
+def _network(net: dict, base_mva: float) -> Network:
+    """``[network]``: buses, the load shares and the branches of a connected network."""
     for col in ("bus", "load_bus", "load_pd_mw", "branches"):
         if col not in net:
             raise ParamError(f"network.{col}", "missing column in the case file")
@@ -224,6 +234,17 @@ def _build(data: dict, source: str) -> System:
     if len(set(bus.tolist())) != len(bus):
         raise ParamError("network.bus", "bus numbers must be unique")
     known = set(bus.tolist())
+    share = _load_share(net, bus, known)
+    b_from, b_to, rows = _branches(net["branches"], known)
+    network = Network(bus=bus, base_mva=float(base_mva), branch_from=b_from, branch_to=b_to,
+                      branch_x_pu=rows[:, 2].copy(), branch_rating_mw=rows[:, 3].copy(),
+                      load_share=share)
+    _check_connected(network)
+    return network
+
+
+def _load_share(net: dict, bus: np.ndarray, known: set) -> np.ndarray:
+    """Each bus's share of the total load, from ``load_bus`` / ``load_pd_mw``."""
     load_bus = np.asarray(net["load_bus"], dtype=np.int64)
     load_pd = np.asarray(net["load_pd_mw"], dtype=np.float64)
     if load_bus.shape != load_pd.shape:
@@ -236,8 +257,11 @@ def _build(data: dict, source: str) -> System:
     share = np.zeros(len(bus))
     np.add.at(share, [index[b] for b in load_bus.tolist()], load_pd)
     share /= share.sum()
+    return share
 
-    br = net["branches"]
+
+def _branches(br: Any, known: set) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``[network.branches]``: from and to buses, and the rows [from, to, x_pu, rating_mw]."""
     cols = br.get("columns") if isinstance(br, dict) else None
     if cols is None or list(cols) != list(BRANCH_COLUMNS):
         raise ParamError("network.branches.columns", f"must be {list(BRANCH_COLUMNS)}")
@@ -249,67 +273,62 @@ def _build(data: dict, source: str) -> System:
         raise ParamError("network.branches.rows", f"unknown buses {sorted(bad)}")
     if np.any(rows[:, 2] <= 0) or np.any(rows[:, 3] < 0):
         raise ParamError("network.branches.rows", "x_pu must be > 0 and rating_mw >= 0")
-    network = Network(bus=bus, base_mva=float(base_mva), branch_from=b_from, branch_to=b_to,
-                      branch_x_pu=rows[:, 2].copy(), branch_rating_mw=rows[:, 3].copy(),
-                      load_share=share)
-    _check_connected(network)
+    return b_from, b_to, rows
 
-    units_tab = _section(data, "units")
-    cols_u: dict[str, list] = {f: [] for f in UNIT_FIELDS}
-    for name, tab in units_tab.items():
+
+def _columns(tables: dict, section: str, fields: dict[str, str], ranges: dict, what: str,
+             known: set, check: Callable[[str, dict], None] | None = None
+             ) -> dict[str, list]:
+    """Every field of every ``[section.<name>]`` table (checked, in range, on a known bus,
+    then ``check(name, table)``), as one list per field."""
+    cols: dict[str, list] = {f: [] for f in fields}
+    for name, tab in tables.items():
         if not isinstance(tab, dict):
-            raise ParamError(f"units.{name}", "expected a table of unit fields")
+            raise ParamError(f"{section}.{name}", f"expected a table of {what} fields")
         for field in tab:
-            if field not in UNIT_FIELDS:
-                raise ParamError(f"units.{name}.{field}",
-                                 f"unknown unit field; {closest(field, UNIT_FIELDS)}")
-        for field, kind in UNIT_FIELDS.items():
-            key = f"units.{name}.{field}"
+            if field not in fields:
+                raise ParamError(f"{section}.{name}.{field}",
+                                 f"unknown {what} field; {closest(field, fields)}")
+        for field, kind in fields.items():
+            key = f"{section}.{name}.{field}"
             value = _get(tab, field, key, kind)
-            if field in _UNIT_RANGES:
-                _check_range(float(value), key, _UNIT_RANGES[field])
-            cols_u[field].append(value)
+            if field in ranges:
+                _check_range(float(value), key, ranges[field])
+            cols[field].append(value)
         if tab["bus"] not in known:
-            raise ParamError(f"units.{name}.bus", f"unknown bus {tab['bus']}")
-        if tab["pmin_mw"] > tab["pmax_mw"]:
-            raise ParamError(f"units.{name}.pmin_mw",
-                             f"Pmin {tab['pmin_mw']} > Pmax {tab['pmax_mw']}")
-        if tab["init_on"] and not tab["pmin_mw"] <= tab["init_p_mw"] <= tab["pmax_mw"]:
-            raise ParamError(f"units.{name}.init_p_mw",
-                             "an initially online unit needs Pmin <= init_p_mw <= Pmax")
-        if not tab["init_on"] and tab["init_p_mw"] != 0:
-            raise ParamError(f"units.{name}.init_p_mw", "must be 0 for an initially offline unit")
+            raise ParamError(f"{section}.{name}.bus", f"unknown bus {tab['bus']}")
+        if check is not None:
+            check(name, tab)
+    return cols
+
+
+def _check_unit(name: str, tab: dict) -> None:
+    if tab["pmin_mw"] > tab["pmax_mw"]:
+        raise ParamError(f"units.{name}.pmin_mw",
+                         f"Pmin {tab['pmin_mw']} > Pmax {tab['pmax_mw']}")
+    if tab["init_on"] and not tab["pmin_mw"] <= tab["init_p_mw"] <= tab["pmax_mw"]:
+        raise ParamError(f"units.{name}.init_p_mw",
+                         "an initially online unit needs Pmin <= init_p_mw <= Pmax")
+    if not tab["init_on"] and tab["init_p_mw"] != 0:
+        raise ParamError(f"units.{name}.init_p_mw", "must be 0 for an initially offline unit")
+
+
+def _units(units_tab: dict, known: set) -> Units:
+    cols = _columns(units_tab, "units", UNIT_FIELDS, _UNIT_RANGES, "unit", known, _check_unit)
     arr = {f: np.asarray(v, dtype={"f": np.float64, "i": np.int64, "b": bool}[UNIT_FIELDS[f]])
-           for f, v in cols_u.items()}
-    units = Units(name=tuple(units_tab), **arr)
+           for f, v in cols.items()}
+    return Units(name=tuple(units_tab), **arr)
 
-    wind_tab = data.get("wind", {}) or {}
-    cols_w: dict[str, list] = {f: [] for f in WIND_FIELDS}
-    for name, tab in wind_tab.items():
-        if not isinstance(tab, dict):
-            raise ParamError(f"wind.{name}", "expected a table of wind-farm fields")
-        for field in tab:
-            if field not in WIND_FIELDS:
-                raise ParamError(f"wind.{name}.{field}",
-                                 f"unknown wind-farm field; {closest(field, WIND_FIELDS)}")
-        for field, kind in WIND_FIELDS.items():
-            key = f"wind.{name}.{field}"
-            value = _get(tab, field, key, kind)
-            if field in _WIND_RANGES:
-                _check_range(float(value), key, _WIND_RANGES[field])
-            cols_w[field].append(value)
-        if tab["bus"] not in known:
-            raise ParamError(f"wind.{name}.bus", f"unknown bus {tab['bus']}")
-    wind = WindFarms(
+
+def _wind(wind_tab: dict, known: set) -> WindFarms:
+    cols = _columns(wind_tab, "wind", WIND_FIELDS, _WIND_RANGES, "wind-farm", known)
+    return WindFarms(
         name=tuple(wind_tab),
-        bus=np.asarray(cols_w["bus"], dtype=np.int64),
-        capacity_mw=np.asarray(cols_w["capacity_mw"], dtype=np.float64),
-        synthetic_h_s=np.asarray(cols_w["synthetic_h_s"], dtype=np.float64),
-        droop_r_pu=np.asarray(cols_w["droop_r_pu"], dtype=np.float64),
+        bus=np.asarray(cols["bus"], dtype=np.int64),
+        capacity_mw=np.asarray(cols["capacity_mw"], dtype=np.float64),
+        synthetic_h_s=np.asarray(cols["synthetic_h_s"], dtype=np.float64),
+        droop_r_pu=np.asarray(cols["droop_r_pu"], dtype=np.float64),
     )
-    return System(name=str(case.get("name", Path(source).stem)), f_nominal_hz=float(f_nom),
-                  units=units, wind=wind, network=network, load_damping_pu=float(d_load),
-                  source=source, meta={"base_mva": float(base_mva)})
 
 
 def _check_connected(net: Network) -> None:

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from fscuc.errors import ParamError, check_keys, number
+from fscuc.config import Key, Section
+from fscuc.errors import ParamError, number
 from fscuc.types import Day, System
 
 #: Synthetic normalised daily load shape, hour 1 (00:00-01:00) .. hour 24.
@@ -33,48 +34,6 @@ LOAD_SHAPE = np.array([
 WIND_PEAK_HOUR = (2.0, 5.0, 23.0, 8.0)
 WIND_SWING = 0.6
 
-DAY_KEYS = ("name", "hours", "load_min_mw", "load_max_mw", "load_mw", "wind_capacity_factor",
-            "wind_mw")
-
-
-def check_day_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Normalise a ``[uc.day]`` table (defaults filled in) or raise ``ParamError``."""
-    params = dict(params or {})
-    check_keys(params, DAY_KEYS)
-    out: dict[str, Any] = {"name": params.get("name", "day")}
-    if not isinstance(out["name"], str):
-        raise ParamError("name", f"expected a string, got {out['name']!r}")
-    explicit_load = params.get("load_mw")
-    if explicit_load is not None:
-        load = _float_list(explicit_load, "load_mw")
-        if len(load) == 0 or any(v < 0 for v in load):
-            raise ParamError("load_mw", "expected a non-empty list of loads >= 0 (MW)")
-        hours = len(load)
-        if "hours" in params and number(params, "hours", integer=True) != hours:
-            raise ParamError("hours", f"is {params['hours']} but load_mw has {hours} values")
-        out["load_mw"] = load
-    else:
-        hours = number(params, "hours", 24, lo=1, hi=24, integer=True)
-        lo = number(params, "load_min_mw", 3000.0, lo=0.0)
-        hi = number(params, "load_max_mw", 7000.0, lo=0.0)
-        if lo > hi:
-            raise ParamError("load_min_mw", f"{lo} > load_max_mw {hi}")
-        out.update(load_min_mw=lo, load_max_mw=hi, load_mw=None)
-    out["hours"] = hours
-    out["wind_capacity_factor"] = number(params, "wind_capacity_factor", 0.35, lo=0.0, hi=1.0)
-    wind = params.get("wind_mw")
-    if wind is not None:
-        if not isinstance(wind, list) or not all(isinstance(r, list) for r in wind):
-            raise ParamError("wind_mw", "expected a list of lists (one list of hourly MW per farm)")
-        rows = [_float_list(r, "wind_mw") for r in wind]
-        if len({len(r) for r in rows}) != 1:
-            raise ParamError("wind_mw", "all lists must have the same length")
-        if any(v < 0 for r in rows for v in r):
-            raise ParamError("wind_mw", "wind must be >= 0 MW")
-        out["wind_mw"] = rows
-    else:
-        out["wind_mw"] = None
-    return out
 
 
 def _float_list(value: Any, key: str) -> list[float]:
@@ -84,6 +43,61 @@ def _float_list(value: Any, key: str) -> list[float]:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
             raise ParamError(key, f"expected numbers, got {v!r}")
     return [float(v) for v in value]
+
+
+def _load(value: Any) -> list[float]:
+    load = _float_list(value, "load_mw")
+    if len(load) == 0 or any(v < 0 for v in load):
+        raise ParamError("load_mw", "expected a non-empty list of loads >= 0 (MW)")
+    return load
+
+
+def _wind(value: Any) -> list[list[float]]:
+    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
+        raise ParamError("wind_mw", "expected a list of lists (one list of hourly MW per farm)")
+    rows = [_float_list(r, "wind_mw") for r in value]
+    if len({len(r) for r in rows}) != 1:
+        raise ParamError("wind_mw", "all lists must have the same length")
+    if any(v < 0 for r in rows for v in r):
+        raise ParamError("wind_mw", "wind must be >= 0 MW")
+    return rows
+
+
+DAY = Section("uc.day", "The UC horizon: the built-in synthetic load and wind shapes "
+              "(`fscuc/system/day.py`), or explicit hourly data.", (
+    Key("name", "str", "day", "the day's label"),
+    Key("load_mw", "any", None, "explicit hourly load (MW), replacing the built-in shape: its "
+        "length is the horizon", optional=True, check=_load,
+        values="a non-empty list of numbers >= 0"),
+    Key("hours", "int", 24, "hours of the built-in shape (with `load_mw`: must equal its "
+        "length)", range=(1, 24)),
+    Key("load_min_mw", "num", 3000.0, "the built-in load shape's minimum (MW)",
+        range=(0.0, None)),
+    Key("load_max_mw", "num", 7000.0, "the built-in load shape's maximum (MW)",
+        range=(0.0, None)),
+    Key("wind_capacity_factor", "num", 0.35, "mean of the built-in diurnal wind shape, as a "
+        "share of each farm's capacity", range=(0.0, 1.0)),
+    Key("wind_mw", "any", None, "explicit available wind (MW): one list of hourly values per "
+        "farm, or one row of farm values per hour", optional=True, check=_wind,
+        values="a list of equal-length lists of numbers >= 0"),
+))
+#: Keys of the built-in load shape, not read when ``load_mw`` is given.
+SHAPE_KEYS = ("hours", "load_min_mw", "load_max_mw")
+
+
+def check_day_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Normalise a ``[uc.day]`` table (defaults filled in) or raise ``ParamError``."""
+    params = dict(params or {})
+    explicit = params.get("load_mw") is not None
+    out = DAY.read(params, only=[k for k in DAY.names if not (explicit and k in SHAPE_KEYS)])
+    if explicit:
+        out["hours"] = hours = len(out["load_mw"])
+        if "hours" in params and number(params, "hours", integer=True) != hours:
+            raise ParamError("hours", f"is {params['hours']} but load_mw has {hours} values")
+    elif out["load_min_mw"] > out["load_max_mw"]:
+        raise ParamError("load_min_mw", f"{out['load_min_mw']} > load_max_mw "
+                                        f"{out['load_max_mw']}")
+    return out
 
 
 def make_day(system: System, params: Mapping[str, Any] | None = None) -> Day:

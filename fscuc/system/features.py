@@ -19,9 +19,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fscuc.config import Key
 from fscuc.types import TIE_TOL_MW
 
 FEATURE_SETS = ("paper", "paper+context", "headroom")
+#: A predictor's ``feature_set`` (``[[predictors]]``).
+FEATURE_SET = Key("feature_set", FEATURE_SETS, "paper",
+                  "the predictor's inputs: eq. (2) (`paper`: the commitment and the tripped "
+                  "unit's output), with the hour's load and wind (`paper+context`), or with "
+                  "every unit's headroom `Pmax·u − P` and the load (`headroom`)")
 
 
 @dataclass(frozen=True)

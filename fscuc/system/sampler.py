@@ -30,12 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from fscuc.errors import FscucError, ParamError, check_keys, choice, number
+from fscuc.config import Key, Section
+from fscuc.errors import FscucError, ParamError, number
 from fscuc.system.features import largest_unit
 from fscuc.types import OperatingPoints, System
 
-SAMPLER_KEYS = ("load_mw", "wind_max_mw", "min_sync_share", "reserve_share", "merit_share",
-                "headroom_rule", "extra_unit_prob")
 HEADROOM_RULES = ("n-1", "reserve", "mixed")
 CONTINGENCY_MODES = ("largest", "every-online-unit")
 
@@ -43,38 +42,36 @@ CONTINGENCY_MODES = ("largest", "every-online-unit")
 BALANCE_TOL_MW = 1e-3
 
 
-def _range(params: dict, key: str, default: list[float], lo: float, hi: float | None = None
-           ) -> list[float]:
-    value = params.get(key, default)
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = [value, value]
-    if not isinstance(value, list) or len(value) != 2:
-        raise ParamError(key, f"expected [min, max], got {value!r}")
-    out = [number({key: v}, key, lo=lo, hi=hi) for v in value]
-    if out[0] > out[1]:
-        raise ParamError(key, f"min {out[0]} > max {out[1]}")
-    return out
+def _wind_max(value: Any) -> float | list[float]:
+    if isinstance(value, list):
+        return [number({"wind_max_mw": v}, "wind_max_mw", lo=0.0) for v in value]
+    return number({"wind_max_mw": value}, "wind_max_mw", lo=0.0)
+
+
+SAMPLER = Section("dataset.sampler", "How the dataset's operating points are drawn (the "
+                  "steps in `fscuc/system/sampler.py`).", (
+    Key("load_mw", "interval", [3000.0, 7000.0], "system load, drawn uniformly in this range "
+        "(MW; the paper's 3-7 GW)", range=(0.0, None)),
+    Key("wind_max_mw", "any", None, "available wind per farm is uniform in [0, this] (MW); "
+        "absent: each farm's capacity", optional=True, check=_wind_max,
+        values="a number or one per farm, each >= 0"),
+    Key("min_sync_share", "num", 0.3, "wind is curtailed so synchronous units carry at least "
+        "this share of the load", range=(0.0, 1.0)),
+    Key("reserve_share", "interval", [0.0, 0.5], "committed capacity covers the net load with "
+        "a reserve drawn from this range (share of the net load)", range=(0.0, 5.0)),
+    Key("merit_share", "num", 0.5, "share of the samples committed (and, independently, "
+        "dispatched) in merit order; the others in random order", range=(0.0, 1.0)),
+    Key("headroom_rule", HEADROOM_RULES, "n-1", "`n-1`: commit until the capacity without the "
+        "largest committed unit still covers the net load; `reserve`: the reserve only; "
+        "`mixed`: `n-1` for a random half"),
+    Key("extra_unit_prob", "num", 0.3, "each remaining unit is then committed with this "
+        "probability (over-committed, secure points)", range=(0.0, 1.0)),
+))
 
 
 def check_sampler_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
     """Normalise a ``[dataset.sampler]`` table (defaults filled in) or raise ``ParamError``."""
-    p = dict(params or {})
-    check_keys(p, SAMPLER_KEYS)
-    out: dict[str, Any] = {}
-    out["load_mw"] = _range(p, "load_mw", [3000.0, 7000.0], lo=0.0)
-    wmax = p.get("wind_max_mw")
-    if wmax is None:
-        out["wind_max_mw"] = None  # each farm's capacity
-    elif isinstance(wmax, list):
-        out["wind_max_mw"] = [number({"wind_max_mw": v}, "wind_max_mw", lo=0.0) for v in wmax]
-    else:
-        out["wind_max_mw"] = number(p, "wind_max_mw", lo=0.0)
-    out["min_sync_share"] = number(p, "min_sync_share", 0.3, lo=0.0, hi=1.0)
-    out["reserve_share"] = _range(p, "reserve_share", [0.0, 0.5], lo=0.0, hi=5.0)
-    out["merit_share"] = number(p, "merit_share", 0.5, lo=0.0, hi=1.0)
-    out["headroom_rule"] = choice(p, "headroom_rule", HEADROOM_RULES, "n-1")
-    out["extra_unit_prob"] = number(p, "extra_unit_prob", 0.3, lo=0.0, hi=1.0)
-    return out
+    return SAMPLER.read(params)
 
 
 def merit_order(system: System) -> np.ndarray:

@@ -134,8 +134,7 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
     :raises CaseMismatch: when the System cannot be mapped onto the ANDES case.
     """
     ss = _fresh_system()
-    units, wind, net = system.units, system.wind, system.network
-    base = float(ss.config.mva)
+    units = system.units
     f0 = float(system.f_nominal_hz)
     commitment = np.asarray(point["commitment"]) > 0
     dispatch = np.asarray(point["dispatch_mw"], dtype=np.float64)
@@ -145,10 +144,28 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
     for model in (ss.GENROU, ss.BusFreq, ss.Shunt):
         for i in range(model.n):
             _set(model, "fn", i, f0)
+    genrou = _genrou_of_units(ss, units)
+    _write_units(ss, units, genrou, commitment, dispatch,
+                 slack=_slack_unit(units, commitment, dispatch, tripped))
+    _add_wind(ss, system.wind, np.asarray(point["wind_mw"], dtype=np.float64))
+    _spread_load(ss, system.network, float(point["load_mw"]))
+    _add_frequency_devices(ss, system, params, f0)
+    # -- the trip ------------------------------------------------------------------------------
+    if 0 <= tripped < units.count:
+        _set(ss.Toggle, "u", 0, 1)
+        _set(ss.Toggle, "model", 0, "GENROU")
+        _set(ss.Toggle, "dev", 0, ss.GENROU.idx.v[genrou[tripped]])
+        _set(ss.Toggle, "t", 0, float(params["t_trip_s"]))
+    else:
+        _set(ss.Toggle, "u", 0, 0)
 
-    # -- units onto GENROU / TGOV1N by terminal bus -----------------------------------------
+    ss.setup()
+    return ss, np.asarray(genrou)
+
+
+def _genrou_of_units(ss, units) -> list[int]:
+    """The GENROU uid at each unit's terminal bus."""
     gen_of_bus = _uid(ss.GENROU, "bus")
-    gov_of_syn = _uid(ss.TGOV1N, "syn")
     genrou = []
     for g in range(units.count):
         j = gen_of_bus.get(int(units.bus[g]))
@@ -156,16 +173,26 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
             raise CaseMismatch(f"unit {units.name[g]} at bus {units.bus[g]} has no GENROU in "
                                f"{CASE}")
         genrou.append(j)
-    unmapped = set(range(ss.GENROU.n)) - set(genrou)
+    return genrou
 
+
+def _slack_unit(units, commitment: np.ndarray, dispatch: np.ndarray, tripped: int) -> int:
+    """The online, not-tripped unit with the most headroom."""
     headroom = np.where(commitment, units.pmax_mw - dispatch, -np.inf)
     if 0 <= tripped < units.count:
         headroom[tripped] = -np.inf
     if not np.isfinite(headroom).any():
         raise CaseMismatch("no online unit is left to hold the slack")
-    slack = int(np.argmax(headroom))
+    return int(np.argmax(headroom))
 
-    # Old static generators off; one new PV/Slack per unit, linked from its GENROU.
+
+def _write_units(ss, units, genrou: list[int], commitment: np.ndarray, dispatch: np.ndarray,
+                 *, slack: int) -> None:
+    """Units onto GENROU / TGOV1N by terminal bus: the old static generators off, one new
+    PV (the Slack for ``slack``) per unit, linked from its GENROU."""
+    base = float(ss.config.mva)
+    gov_of_syn = _uid(ss.TGOV1N, "syn")
+    unmapped = set(range(ss.GENROU.n)) - set(genrou)
     static_data: dict[int, dict] = {}
     for model in (ss.PV, ss.Slack):
         for i in range(model.n):
@@ -199,9 +226,11 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
             _set(ss.TGOV1N, "VMAX", k, float(units.gov_pmax_pu[g]))
             _set(ss.TGOV1N, "VMIN", k, 0.0)
 
-    # -- wind farms: static PV, no inertia ---------------------------------------------------
+
+def _add_wind(ss, wind, wind_mw: np.ndarray) -> None:
+    """Wind farms: static PV, no inertia."""
+    base = float(ss.config.mva)
     bus_uid = _uid(ss.Bus, "idx")
-    wind_mw = np.asarray(point["wind_mw"], dtype=np.float64)
     for w in range(len(wind.name)):
         b = int(wind.bus[w])
         cap = float(wind.capacity_mw[w])
@@ -210,10 +239,14 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
                           v0=1.0, pmax=cap / base, pmin=0.0, qmax=WIND_Q_SHARE * cap / base,
                           qmin=-WIND_Q_SHARE * cap / base))
 
-    # -- load over the buses by share, at each bus's MATPOWER power factor ------------------
+
+def _spread_load(ss, net, load_mw: float) -> None:
+    """Load over the buses by share, at each bus's MATPOWER power factor."""
+    base = float(ss.config.mva)
+    bus_uid = _uid(ss.Bus, "idx")
     pq_of_bus = _uid(ss.PQ, "bus")  # one PQ per bus in ieee39_full
     n_pq = ss.PQ.n
-    load_bus_mw = float(point["load_mw"]) * np.asarray(net.load_share, dtype=np.float64)
+    load_bus_mw = load_mw * np.asarray(net.load_share, dtype=np.float64)
     used = set()
     for b, p_mw in zip(net.bus, load_bus_mw):
         b = int(b)
@@ -230,7 +263,9 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
         _set(ss.PQ, "u", i, 0)
     ss.PQ.config.p2p, ss.PQ.config.p2i, ss.PQ.config.p2z = 1.0, 0.0, 0.0
 
-    # -- all-bus frequency, frequency-dependent load -----------------------------------------
+
+def _add_frequency_devices(ss, system: System, params: Mapping[str, Any], f0: float) -> None:
+    """A BusFreq on every bus; frequency-dependent loads (FLoad) with ``load_damping``."""
     have = set(ss.BusFreq.bus.v)
     for b in ss.Bus.idx.v:
         if b not in have:
@@ -242,18 +277,6 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
                 ss.add("FLoad", dict(idx=f"FL_{ss.PQ.idx.v[i]}", pq=ss.PQ.idx.v[i],
                                      kp=100.0, kq=100.0, ap=0.0, aq=2.0,
                                      bp=float(system.load_damping_pu), bq=0.0))
-
-    # -- the trip ------------------------------------------------------------------------------
-    if 0 <= tripped < units.count:
-        _set(ss.Toggle, "u", 0, 1)
-        _set(ss.Toggle, "model", 0, "GENROU")
-        _set(ss.Toggle, "dev", 0, ss.GENROU.idx.v[genrou[tripped]])
-        _set(ss.Toggle, "t", 0, float(params["t_trip_s"]))
-    else:
-        _set(ss.Toggle, "u", 0, 0)
-
-    ss.setup()
-    return ss, np.asarray(genrou)
 
 
 def _unconverged(reason: str, wall_s: float, t_end: float = math.nan) -> dict:

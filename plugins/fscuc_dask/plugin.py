@@ -5,6 +5,7 @@ With ``address`` (``tcp://host:8786``) it connects to a running scheduler; witho
 one ``map`` call.  Like every executor it yields ``(index, result)`` as tasks finish, turns a
 task's exception into its result, and never touches the store: workers compute, the runner
 writes.  Every worker must have fscuc and the study's plugins installed (see docs/cluster.md).
+The plugin adds ``--address`` and ``--workers`` to ``fscuc run`` (``fscuc_add_run_options``).
 
 dask is optional: this module imports without it, so ``fscuc plugins`` still lists ``dask``;
 using it without dask installed raises a one-line :class:`fscuc.errors.FscucError`.
@@ -15,6 +16,8 @@ import logging
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any
+
+import click
 
 import fscuc
 from fscuc.errors import FscucError, ParamError, check_keys, number
@@ -160,3 +163,12 @@ class DaskExecutor:
 @fscuc.hookimpl
 def fscuc_register_executors(register):
     register(DaskExecutor())
+
+
+@fscuc.hookimpl
+def fscuc_add_run_options(register):
+    # The values reach DaskExecutor.check_params as "address" and "n_workers".
+    register("--address",
+             help="Scheduler address for a cluster executor (e.g. tcp://host:8786).")
+    register("--workers", "n_workers", type=click.IntRange(1, 4096),
+             help="Workers for a local cluster executor.")

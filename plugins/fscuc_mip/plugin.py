@@ -2,11 +2,16 @@
 
 Both register through the ``fscuc_register_backends`` hook, the same way a third-party
 backend would.  ``optimize`` never raises for a solver fault: it returns ``status="error"``
-with the message, so one bad solve cannot stop a batch.
+with the message, so one bad solve cannot stop a batch.  ``relax`` solves the LP relaxation
+(the optional method of :class:`fscuc.protocols.RelaxingBackend`).  Every call's time limit
+counts from that call, whatever the model ran before.
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -32,6 +37,25 @@ def _finite(v: Any) -> float | None:
         return None
     v = float(v)
     return v if math.isfinite(v) and abs(v) < 1e30 else None
+
+
+@contextlib.contextmanager
+def quiet():
+    """Silence C-level stdout (CBC prints LP logs even with ``verbose = 0``)."""
+    try:
+        sys.stdout.flush()
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 def relative_gap(objective: float | None, bound: float | None) -> float | None:
@@ -64,6 +88,19 @@ class MipBackend:
     def _detach(self, model: mip.Model, track: dict, handle: Any) -> None:
         return None
 
+    def _per_call_limit(self, model: mip.Model) -> None:
+        """Make the coming run's time limit count from now (solver-specific)."""
+        return None
+
+    def relax(self, model: mip.Model, *, time_limit_s: float, threads: int
+              ) -> mip.OptimizationStatus:
+        """Solve the LP relaxation of ``model`` in place (its values and objective then
+        hold the LP optimum); python-mip's status.  Silent: CBC logs LPs regardless."""
+        with quiet():
+            model.threads = int(threads)
+            self._per_call_limit(model)
+            return model.optimize(relax=True, max_seconds=float(time_limit_s))
+
     def optimize(self, model: mip.Model, *, time_limit_s: float, mip_gap: float,
                  threads: int, progress: Progress = no_progress) -> dict[str, Any]:
         track: dict[str, Any] = {"t0": time.perf_counter(), "first": None, "nodes": None,
@@ -77,6 +114,7 @@ class MipBackend:
             model.threads = int(threads)
             handle = self._attach(model, track, progress)
             try:
+                self._per_call_limit(model)
                 st = model.optimize(max_seconds=float(time_limit_s))
             finally:
                 self._detach(model, track, handle)
@@ -126,9 +164,17 @@ class CbcBackend(MipBackend):
 class HighsBackend(MipBackend):
     name = "highs"
     solver_name = "HIGHS"
-    # python-mip's HiGHS counts max_seconds from the model's first run, not this call's start
-    # (repeated solves of one model, e.g. branch-and-check rounds, must add the time spent).
-    cumulative_time_limit = True
+
+    def _per_call_limit(self, model):
+        # HiGHS compares its time_limit with its run clock; where a version keeps that clock
+        # across runs of one model, max_seconds would count from the model's first run.
+        # Zeroing it makes every call's limit its own (with highsbox 1.15.1 the limit already
+        # counts per run, measured: this changes nothing there).
+        try:
+            model.solver._flush()
+            model.solver._lib.Highs_zeroAllClocks(model.solver._model)
+        except Exception:
+            pass
 
     def _attach(self, model, track, progress):
         try:

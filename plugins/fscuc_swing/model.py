@@ -31,6 +31,7 @@ over time steps.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -254,24 +255,16 @@ def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
     return -x
 
 
-def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, dt_s: float,
-                    t_trip_s: float, stop_after_nadir: bool, hold_s: float, settle_hz: float,
-                    qss: str, wind_response: bool, all_buses: bool = False
-                    ) -> dict[str, np.ndarray]:
-    """Simulate one batch; returns label arrays (see :class:`fscuc.types.Labels`)."""
-    start = time.perf_counter()
-    f0 = system.f_nominal_hz
-    pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses)
-    n, g = pr.m.shape
-    two_pi_f0 = 2.0 * np.pi * f0
+def _derivative(system: System, g: int) -> Callable[[Prepared, np.ndarray], np.ndarray]:
+    """``deriv(c, x)``: d/dt of the state x = [delta, w, v, x2] ([n, 4G]) of the post-trip
+    system ``c`` (the Prepared arrays of the samples still running)."""
+    two_pi_f0 = 2.0 * np.pi * system.f_nominal_hz
     t1 = system.units.gov_t1_s[None, :]
     t2 = system.units.gov_t2_s[None, :]
     t3 = system.units.gov_t3_s[None, :]
-    diag_minv = pr.minv.ndim == 2
     lead = t2 / t3
 
     def deriv(c: Prepared, x: np.ndarray) -> np.ndarray:
-        """d/dt of the state x = [delta, w, v, x2] ([n, 4G])."""
         w, v, x2 = x[:, g:2 * g], x[:, 2 * g:3 * g], x[:, 3 * g:]
         pe = np.matmul(c.kd, x[:, :2 * g, None])[:, :, 0] + c.c
         if c.droop_k is not None:
@@ -282,7 +275,7 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
         acc = x2 + lead * (v - x2) - pe - c.d_rel * (w - w_coi)  # offline rows are all zero
         out = np.empty_like(x)
         out[:, :g] = two_pi_f0 * w
-        if diag_minv:
+        if c.minv.ndim == 2:  # diagonal inertia matrix
             np.multiply(acc, c.minv, out=out[:, g:2 * g])
         else:
             out[:, g:2 * g] = np.matmul(c.minv, acc[:, :, None])[:, :, 0]
@@ -292,30 +285,46 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
         out[:, 3 * g:] = (v - x2) / t3
         return out
 
-    x = np.concatenate([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0], axis=1)
-    d0 = deriv(pr, x)
-    rocof = f0 * (pr.coi_w * d0[:, g:2 * g]).sum(axis=1)
+    return deriv
 
-    # Results of all samples, and of the active ones (written back when samples finish).
-    nadir, t_nadir = np.full(n, f0), np.zeros(n)
-    nadir_bus_idx = np.zeros(n, dtype=np.int64)
-    coi_nadir, w_end = np.full(n, f0), np.zeros(n)
-    ok = ~pr.dead
-    active = np.arange(n)
-    a_nad, a_tn, a_bus = nadir.copy(), t_nadir.copy(), nadir_bus_idx.copy()
-    a_coi, a_wend = coi_nadir.copy(), w_end.copy()
 
-    def write_back(sel: np.ndarray) -> None:
-        idx = active[sel]
-        nadir[idx], t_nadir[idx], nadir_bus_idx[idx] = a_nad[sel], a_tn[sel], a_bus[sel]
-        coi_nadir[idx], w_end[idx] = a_coi[sel], a_wend[sel]
+class _Track:
+    """The running minima of every sample (``nadir`` ...) and of the samples still running
+    (``a_nad`` ...; written back when samples finish)."""
 
+    def __init__(self, n: int, f0: float, ok: np.ndarray):
+        self.nadir, self.t_nadir = np.full(n, f0), np.zeros(n)
+        self.nadir_bus_idx = np.zeros(n, dtype=np.int64)
+        self.coi_nadir, self.w_end = np.full(n, f0), np.zeros(n)
+        self.ok = ok
+        self.active = np.arange(n)
+        self.a_nad, self.a_tn = self.nadir.copy(), self.t_nadir.copy()
+        self.a_bus = self.nadir_bus_idx.copy()
+        self.a_coi, self.a_wend = self.coi_nadir.copy(), self.w_end.copy()
+
+    def write_back(self, sel: np.ndarray) -> None:
+        idx = self.active[sel]
+        self.nadir[idx], self.t_nadir[idx] = self.a_nad[sel], self.a_tn[sel]
+        self.nadir_bus_idx[idx] = self.a_bus[sel]
+        self.coi_nadir[idx], self.w_end[idx] = self.a_coi[sel], self.a_wend[sel]
+
+    def keep(self, keep: np.ndarray) -> None:
+        """Only the samples ``keep`` go on."""
+        self.active = self.active[keep]
+        self.a_nad, self.a_tn, self.a_bus = self.a_nad[keep], self.a_tn[keep], self.a_bus[keep]
+        self.a_coi, self.a_wend = self.a_coi[keep], self.a_wend[keep]
+
+
+def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, steps: int,
+               h: float, stop_after_nadir: bool, hold_s: float, settle_hz: float) -> None:
+    """Fixed-step RK4 from the trip, tracking each sample's nadir (bus and COI).
+
+    Stops a sample once its nadir lies hold_s behind, frequency has recovered (settle_hz, or
+    5 % of the dip if smaller) and the COI is rising; finished samples leave the arrays, so
+    later steps cost less.
+    """
+    g = pr.m.shape[1]
     cur = pr
-    steps = int(round((t_end_s - t_trip_s) / dt_s))
-    h = dt_s
-    # Stop a sample once its nadir lies hold_s behind, frequency has recovered (settle_hz, or 5 %
-    # of the dip if smaller) and the COI is rising; finished samples leave the arrays, so later
-    # steps cost less.
     for step in range(1, steps + 1):
         t = step * h
         k1 = deriv(cur, x)
@@ -330,37 +339,55 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
         j = np.argmin(f_bus, axis=1)
         f_min = f0 * (1.0 + f_bus[np.arange(len(j)), j])
         w_coi = (cur.coi_w * w).sum(axis=1)
-        lower = f_min < a_nad
-        a_nad[lower], a_tn[lower], a_bus[lower] = f_min[lower], t, j[lower]
-        np.minimum(a_coi, f0 * (1.0 + w_coi), out=a_coi)
-        a_wend[:] = w_coi
+        lower = f_min < tr.a_nad
+        tr.a_nad[lower], tr.a_tn[lower], tr.a_bus[lower] = f_min[lower], t, j[lower]
+        np.minimum(tr.a_coi, f0 * (1.0 + w_coi), out=tr.a_coi)
+        tr.a_wend[:] = w_coi
         if step % 10 == 0 or step == steps:
             bad = ~np.isfinite(f_min) | (np.abs(w).max(axis=1) > 0.5)
-            ok[active[bad]] = False
+            tr.ok[tr.active[bad]] = False
             if not stop_after_nadir:
                 continue
             dcoi = (cur.coi_w * k4[:, g:2 * g]).sum(axis=1)
-            settle = np.minimum(settle_hz, 0.05 * (f0 - a_nad))
-            done = bad | ((t - a_tn >= hold_s) & (dcoi >= 0.0) & (f_min - a_nad >= settle))
+            settle = np.minimum(settle_hz, 0.05 * (f0 - tr.a_nad))
+            done = bad | ((t - tr.a_tn >= hold_s) & (dcoi >= 0.0) & (f_min - tr.a_nad >= settle))
             if done.any():
-                write_back(done)
+                tr.write_back(done)
                 if done.all():
-                    active = active[:0]
+                    tr.active = tr.active[:0]
                     break
                 keep = ~done
-                active, cur, x = active[keep], _take(cur, keep), x[keep]
-                a_nad, a_tn, a_bus = a_nad[keep], a_tn[keep], a_bus[keep]
-                a_coi, a_wend = a_coi[keep], a_wend[keep]
-    if len(active):
-        write_back(np.ones(len(active), dtype=bool))
+                tr.keep(keep)
+                cur, x = _take(cur, keep), x[keep]
+    if len(tr.active):
+        tr.write_back(np.ones(len(tr.active), dtype=bool))
+
+
+def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, dt_s: float,
+                    t_trip_s: float, stop_after_nadir: bool, hold_s: float, settle_hz: float,
+                    qss: str, wind_response: bool, all_buses: bool = False
+                    ) -> dict[str, np.ndarray]:
+    """Simulate one batch; returns label arrays (see :class:`fscuc.types.Labels`)."""
+    start = time.perf_counter()
+    f0 = system.f_nominal_hz
+    pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses)
+    n, g = pr.m.shape
+    deriv = _derivative(system, g)
+    x = np.concatenate([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0], axis=1)
+    d0 = deriv(pr, x)
+    rocof = f0 * (pr.coi_w * d0[:, g:2 * g]).sum(axis=1)
+    tr = _Track(n, f0, ok=~pr.dead)
+    _integrate(pr, deriv, x, tr, f0=f0, steps=int(round((t_end_s - t_trip_s) / dt_s)), h=dt_s,
+               stop_after_nadir=stop_after_nadir, hold_s=hold_s, settle_hz=settle_hz)
+    nadir, ok = tr.nadir, tr.ok
     w_eq = equilibrium_w(pr, system.load_damping_pu)
-    qss_hz = f0 * (1.0 + w_eq) if qss == "equilibrium" else f0 * (1.0 + w_end)
-    nadir_bus = system.network.bus[pr.bus_row[nadir_bus_idx]]
+    qss_hz = f0 * (1.0 + w_eq) if qss == "equilibrium" else f0 * (1.0 + tr.w_end)
+    nadir_bus = system.network.bus[pr.bus_row[tr.nadir_bus_idx]]
     no_trip = pr.p_trip <= 0
     # With nothing lost the trajectory stays flat: report the nadir time as 0 (at the event).
-    t_nadir = np.where(no_trip & (nadir >= f0), 0.0, t_nadir)
+    t_nadir = np.where(no_trip & (nadir >= f0), 0.0, tr.t_nadir)
     wall = time.perf_counter() - start
-    out = dict(nadir_hz=nadir, coi_nadir_hz=coi_nadir, rocof_hz_s=rocof, qss_hz=qss_hz,
+    out = dict(nadir_hz=nadir, coi_nadir_hz=tr.coi_nadir, rocof_hz_s=rocof, qss_hz=qss_hz,
                t_nadir_s=t_nadir, nadir_bus=nadir_bus.astype(np.int64), converged=ok,
                wall_s=np.full(n, wall / max(n, 1)))
     for key in ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s"):

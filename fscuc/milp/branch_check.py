@@ -1,0 +1,371 @@
+"""Branch-and-check (``[uc] formulation = "check"``, the default), for both criteria.
+
+With the eq. (2) features (no context), the copy of unit g in hour t reads only the hour's
+commitment u and g's own output P_g.  For one integer commitment the network is piecewise
+linear in P_g, so the constraint "tripping g is predicted secure" is exactly
+``a(u) <= P_g <= b(u)`` when the secure set of each commitment is one interval (checked, see
+:func:`fscuc.milp.kinks.secure_span_1d`; ``a``, ``b`` exact from the kink points), and that
+interval minus insecure gaps otherwise (:func:`fscuc.milp.kinks.secure_intervals_1d`); they
+are tabled by :class:`fscuc.milp.cap_table.CapTable`.  No network is embedded.  The master
+problem is the UC with valid cuts only — ``P_g <= cap u_g``, the envelope
+``P_g <= alpha + beta . u`` fitted above every commitment's ``b`` — so each master is a
+relaxation of the embedded model and its bound is a valid lower bound.  Each round:
+
+1. solve the master (MIP start: the best secure schedule so far);
+2. for every online (t, g) (largest-unit: the largest unit) whose output leaves
+   ``[a(u*), b(u*)]`` add a cut that is exact at the master's commitment ``u*`` and valid at
+   every other commitment (a small LP); an output inside a gap gets a disjunction on one new
+   binary that binds at ``u*`` only;
+3. fix the commitment and re-solve the dispatch LP with every online output inside its
+   secure interval: if that is feasible the schedule is secure by the forward pass — an
+   incumbent.  Largest-unit, when that fails or costs more than the master: keep the
+   commitment and let a small MILP choose each hour's largest unit again
+   (``largest_repair``; each master leaves the deadline's ``repair_reserve`` share for it).
+
+It stops when the best incumbent is within ``mip_gap`` of the best master bound (a proof of
+optimality for the embedded model, up to the 1e-6 relative rounding of ``a``, ``b``) or at the
+time limit.  Finitely many commitments (and gaps) exist, so the cuts cannot cycle: a
+commitment whose cut is in the master can only come back with its output inside the interval.
+"""
+from __future__ import annotations
+
+import functools
+import time
+
+import mip
+import numpy as np
+
+from fscuc.milp import hull
+from fscuc.milp.cap_table import CapTable
+from fscuc.milp.context import UCSolve
+from fscuc.milp.deadline import FLOORS_S
+from fscuc.milp.embed import FEAS_EPS_HZ, TIE_BELOW, add_top_cut, start_values
+from fscuc.milp.envelopes import largest_envelope
+from fscuc.milp.incumbent import Start
+from fscuc.milp.master import Master, build_master, proven, take_round
+from fscuc.milp.record import LoopOutcome, count_insecure_hours, loop_solution, model_sizes
+from fscuc.milp.rounds import root_rounds, separate_envelopes
+from fscuc.milp.start import predicted
+from fscuc.types import Solution, TrainedModel
+
+#: The stricter start runs only from this limit on: with 1 s sub-solves the bundled CBC
+#: aborted ("double free or corruption") in 2-8 of 12 repeated 6 s solves; without them,
+#: none did.  It also leaves short solves their time.
+STRICTER_MIN_LIMIT_S = 100.0
+
+
+def applicable(net: TrainedModel, n_units: int) -> str | None:
+    """Why branch-and-check cannot be used for ``net`` (None: it can)."""
+    if net.feature_set == "paper+context":
+        return "the predictor reads load and wind (context features): copies are not 1-D"
+    if net.feature_set == "headroom":
+        return "the predictor reads every unit's headroom: copies are not 1-D"
+    if n_units > 12:
+        return f"{n_units} units: too many commitments to enumerate (at most 12)"
+    return None
+
+
+class _Check:
+    """One branch-and-check solve's master, interval table and forward-pass check."""
+
+    def __init__(self, ctx: UCSolve, ms: Master, table: CapTable):
+        self.ctx, self.ms, self.table = ctx, ms, table
+        self.uc, self.m = ms.uc, ms.uc.model
+
+    def secure(self, sched: dict) -> bool:
+        """The forward pass: every trip the criterion selects is predicted secure."""
+        ctx = self.ctx
+        y = predicted(ctx.net, ctx.cfg.criterion, ctx.day, sched, ctx.system.units.pmax_mw)
+        return bool((np.nan_to_num(y, nan=np.inf) >= ctx.net.bound).all())
+
+    def start_values(self, sched: dict) -> list:
+        """The master's MIP start of a secure schedule (mu: its selection; gap sides)."""
+        uc, table = self.uc, self.table
+        values = uc.start_values(sched["commitment"], sched["dispatch_mw"],
+                                 sched["wind_used_mw"], sched["shed_mw"])
+        if self.ms.mu is not None:
+            sel = table.selection(sched)
+            values += start_values(self.ms.emb, self.ctx.net, {},
+                                   {t: (g[0] if g else None) for t, g in sel.items()})
+        return values + table.gap_start(sched)
+
+    def secure_polish(self, sched: dict, sel: dict):
+        """Fix the commitment of ``sched`` (and the largest unit ``sel``), keep every
+        selected output inside its secure interval and re-solve the LP: (schedule,
+        objective), or None if that LP has no solution."""
+        uc, table, m = self.uc, self.table, self.m
+        bounds = table.secure_bounds(sched, sel)
+        if bounds is None:
+            return None
+        u = sched["commitment"]
+        fix = [(uc.u[t][g], float(np.rint(u[t, g]))) for t in range(uc.hours)
+               for g in range(table.G)]
+        if table.largest:
+            for t, mu in table.mu.items():
+                fix += [(v, 1.0 if g in sel[t] else 0.0) for g, v in enumerate(mu)]
+                if t in table.mu_none:
+                    fix.append((table.mu_none[t], 0.0 if sel[t] else 1.0))
+        saved = []
+        try:
+            for v, val in fix:
+                saved.append((v, v.lb, v.ub))
+                v.lb = v.ub = val
+            for (t, g), (lo, hi) in bounds.items():
+                p = uc.p[t][g]
+                saved.append((p, p.lb, p.ub))
+                p.lb, p.ub = max(p.lb, lo), min(p.ub, hi)
+            if self.ctx.relax(m, self.ctx.deadline.lp_s()) != mip.OptimizationStatus.OPTIMAL:
+                return None
+            return uc.schedule(), float(m.objective_value)
+        finally:
+            for v, lb, ub in saved:
+                v.lb, v.ub = lb, ub
+
+    def largest_repair(self, sched: dict, limit_s: float):
+        """Largest-unit, when the polish with the master's largest units fails or costs more
+        than the master: keep the commitment, let the MILP choose each hour's largest unit
+        again (the mu tie rule stays in the model) with every online unit's exact secure
+        interval gated by its mu, then polish that choice.  (schedule, objective), or None."""
+        uc, table, m = self.uc, self.table, self.m
+        u = sched["commitment"]
+        pmax = np.asarray(uc.system.units.pmax_mw, float)
+        saved, rows = [], []
+        try:
+            for t in range(uc.hours):
+                for g in range(table.G):
+                    v = uc.u[t][g]
+                    saved.append((v, v.lb, v.ub))
+                    v.lb = v.ub = float(np.rint(u[t, g]))
+            for t in range(uc.hours):
+                for g in np.nonzero(u[t] > 0.5)[0]:
+                    mu, p = table.mu[t][g], uc.p[t][g]
+                    i = table.lookup(t, int(g), u[t])
+                    if i is None or not np.isfinite(table.b[(t, g)][i]):
+                        saved.append((mu, mu.lb, mu.ub))
+                        mu.ub = 0.0  # never the largest at this commitment
+                        continue
+                    (lo, hi), = table.secure_bounds(sched, {t: [int(g)]}).values()
+                    if np.isfinite(hi):
+                        rows.append(m.add_constr(p <= hi + (pmax[g] - hi) * (1 - mu)))
+                    if np.isfinite(lo):
+                        rows.append(m.add_constr(p >= lo * mu))
+            res = self.ctx.optimize(m, limit_s, progress=False)
+            if res["objective"] is None:
+                return None
+            found = uc.schedule()
+            mu_values = table.mu_values()
+        finally:
+            if rows:
+                m.remove(rows)
+            for v, lb, ub in reversed(saved):
+                v.lb, v.ub = lb, ub
+        return self.secure_polish(found, table.selection(found, mu_values))
+
+    def cut(self, sched: dict, bad: list, cut_at: set) -> int:
+        """A cut per violation not cut before at its commitment (a cut is exact there);
+        returns how many were added."""
+        fresh = 0
+        for t, g, kind in bad:
+            key = (t, g, kind, np.rint(sched["commitment"][t]).astype(np.int8).tobytes())
+            if key in cut_at:
+                continue
+            cut_at.add(key)
+            fresh += bool(self.table.add_cut(t, g, sched["commitment"][t], kind))
+        return fresh
+
+    def candidate(self, entry: dict, sched: dict, sel: dict, res: dict, reserve: float):
+        """The round's polished schedule; largest-unit, when it fails or costs more than
+        the master, the repair of the master's commitment if that is better."""
+        cfg, deadline = self.ctx.cfg, self.ctx.deadline
+        pol = self.secure_polish(sched, sel)
+        entry["polish"] = "infeasible" if pol is None else (
+            "secure" if self.secure(pol[0]) else "insecure")
+        worse = pol is None or not self.secure(pol[0]) or \
+            pol[1] > res["objective"] + cfg.mip_gap * abs(res["objective"]) + 1e-6
+        if self.table.largest and worse and deadline.left() > 0.2:
+            tq = time.perf_counter()
+            # capped: a repair that will not finish must not eat the rounds' time
+            cap_s = min(deadline.left(), max(reserve, 2.0))
+            rep = self.largest_repair(sched, max(0.2, cap_s))
+            entry["repair"] = "infeasible" if rep is None else (
+                "secure" if self.secure(rep[0]) else "insecure")
+            entry["repair_s"] = round(time.perf_counter() - tq, 3)
+            if rep is not None and self.secure(rep[0]) and (pol is None or
+                                                            not self.secure(pol[0])
+                                                            or rep[1] < pol[1]):
+                pol = rep
+        return pol
+
+    def run(self, incumbent: tuple | None) -> LoopOutcome:
+        """The rounds of the module doc until proven within ``mip_gap`` or the deadline.
+        ``incumbent``: (schedule, objective) known secure, or None.  Returns the best
+        incumbent, the best bound and the per-round log."""
+        ctx, uc, table, m = self.ctx, self.uc, self.table, self.m
+        lb, rounds = -np.inf, []
+        status, nodes, message = "no_incumbent", 0, ""
+        source = "start" if incumbent is not None else None
+        seen: set = set()
+        cut_at: set = set()  # (t, g, kind, commitment) already cut
+        reserve = ctx.deadline.share_s("repair_reserve") if table.largest else 0.0
+        while True:
+            left = ctx.deadline.left()
+            if left < FLOORS_S["master"] and rounds:
+                break
+            left = max(left, FLOORS_S["master"])
+            if incumbent is not None:
+                m.start = self.start_values(incumbent[0])
+            # largest-unit: a master stopped by the limit leaves time to repair its commitment
+            master_left = max(FLOORS_S["master"], left - reserve) if left > 2 * reserve \
+                else left
+            tr = time.perf_counter()
+            res = ctx.optimize(m, master_left)
+            nodes += int(res["nodes"] or 0)
+            message = res.get("message", "")
+            entry, lb, stop = take_round(res, rounds, lb)
+            if stop is not None:
+                status = "infeasible" if stop == "infeasible" else status
+                break
+            sched = uc.schedule()
+            sel = table.selection(sched, table.mu_values() if table.largest else None)
+            point = (np.rint(sched["commitment"]).astype(np.int8).tobytes(),
+                     repr(sorted(sel.items())))
+            bad = table.violations(sched, sel)
+            entry["violations"] = len(bad)
+            fresh = self.cut(sched, bad, cut_at)
+            pol = self.candidate(entry, sched, sel, res, reserve)
+            if pol is not None and self.secure(pol[0]):
+                entry["repaired"] = pol[1]
+                if incumbent is None or pol[1] < incumbent[1] - 1e-9:
+                    incumbent, source = pol, f"round {len(rounds)}"
+            entry["wall_s"] = round(time.perf_counter() - tr, 3)
+            if proven(incumbent, lb, ctx.cfg.mip_gap):
+                status = "optimal"
+                break
+            if not bad and res["status"] != "optimal":
+                break  # the time ran out inside a master: its bound is the best there is
+            if point in seen and not fresh:  # every cut at this commitment is in: only
+                entry["repeated"] = True  # solver tolerance lets it back; its polish counted
+                break
+            seen.add(point)
+        if incumbent is not None and status != "optimal" and status != "infeasible":
+            status = "feasible"
+        return LoopOutcome(status, incumbent, lb if lb > -np.inf else None, rounds, nodes,
+                           message, source)
+
+
+def stricter_start(ctx: UCSolve):
+    """Largest-unit: the every-online-unit schedule (hull cuts make it fast) secures the
+    largest unit's trip too, so it is a start — often far better than the heuristic one,
+    whose masters' commitments rarely polish into secure schedules.  Solved by
+    ``ctx.resolve`` with the deadline's ``stricter_start`` share.  (schedule, objective) or
+    None."""
+    info, cfg = ctx.info, ctx.cfg
+    ts = time.perf_counter()
+    sub = ctx.resolve(cfg.replace(
+        criterion="every-online-unit",
+        time_limit_s=max(FLOORS_S["stricter_start"], ctx.deadline.share_s("stricter_start")),
+        stricter_start=False))
+    info.stricter_start_s = time.perf_counter() - ts
+    info.stricter_start_status = sub.status
+    if sub.objective is None or sub.commitment is None:
+        return None
+    info.stricter_start_objective = sub.objective
+    sched = {"commitment": sub.commitment, "dispatch_mw": sub.dispatch_mw,
+             "wind_used_mw": sub.wind_used_mw, "shed_mw": sub.shed_mw}
+    return sched, float(sub.objective)
+
+
+def _build(ctx: UCSolve, shed_cap_mw: float | None) -> tuple[Master, CapTable]:
+    """The master with its static rows: caps, floors and envelope cuts per unit and, for
+    largest-unit, the hour's largest-output envelope (no mu: strong in the LP)."""
+    net, info = ctx.net, ctx.info
+    ms = build_master(ctx.system, ctx.day, ctx.cfg, ctx.backend, shed_cap_mw)
+    tb = time.perf_counter()
+    uc = ms.uc
+    table = CapTable(uc, net, ms.polys, mu=ms.mu)
+    table.mu_none = ms.emb.mu_none
+    info.secure_sets_with_gaps = table.holes
+    info.update(table.add_static_rows(ms.emb))
+    if ms.mu is not None:  # the hour's largest output may trip securely
+        need_hz = net.bound + FEAS_EPS_HZ
+        for t in range(uc.hours):
+            env = largest_envelope(net.layers, ms.polys[t], False, need_hz, TIE_BELOW)
+            if env is not None:
+                add_top_cut(uc, ms.emb, t, env)
+    info.build_s = ms.build_s + time.perf_counter() - tb
+    info.commitments = int(sum(len(r) for r in table.rows.values()))
+    return ms, table
+
+
+def _root(ctx: UCSolve, ms: Master, table: CapTable) -> float | None:
+    """Root rounds (hull cuts for every-online-unit, else envelope separation), bounded by
+    a count; then the root LP, whose bound is kept.  Returns the root LP's objective."""
+    cfg, info, m, emb = ctx.cfg, ctx.info, ms.uc.model, ms.emb
+    budget = ctx.deadline.at("root_rounds_end") - time.perf_counter()
+    sets = hull.hour_sets(table) if ms.mu is None and cfg.hull_rounds > 0 else {}
+    if sets:  # every-online-unit: the hours' hull cuts subsume the envelope separation
+        info.update(hull.separate(ms.uc, sets, cfg.hull_rounds, budget,
+                                  functools.partial(root_rounds, relax=ctx.relax)))
+    elif emb.envelopes and cfg.cut_rounds > 0:
+        info.update(separate_envelopes(m, emb, cfg.cut_rounds, budget, ctx.relax))
+    if not cfg.root_lp:
+        return None
+    tr = time.perf_counter()
+    root_lp = None
+    limit = max(FLOORS_S["root_lp"], ctx.deadline.share_s("root_lp"))
+    if ctx.relax(m, limit) == mip.OptimizationStatus.OPTIMAL:
+        root_lp = float(m.objective_value)
+    info.root_lp_s = time.perf_counter() - tr
+    return root_lp
+
+
+def solve(ctx: UCSolve, starts: Start) -> Solution:
+    """One UC day by branch-and-check (picked by :func:`fscuc.milp.solve.solve_uc`)."""
+    cfg, info, start = ctx.cfg, ctx.info, starts.schedule
+    ms, table = _build(ctx, starts.shed_cap_mw)
+    root_lp = _root(ctx, ms, table)
+    check = _Check(ctx, ms, table)
+    incumbent = None
+    if start is not None:  # the start with its dispatch re-optimised
+        pol = check.secure_polish(start, table.selection(start))
+        incumbent = pol if pol is not None and check.secure(pol[0]) else None
+        if incumbent is None and check.secure(start):
+            incumbent = (start, float(info.start_objective or np.inf))
+    if ms.mu is not None and cfg.stricter_start and \
+            ctx.deadline.limit_s >= STRICTER_MIN_LIMIT_S:
+        stricter = stricter_start(ctx)
+        if stricter is not None and check.secure(stricter[0]) and \
+                (incumbent is None or stricter[1] < incumbent[1] - 1e-9):
+            incumbent = stricter
+            info.incumbent_from_stricter = True
+    info.solver_offset_s = ctx.deadline.elapsed()
+    out = check.run(incumbent)
+    return _finish(ctx, ms, table, out, root_lp, start)
+
+
+def _finish(ctx: UCSolve, ms: Master, table: CapTable, out: LoopOutcome, root_lp,
+            start) -> Solution:
+    info, net, uc = ctx.info, ctx.net, ms.uc
+    info.solver_s = sum(r["solve_s"] for r in out.rounds)
+    info.check_rounds = out.rounds
+    info.check_cuts = table.cuts
+    info.incumbent_from = out.source
+    info.solution_from_start = out.source == "start"
+    info.solver_message = out.message
+    # as the tight formulation counts them: a copy per (hour, unit), here every one folded
+    n_neurons = sum(net.hidden) * uc.hours * uc.system.units.count
+    common = dict(neurons_total=n_neurons, neurons_folded=n_neurons, **model_sizes(uc.model))
+    pn = None
+    if out.incumbent is not None:
+        pn = predicted(net, ctx.cfg.criterion, ctx.day, out.incumbent[0],
+                       ctx.system.units.pmax_mw)
+        info.insecure_hours = count_insecure_hours(pn, net.bound)
+    first = info.start_found_s if start is not None else None
+    sol = loop_solution(out, ctx.t0, first, root_lp, info, "branch-and-check", **common)
+    if pn is not None:
+        # No network is embedded: the schedule is accepted by the forward pass itself, so
+        # the stored error is how far any secured trip's prediction falls short of the
+        # bound (0).
+        sol.predicted_nadir = pn
+        sol.exactness_err = float(max(0.0, net.bound - np.nan_to_num(pn, nan=np.inf).min()))
+    return sol

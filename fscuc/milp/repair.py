@@ -1,0 +1,131 @@
+"""The repair heuristic: a secure schedule near a given one (multi-input networks).
+
+From a commitment (a master's, or the heuristic start's case (a) schedule): re-dispatch it
+with every online unit's trip secured up to a priced shortfall (shedding off; an LP for
+concave-dispatch networks), start the cheapest offline unit (capacity cost per MW) in every
+hour the criterion still finds insecure, keep min up/down by only turning units on, and where
+all units are on secure only the largest unit's trip (mu there).  Units are only ever added,
+so it assumes more units online help: true of physically trained networks, not of random
+ones.
+"""
+from __future__ import annotations
+
+import time
+
+import mip
+import numpy as np
+
+from fscuc.milp import embed as em
+from fscuc.milp.lazy_copies import CopyTable, near_tie_gates
+from fscuc.milp.master import build_master
+from fscuc.milp.settings import UCSettings
+from fscuc.milp.trips import insecure
+
+
+#: The repair's price of a shortfall ($ per Hz and hour): 0.1 Hz costs as much as 10 MWh of
+#: unserved load at the default VOLL; the repair's dispatch sheds nothing, so a shortfall
+#: says the commitment needs another unit there.
+SLACK_PRICE_PER_HZ = 1e6
+
+
+def fill_min_up_down(on: np.ndarray, system, forced: np.ndarray) -> np.ndarray:
+    """Turn units on (never off) until every start lasts its min up time and every stop its
+    min down time; hours the initial state forces off stay off."""
+    un = system.units
+    on = np.asarray(on, dtype=np.int8).copy()
+    T, G = on.shape
+    for g in range(G):
+        up, down = int(un.min_up_h[g]), int(un.min_down_h[g])
+        prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+        for t in range(T):
+            if on[t, g] and not prev[t]:  # a start: on for `up` hours
+                on[t:t + up, g] = np.where(forced[t:t + up, g] < 0, on[t:t + up, g], 1)
+            prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+        for t in range(1, T):
+            if prev[t] and not on[t, g]:  # a stop: the next start at least `down` later
+                nxt = np.flatnonzero(on[t:t + down, g])
+                if len(nxt):
+                    on[t:t + nxt[0], g] = 1
+                prev = np.r_[int(bool(un.init_on[g])), on[:-1, g]]
+    return on
+
+
+def cheapest_off(system, u_t: np.ndarray, forced_t: np.ndarray) -> int | None:
+    """The offline unit whose capacity costs least (no-load plus Pmin at its marginal cost,
+    per MW of Pmax); None if none may start."""
+    un = system.units
+    cost = (un.cost_noload_per_h + un.cost_per_mwh * un.pmin_mw) / np.maximum(un.pmax_mw, 1e-9)
+    free = np.flatnonzero((u_t < 0.5) & (forced_t >= 0))
+    return None if not len(free) else int(free[np.argmin(cost[free])])
+
+
+def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limit_s: float,
+                 lu_hours: frozenset = frozenset()):
+    """The cheapest dispatch at commitment ``u`` with every online unit's trip secured up to
+    a priced shortfall per hour (stricter than largest-unit, so good for both criteria, and
+    without mu binaries: an LP for concave-dispatch networks); in ``lu_hours`` only the
+    largest unit's trip (the eq. 3 mu tie rule).  Returns (schedule, fuel objective,
+    shortfall [T]) or None."""
+    cfg = UCSettings.of(cfg)
+    ms = build_master(system, day, cfg.replace(criterion="every-online-unit"), backend,
+                      shed_cap_mw)
+    uc, m = ms.uc, ms.uc.model
+    for var in uc.shed:  # security bought by shedding is not a repair
+        if var is not None:
+            var.ub = 0.0
+    for t in lu_hours:
+        em.mu_tie_rule(uc, ms.emb, t, ms.polys[t])
+    gates = ms.emb.mu or None
+    if gates and cfg.tie_mw > 0:
+        gates = near_tie_gates(uc, gates, cfg.tie_mw, hours=sorted(lu_hours))
+    slack = {t: m.add_var(f"short_{t}", lb=0.0) for t in range(uc.hours)}
+    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack)
+    for t in range(uc.hours):
+        for g in range(system.units.count):
+            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
+            if u[t, g]:
+                table.add(t, g, u[t])
+    m.objective = m.objective + SLACK_PRICE_PER_HZ * mip.xsum(slack.values())
+    res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,
+                           threads=cfg.threads)
+    if res["objective"] is None:
+        return None
+    short = np.array([slack[t].x or 0.0 for t in range(uc.hours)])
+    return uc.schedule(), float(res["objective"] - SLACK_PRICE_PER_HZ * short.sum()), short
+
+
+def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: float,
+           forced: np.ndarray, max_rounds: int = 12) -> tuple[dict, float] | None:
+    """From ``sched``'s commitment: re-dispatch with every trip secured, and where an hour
+    cannot be, start its cheapest offline unit (min up/down kept), until every hour is;
+    ``deadline``: a ``perf_counter`` time."""
+    cfg = UCSettings.of(cfg)
+    u = np.rint(sched["commitment"]).astype(np.int8)
+    lu_hours: set = set()  # largest-unit hours that no unit can be added to
+    for _ in range(max_rounds):
+        left = deadline - time.perf_counter()
+        if left < 0.5:
+            return None
+        u = fill_min_up_down(u, system, forced)
+        out = soft_polish(system, day, net, cfg, backend, u, shed_cap_mw, left,
+                           frozenset(lu_hours))
+        if out is None:
+            return None
+        polished, objective, _ = out
+        # the study's criterion decides (the polish secured every online unit, if it could)
+        bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg.criterion,
+                                             cfg.tie_mw)})
+        if not bad:
+            return polished, objective
+        progress = False
+        for t in bad:
+            g = cheapest_off(system, u[t], forced[t])
+            if g is not None:
+                u[t, g] = 1
+                progress = True
+            elif cfg.criterion == "largest-unit" and t not in lu_hours:
+                lu_hours.add(t)  # all units on: secure only the largest unit's trip there
+                progress = True
+        if not progress:
+            return None
+    return None
