@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 import fscuc
-from fscuc import blame, isolate
+from fscuc import blame, interrupt, isolate
 from fscuc.checks import PluginOutputError, check_labels, check_model, check_solution
 from fscuc.errors import FscucError, PluginError, closest
 from fscuc.plugins import Registry
@@ -329,6 +329,8 @@ def _blamed(registry: Registry, kind: str, name: str, during: str, fn, *args, **
     except (KeyboardInterrupt, SystemExit, StopIteration, FscucError):
         raise
     except Exception as exc:
+        if interrupt.requested():  # the signal's aftermath, not the plugin's fault
+            raise KeyboardInterrupt from exc
         raise PluginError(blame.describe(exc, registry.entry(kind, name), during=during),
                           original=exc) from exc
 
@@ -561,6 +563,8 @@ class Runner:
                     except (KeyboardInterrupt, SystemExit):
                         raise
                     except Exception as exc:
+                        if interrupt.requested():  # the signal's aftermath, not a failure
+                            raise KeyboardInterrupt from exc
                         res = exc
                     task.pop("progress", None)
                 yield i, res

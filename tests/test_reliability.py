@@ -1,6 +1,7 @@
 """Reliability: faulty plugins, interruption and resume, concurrent readers and runs."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -62,7 +63,24 @@ class FaultyPlugin:
                 w = np.full((1, x_train.shape[1]), np.nan)
                 return TrainedModel("diverging", [Layer(w, np.zeros(1))], "nadir_hz", 49.2)
 
+        class InterruptedInside:
+            """A library that swallows the KeyboardInterrupt of a signal and fails later
+            (torch's lazy sympy import, half done, then AttributeError)."""
+            name, version, uses_loss = "interrupted-inside", "0", False
+
+            def check_params(self, params):
+                return dict(params)
+
+            def fit(self, x_train, y_train, x_val, y_val, **kw):
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(1.0)  # the handler runs here
+                except KeyboardInterrupt:
+                    pass
+                raise AttributeError("module 'sympy' has no attribute 'printing'")
+
         register(Diverging())
+        register(InterruptedInside())
 
     @fscuc.hookimpl
     def fscuc_register_backends(self, register):
@@ -120,6 +138,25 @@ def test_diverging_predictor_is_recorded(tmp_path):
     assert con.execute("SELECT count(*) FROM models").fetchone()[0] == 1
     assert con.execute("SELECT count(*) FROM model_layers WHERE model_key NOT IN "
                        "(SELECT model_key FROM models)").fetchone()[0] == 0
+
+
+def test_a_failure_after_a_signal_is_an_interrupt_not_a_plugin_failure(tmp_path):
+    from fscuc import interrupt
+
+    text = TINY.read_text().replace('predictor = "inertia-floor"',
+                                    'predictor = "interrupted-inside"')
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    interrupt.install()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            _run_with(tmp_path, text)
+        assert interrupt.requested()
+    finally:
+        interrupt.reset()
+        signal.signal(signal.SIGINT, before[0])
+        signal.signal(signal.SIGTERM, before[1])
+    con = duckdb.connect(str(tmp_path / "s.duckdb"), read_only=True)
+    assert con.execute("SELECT count(*) FROM failures").fetchone()[0] == 0
 
 
 def test_crashing_backend_is_recorded(tmp_path):

@@ -8,7 +8,7 @@ import sys
 import click
 
 import fscuc
-from fscuc import blame
+from fscuc import blame, interrupt
 from fscuc.errors import FscucError, PluginError
 
 
@@ -32,10 +32,6 @@ def _register_commands() -> None:
 
 
 _register_commands()
-
-
-def _sigterm(_signum, _frame):
-    raise KeyboardInterrupt
 
 
 def _interrupted(message: str) -> None:
@@ -67,7 +63,7 @@ def _debug_requested(argv: list[str] | None) -> bool:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: every user error is one line on stderr and exit status 2."""
-    signal.signal(signal.SIGTERM, _sigterm)
+    interrupt.install()
     blame.set_debug(_debug_requested(argv))
     try:
         _main(argv)

@@ -1,0 +1,37 @@
+"""Whether this process was asked to stop (SIGINT or SIGTERM).
+
+The handler raises KeyboardInterrupt as Python's default does, and also remembers the
+request: a library can swallow the KeyboardInterrupt and fail later with another exception
+(a signal during torch's lazy import of sympy leaves ``sympy.printing`` half-imported and
+training fails with AttributeError).  The runner asks :func:`requested` before it stores such
+a failure, so an interrupted run always ends as interrupted (status 130), never as a
+plugin failure.
+"""
+from __future__ import annotations
+
+import signal
+
+_requested = False
+
+
+def _on_signal(_signum, _frame):
+    global _requested
+    _requested = True
+    raise KeyboardInterrupt
+
+
+def install() -> None:
+    """Handle SIGINT and SIGTERM in this process (the CLI's main thread)."""
+    reset()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+
+
+def requested() -> bool:
+    return _requested
+
+
+def reset() -> None:
+    """Forget a request (each CLI invocation starts afresh; ``main`` also runs in-process)."""
+    global _requested
+    _requested = False
