@@ -31,7 +31,7 @@ from fscuc.loop import LOOP, check_loop_params
 from fscuc.margins import MARGIN, check_margin_params, min_calibration_samples
 from fscuc.milp.settings import UC, check_uc_settings
 from fscuc.plugins import Registry
-from fscuc.system.case import load_system
+from fscuc.system.case import SYSTEM, load_system
 from fscuc.system.day import DAY, check_day_params
 from fscuc.system.features import FEATURE_SET
 from fscuc.system.sampler import CONTINGENCY_MODES, SAMPLER, check_sampler_params
@@ -195,11 +195,6 @@ STUDY = Section("study", "What the study is called, its seed and its frequency l
     Key("description", "str", "", "free text, shown in the report"),
 ))
 
-SYSTEM = Section("system", "The power system, read by `load_system` in "
-                 "`fscuc/system/case.py`; default `case = \"ieee39-wind\"`.", (),
-                 rest="`case` (a built-in case) or `case_file` (a case file, relative to the "
-                      "study), and overrides of the case's values (`units.NAME.FIELD`, "
-                      "`wind.FIELD`, `load_damping_pu`, `f_nominal_hz`)")
 
 
 def _split(table: dict[str, Any]) -> dict[str, float]:

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from fscuc.config import Key, Section
 from fscuc.errors import ParamError, closest
 from fscuc.types import Network, System, Units, WindFarms
 
@@ -49,7 +50,25 @@ WIND_FIELDS: dict[str, str] = {
     "bus": "i", "capacity_mw": "f", "synthetic_h_s": "f", "droop_r_pu": "f",
 }
 BRANCH_COLUMNS = ("from", "to", "x_pu", "rating_mw")
-SYSTEM_KEYS = ("case", "case_file", "units", "wind", "load_damping_pu", "f_nominal_hz")
+#: The study's ``[system]`` table, declared for the reference and the unknown-key check;
+#: :func:`load_system` reads it (a case file's overrides are checked field by field there).
+SYSTEM = Section("system", "The power system: a case and overrides of its values "
+                 "(read by `load_system` in `fscuc/system/case.py`).", (
+    Key("case", "any", "ieee39-wind", "a built-in case (`fscuc/system/cases/`)",
+        values="a built-in case name"),
+    Key("case_file", "any", None, "a case file of the same format instead, relative to the "
+        "study", optional=True, values="a path string"),
+    Key("units", "any", {}, "per-unit overrides, `[system.units.G10] h_s = 3.0`; fields: "
+        + ", ".join(f"`{f}`" for f in UNIT_FIELDS), values="a table of unit tables"),
+    Key("wind", "any", {}, "wind-farm overrides for every farm (`[system.wind] synthetic_h_s "
+        "= 2.0`, a scalar or one value per farm) or one farm (`[system.wind.W2]`); fields: "
+        + ", ".join(f"`{f}`" for f in WIND_FIELDS), values="a table"),
+    Key("load_damping_pu", "any", None, "load damping (pu); absent: the case's",
+        optional=True, values="a number"),
+    Key("f_nominal_hz", "any", None, "nominal frequency (Hz); absent: the case's",
+        optional=True, values="a number > 0"),
+))
+SYSTEM_KEYS = SYSTEM.names
 
 # Allowed ranges: (lo, hi, lo_open).  Fields absent here only need to be finite numbers.
 _UNIT_RANGES: dict[str, tuple[float | None, float | None, bool]] = {
