@@ -329,8 +329,6 @@ def _blamed(registry: Registry, kind: str, name: str, during: str, fn, *args, **
     except (KeyboardInterrupt, SystemExit, StopIteration, FscucError):
         raise
     except Exception as exc:
-        if interrupt.requested():  # the signal's aftermath, not the plugin's fault
-            raise KeyboardInterrupt from exc
         raise PluginError(blame.describe(exc, registry.entry(kind, name), during=during),
                           original=exc) from exc
 
@@ -502,6 +500,8 @@ class Runner:
                            reused=sm.reused, failed=sm.failed)
 
     def _fail(self, stage: str, item: str, key: str, plugin: str, exc: BaseException) -> None:
+        if interrupt.requested():  # the signal's aftermath (fscuc.interrupt), not a failure
+            raise KeyboardInterrupt from (exc if isinstance(exc, BaseException) else None)
         # A PluginError's message names the plugin and its file and line already.
         text = str(exc) if isinstance(exc, PluginError) else f"{type(exc).__name__}: {exc}"
         text = text.splitlines()[0][:500]
@@ -563,8 +563,6 @@ class Runner:
                     except (KeyboardInterrupt, SystemExit):
                         raise
                     except Exception as exc:
-                        if interrupt.requested():  # the signal's aftermath, not a failure
-                            raise KeyboardInterrupt from exc
                         res = exc
                     task.pop("progress", None)
                 yield i, res
