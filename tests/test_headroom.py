@@ -202,6 +202,51 @@ def test_concave_dispatch_mlp_is_concave_and_needs_binaries_only_for_the_commitm
         mlp.check_params({"hidden": [4, 4], "shape": "concave-dispatch"})
 
 
+def test_monotone_concave_net_moves_the_right_way_along_trip_and_headroom(
+        fscuc_system, fscuc_points, fscuc_labels):
+    """``monotone = true``: more power lost never raises the predicted nadir, more headroom
+    never lowers it (checked on every sample, each column moved on its own, and along random
+    joint moves); the other columns stay free; the key is written only when true."""
+    from fscuc.plugins import load_registry
+
+    reg = load_registry()
+    mlp = reg.get("predictor", "mlp")
+    assert "monotone" not in mlp.check_params({"shape": "concave-dispatch", "hidden": [4]})
+    with pytest.raises(Exception, match="concave-dispatch"):
+        mlp.check_params({"monotone": True})
+    ok = fscuc_labels.converged
+    pts = fscuc_points
+    pmax = fscuc_system.units.pmax_mw
+    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok],
+                 feature_set="headroom", load_mw=pts.load_mw[ok], pmax_mw=pmax)
+    y = fscuc_labels.nadir_hz[ok]
+    params = mlp.check_params({"hidden": [8], "epochs": 60, "shape": "concave-dispatch",
+                               "monotone": True})
+    assert params["monotone"] is True
+    model = mlp.fit(x, y, x[:8], y[:8], params=params,
+                    loss=reg.get("loss", "mse").make({}), limit_hz=49.2,
+                    system=fscuc_system, seed=1)
+    assert model.info["monotone"] is True
+    G = fscuc_system.units.count
+    base = model.forward(x).ravel()
+    for j in range(G, 3 * G):
+        moved = x.copy()
+        moved[:, j] += 25.0
+        d = model.forward(moved).ravel() - base
+        if j < 2 * G:
+            assert (d <= 1e-9).all(), j  # a trip slot: more lost, no higher nadir
+        else:
+            assert (d >= -1e-9).all(), j  # headroom
+    rng = np.random.default_rng(2)
+    step = np.zeros((len(x), x.shape[1]))
+    step[:, G:2 * G] = -rng.uniform(0, 30, (len(x), G))
+    step[:, 2 * G:3 * G] = rng.uniform(0, 30, (len(x), G))
+    assert (model.forward(x + step).ravel() >= base - 1e-9).all()
+    # the signs bind only the trip slots and headroom: commitment and load weights are free
+    w1 = model.layers[0].weight
+    assert (w1[:, :G] > 0).any() and (w1[:, :G] < 0).any()
+
+
 @pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
 def test_hypograph_neurons_keep_the_constraint_exact(criterion):
     """A concave-dispatch network's negative-weight neurons get no binary, yet the solve's

@@ -47,6 +47,7 @@ DEFAULTS: dict[str, Any] = {
     "scale_target": True,
     "threads": 1,
     "shape": "free",
+    "monotone": False,
 }
 
 
@@ -116,7 +117,27 @@ def _shape(p: dict) -> dict:
     shape = choice(p, "shape", SHAPES, DEFAULTS["shape"])
     if shape == "concave-dispatch" and len(check_hidden(p.get("hidden", DEFAULTS["hidden"]))) != 1:
         raise ParamError("shape", "'concave-dispatch' needs one hidden layer, e.g. hidden = [16]")
-    return {} if shape == "free" else {"shape": shape}
+    out = {} if shape == "free" else {"shape": shape}
+    if _flag(p, "monotone"):
+        if shape != "concave-dispatch":
+            raise ParamError("monotone", "monotone = true needs shape = \"concave-dispatch\"")
+        out["monotone"] = True
+    return out
+
+
+def monotone_signs(system: System, feature_set: str) -> np.ndarray:
+    """Per feature column, the sign the nadir must have along it (``monotone = true``):
+    -1 on the trip slots (more power lost, a deeper nadir), +1 on the headroom columns (more
+    headroom left, a shallower one), 0 where physics gives no sign (commitment, load, wind)."""
+    from fscuc.system.features import feature_layout, n_features
+
+    g = system.units.count
+    lay = feature_layout(feature_set, system.units.pmax_mw)
+    sign = np.zeros(n_features(g, feature_set))
+    sign[g:2 * g] = -1.0
+    if lay.headroom_col is not None:
+        sign[lay.headroom_col:lay.headroom_col + g] = 1.0
+    return sign
 
 
 def data_columns(system: System, feature_set: str) -> np.ndarray:
@@ -205,9 +226,11 @@ class MLP:
                 if p.get("shape") == "concave-dispatch":
                     box = (-x_mean / x_std, (feature_ranges(system, x_train.shape[1])
                                              - x_mean) / x_std)
+                    signs = monotone_signs(system, feature_set) if p.get("monotone") \
+                        else np.zeros(x_train.shape[1])
                     layers, history = _train_concave(*xs, y_mean, y_std, p, loss, seed,
                                                      progress, data_columns(system, feature_set),
-                                                     box)
+                                                     box, signs)
                 else:
                     layers, history = _train(*xs, y_mean, y_std, p, loss, seed, progress)
         finally:
@@ -223,7 +246,8 @@ class MLP:
             feature_set=feature_set,
             params=p,
             info={"train_s": train_s, "seed": int(seed), "n_train": int(x_train.shape[0]),
-                  "n_val": int(x_val.shape[0]), "shape": p.get("shape", "free"), **history},
+                  "n_val": int(x_val.shape[0]), "shape": p.get("shape", "free"),
+                  **({"monotone": True} if p.get("monotone") else {}), **history},
         )
 
 
@@ -288,10 +312,15 @@ def _epochs(net, params, xt, yt, xv, yv, p, loss, seed, progress, predict_hz):
 
 
 def _train_concave(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, seed, progress,
-                   data_cols: np.ndarray, box: tuple[np.ndarray, np.ndarray]):
+                   data_cols: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+                   signs: np.ndarray):
     """``shape = "concave-dispatch"``: out = v . relu(A_d x_d + a) - softplus(w) . relu(C x + c)
     + l . x_dispatch + b, with x_d the data columns.  Exported as one hidden layer (the
-    linear term as a neuron whose bias keeps it active over the feature ``box``, scaled)."""
+    linear term as a neuron whose bias keeps it active over the feature ``box``, scaled).
+
+    ``signs`` (``monotone = true``): along a column with sign s != 0 the output moves only
+    in direction s — C's entries there are -s·softplus(.) and l's s·softplus(.) — so the
+    optimiser cannot gain by trading headroom for a prediction (positive features scale)."""
     import torch
 
     dt = torch.float64
@@ -299,6 +328,8 @@ def _train_concave(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, see
     h = p["hidden"][0]
     h_u, h_c = max(1, h // 2), max(1, h - h // 2)
     d_mask = torch.from_numpy(data_cols.astype(np.float64))
+    sign = torch.from_numpy(np.asarray(signs, dtype=np.float64))
+    free = (sign == 0).to(dt)
     net = torch.nn.ModuleDict({"u": torch.nn.Linear(n_in, h_u, dtype=dt),
                                "v": torch.nn.Linear(h_u, 1, dtype=dt),
                                "c": torch.nn.Linear(n_in, h_c, dtype=dt)})
@@ -306,12 +337,23 @@ def _train_concave(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, see
     lin = torch.nn.Parameter(torch.zeros(n_in, dtype=dt))
     net.register_parameter("w_raw", w_raw)
     net.register_parameter("lin", lin)
+    sp = torch.nn.functional.softplus
+    if bool((sign != 0).any()):
+        with torch.no_grad():  # signed entries start near their free init's magnitude
+            w = net["c"].weight
+            w.copy_(torch.where(sign != 0, torch.log(torch.expm1(w.abs() + 1e-6)), w))
+            lin.copy_(torch.where(sign != 0, torch.full_like(lin, -5.0), lin))
+
+    def c_weight():
+        return net["c"].weight * free - sign * sp(net["c"].weight) * (1 - free)
+
+    def l_vec_of():
+        return (net.lin * free + sign * sp(net.lin) * (1 - free)) * (1 - d_mask)
 
     def raw(x):  # scaled output
         hu = torch.relu(x @ (net["u"].weight * d_mask).T + net["u"].bias)
-        hc = torch.relu(net["c"](x))
-        return (net["v"](hu).squeeze(-1) - hc @ torch.nn.functional.softplus(net.w_raw)
-                + x @ (net.lin * (1 - d_mask)))
+        hc = torch.relu(torch.nn.functional.linear(x, c_weight(), net["c"].bias))
+        return net["v"](hu).squeeze(-1) - hc @ sp(net.w_raw) + x @ l_vec_of()
 
     xt, yt = torch.from_numpy(xs_train), torch.from_numpy(y_train)
     xv = torch.from_numpy(xs_val) if len(y_val) else xt
@@ -321,13 +363,12 @@ def _train_concave(xs_train, y_train, xs_val, y_val, y_mean, y_std, p, loss, see
     net.load_state_dict(state)
     with torch.no_grad():
         a_u = (net["u"].weight * d_mask).numpy()
-        l_vec = (net.lin * (1 - d_mask)).numpy()
+        l_vec = l_vec_of().numpy()
         lo, hi = box
         big = 1.0 - float(np.minimum(l_vec * lo, l_vec * hi).sum())  # l.x + big >= 1 on the box
-        w1 = np.vstack([a_u, net["c"].weight.numpy(), l_vec[None, :]])
+        w1 = np.vstack([a_u, c_weight().numpy(), l_vec[None, :]])
         b1 = np.concatenate([net["u"].bias.numpy(), net["c"].bias.numpy(), [big]])
-        w2 = np.concatenate([net["v"].weight.numpy()[0],
-                             -torch.nn.functional.softplus(net.w_raw).numpy(), [1.0]])
+        w2 = np.concatenate([net["v"].weight.numpy()[0], -sp(net.w_raw).numpy(), [1.0]])
         b2 = float(net["v"].bias.numpy()[0]) - big
     return [Layer(w1.astype(np.float64), b1.astype(np.float64)),
             Layer(w2[None, :].astype(np.float64), np.array([b2]))], history
