@@ -25,9 +25,9 @@ def cli() -> None:
 
 
 def _register_commands() -> None:
-    from fscuc.cli import case, export, plugins, report, run, runs, sql, validate
+    from fscuc.cli import case, export, plugins, report, run, runs, securable, sql, validate
 
-    for mod in (run, validate, report, sql, plugins, runs, export, case):
+    for mod in (run, validate, report, sql, plugins, runs, export, case, securable):
         cli.add_command(mod.command)
 
 

@@ -1,0 +1,82 @@
+"""``fscuc securable``: which hours of a study's day can be secured at all (every unit online,
+line limits, no shedding), and the least shedding found where none can."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fscuc.cli import main
+from fscuc.securable import hour_security
+from fscuc.types import Labels
+from fscuc_mip.plugin import CbcBackend
+from test_milp_exact import small_day, small_system
+
+QUICK = Path(__file__).parent.parent / "studies" / "quick.toml"
+
+
+def lost_power_simulator(secure_up_to_mw: float):
+    """A stand-in physics: the nadir falls 1 mHz per MW lost; secure (49.2 Hz) up to
+    ``secure_up_to_mw``."""
+    def simulate(system, points):
+        lost = points.dispatch_mw[np.arange(len(points)), points.tripped]
+        nadir = 49.2 + 1e-3 * (secure_up_to_mw - lost)
+        z = np.zeros(len(points))
+        return Labels(nadir, nadir, z, z, z, np.zeros(len(points), int),
+                      np.ones(len(points), bool), z)
+    return simulate
+
+
+def test_an_hour_is_secure_iff_a_dispatch_keeps_every_unit_below_the_secure_trip():
+    system, day = small_system(), small_day(4)
+    be = CbcBackend()
+    # hour 2: 640 MW load, 30 MW wind, four units of 300/250/200/150 MW: the min-max
+    # dispatch fills them like water, the largest output is (610 - 150) / 3 = 153.3 MW
+    ok = hour_security(system, day, 2, simulate=lost_power_simulator(210.0), backend=be,
+                       limit_hz=49.2)
+    assert ok.feasible and ok.secure_unshed and ok.least_shed_mw == 0.0
+    assert ok.best_largest_mw <= 210.0 + 1e-6
+    assert ok.best_largest_nadir_hz >= 49.2
+    assert ok.best_largest_mw == pytest.approx((610.0 - 150.0) / 3, abs=1e-4)
+    # the same hour when only trips up to 150 MW are secure: no unshed dispatch is (153.3 MW
+    # at least); shedding until every unit fits under a 150 MW cap (600 of 610 MW)
+    bad = hour_security(system, day, 2, simulate=lost_power_simulator(150.0), backend=be,
+                        limit_hz=49.2)
+    assert bad.feasible and not bad.secure_unshed
+    assert bad.best_largest_nadir_hz < 49.2
+    assert bad.cap_mw == pytest.approx(150.0)
+    assert bad.least_shed_mw == pytest.approx(10.0, abs=1e-4)
+    # random dispatches never make the best worse than the min-max one
+    more = hour_security(system, day, 2, simulate=lost_power_simulator(150.0), backend=be,
+                         limit_hz=49.2, samples=5, seed=1)
+    assert more.best_largest_nadir_hz >= bad.best_largest_nadir_hz - 1e-12
+
+
+def test_quick_day_peak_cannot_be_secured_unshed(capsys):
+    """The built-in day's 7 GW hour 18: the line limits into bus 39 keep G10 high, no
+    dispatch found secures the largest trip unshed (swing), shedding does; hour 3 is easy."""
+    main(["securable", str(QUICK), "--hours", "3,18", "--samples", "0", "--json"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    easy, peak = rows
+    assert easy["hour"] == 3 and easy["secure_unshed"] and easy["least_shed_mw"] == 0.0
+    assert easy["best_largest_nadir_hz"] >= 49.2
+    assert peak["hour"] == 18 and peak["feasible"] and not peak["secure_unshed"]
+    assert peak["best_largest_nadir_hz"] < 49.2
+    assert 0.0 < peak["least_shed_mw"] < 300.0
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--hours", "24"], ["--hours", "0-23"]),
+    (["--hours", "x"], ["--hours", "integers"]),
+    (["--simulator", "nope"], ["--simulator", "nope"]),
+    (["--samples", "-1"], ["--samples"]),
+])
+def test_bad_flags_are_one_line_and_exit_2(argv, words, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["securable", str(QUICK), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert all(w in err for w in words), err
