@@ -424,3 +424,51 @@ def test_tight_starts_from_the_lazy_repair_for_headroom_networks():
     assert sol.objective <= sol.info["repair_start_objective"] + 1e-6
     assert sol.exactness_err <= 1e-6
     assert (np.nan_to_num(sol.predicted_nadir, nan=np.inf) >= net.bound).all()
+
+
+def test_shared_part_cut_holds_at_every_commitment_and_cuts_fractional_ones():
+    """The cut on an hour's shared commitment neurons, S <= alpha + beta . u, holds wherever
+    the neurons are exact (every integer commitment: S = h(u)) and is lower than what the
+    relu relaxation allows at a fractional commitment (measured: 0.80 -> 0.33 here)."""
+    import itertools
+
+    import mip
+
+    from fscuc.milp.shared_neurons import add_shared, shared_envelope
+
+    G, H = 4, 4
+    rng = np.random.default_rng(5)
+    w1 = np.zeros((H, 3 * G + 1))
+    w1[:, :G] = rng.normal(size=(H, G))  # commitment neurons only (load weight 0)
+    b1, v = rng.normal(size=H) * 0.5, np.abs(rng.normal(size=H))
+    net = TrainedModel("c", [Layer(w1, b1), Layer(v[None, :], np.array([49.0]))],
+                       "nadir_hz", 49.2, feature_set="headroom")
+    lay = feature_layout("headroom", np.full(G, 100.0))
+    us = np.array(list(itertools.product([0.0, 1.0], repeat=G)))
+    h = np.maximum(us @ w1[:, :G].T + b1, 0.0) @ v
+    point = rng.uniform(0.2, 0.8, G)
+
+    def at_point(with_cut: bool):
+        m = mip.Model(solver_name="CBC")
+        m.verbose = 0
+        u = [m.add_var(var_type=mip.BINARY) for _ in range(G)]
+        shared = add_shared(m, net, lay, u, 0.0, list(range(H)), "t")
+        env = shared_envelope(m, net, shared, u, us) if with_cut else None
+        m.objective = mip.maximize(mip.xsum(float(v[n]) * shared[n][1] for n in shared
+                                            if shared[n][0] != "off"))
+        for var, val in zip(u, point):
+            var.lb = var.ub = float(val)
+        assert m.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
+        return m, u, env
+
+    relaxed = at_point(False)[0].objective_value
+    m, u, env = at_point(True)
+    assert env is not None and env.n_cuts == 1
+    assert env.separate(m)  # the cut lowest at the point
+    assert m.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
+    assert m.objective_value < relaxed - 0.1, (m.objective_value, relaxed)
+    for c, hc in zip(us, h):  # both cuts keep S = h(u) at every integer commitment
+        for var, val in zip(u, c):
+            var.lb = var.ub = float(val)
+        assert m.optimize() == mip.OptimizationStatus.OPTIMAL
+        assert m.objective_value == pytest.approx(hc, abs=1e-6)

@@ -74,6 +74,7 @@ class Envelope:
     scale: float
     n_cuts: int = 0
     off_max: float = 0.0  # the largest lhs while the gate is off (0: u_g = 0 => P_g = 0)
+    tol: float = 1.0  # a violation below this is not worth a cut (lhs units: MW or Hz)
 
     def _big(self, alpha: float, beta: np.ndarray) -> float:
         """Off: lhs <= off_max must fit whatever u is."""
@@ -93,8 +94,10 @@ class Envelope:
             rhs += self._big(alpha, beta) * (1 - gate_val)
         return lhs_val - rhs
 
-    def separate(self, m: mip.Model, tol: float = 1.0) -> bool:
-        """Add the cut lowest at the current LP solution if it cuts it off by > tol MW."""
+    def separate(self, m: mip.Model, tol: float | None = None) -> bool:
+        """Add the cut lowest at the current LP solution if it cuts it off by > tol (default
+        ``self.tol``)."""
+        tol = self.tol if tol is None else tol
         u_val = np.array([v.x for v in self.u], dtype=np.float64)
         gate_val = 1.0 if self.gate is None else float(self.gate.x)
         fit = fit_envelope(self.us, self.pbar, self.scale, at=u_val)

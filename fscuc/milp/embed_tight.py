@@ -25,7 +25,8 @@ from fscuc.milp.copy_bounds import gated_copy_bounds
 from fscuc.milp.embed import (FEAS_EPS_HZ, TIE_BELOW, Embedding, Envelope, NetCopy,
                               add_network, add_top_cut, extra_exprs, layout_of, mu_tie_rule)
 from fscuc.milp.envelopes import largest_envelope, secure_envelope
-from fscuc.milp.shared_neurons import add_shared, output_floor, shared_neurons
+from fscuc.milp.kinks import commitments
+from fscuc.milp.shared_neurons import add_shared, output_floor, shared_envelope, shared_neurons
 from fscuc.milp.uc import UCModel
 from fscuc.types import TrainedModel
 
@@ -76,6 +77,12 @@ class _Tight:
                                 uc.day.load_mw[t], self.share, f"sh{t}")
             emb.shared[t] = shared
             emb.info["shared_neurons"] = emb.info.get("shared_neurons", 0) + len(self.share)
+            if self.tighten and self.cuts_ok():
+                env = shared_envelope(self.m, self.net, shared, list(uc.u[t]),
+                                      commitments(poly))
+                if env is not None:
+                    emb.envelopes.append(env)
+                    emb.info["shared_cuts"] = emb.info.get("shared_cuts", 0) + 1
         mu = mu_tie_rule(uc, emb, t, poly) if self.lu else None
         top_cut = self.top_cut(t, poly) if self.lu and self.tighten and self.cuts_ok() else None
         best_hi, n_possible = -np.inf, 0

@@ -11,7 +11,8 @@ from __future__ import annotations
 import mip
 import numpy as np
 
-from fscuc.milp.embed import hypograph_neurons, lin_expr
+from fscuc.milp.embed import Envelope, hypograph_neurons, lin_expr
+from fscuc.milp.envelopes import fit_envelope
 from fscuc.system.features import FeatureLayout
 from fscuc.types import TrainedModel
 
@@ -85,3 +86,35 @@ def output_floor(net: TrainedModel, off: list, shared: dict, off_unit: int | Non
         lo, hi = max(lo, 0.0), max(hi, 0.0)
         total += wgt * (lo if wgt >= 0 else hi)
     return float(total)
+
+
+#: Violations of a shared-part cut below this are not worth a row (Hz).
+SHARED_CUT_TOL_HZ = 1e-4
+
+
+def shared_envelope(m: mip.Model, net: TrainedModel, shared: dict, u: list,
+                    us: np.ndarray | None) -> Envelope | None:
+    """Cuts ``S_t <= alpha + beta . u`` on the hour's shared part of the output,
+    ``S_t = sum_n w2_n relu(bias_n + w_n . u)``, valid at every integer commitment ``us`` the
+    hour allows (where the shared neurons are exact).  The relu relaxation lets a fractional
+    commitment overstate S_t, i.e. buy predicted security with fractions of units; the cut
+    fitted lowest at the LP point is S_t's concave envelope there.  Adds the overall closest
+    fit and returns the family for root separation; None if nothing to cut."""
+    w2 = np.asarray(net.layers[-1].weight[0])
+    if us is None or not len(us) or not shared:
+        return None
+    terms, h = [], np.zeros(len(us))
+    for n, (kind, term, _binary, bias, wn) in shared.items():
+        if kind == "off" or w2[n] == 0.0:
+            continue
+        terms.append(float(w2[n]) * term)
+        h += float(w2[n]) * np.maximum(bias + us @ wn, 0.0)
+    if not terms:
+        return None
+    scale = max(1.0, float(np.abs(h).max()))
+    env = Envelope(mip.xsum(terms), None, list(u), us, h, scale, tol=SHARED_CUT_TOL_HZ)
+    fit = fit_envelope(us, h, scale)
+    if fit is None:
+        return None
+    env.add(m, *fit)
+    return env
