@@ -17,15 +17,17 @@ from test_milp_exact import small_day, small_system
 QUICK = Path(__file__).parent.parent / "studies" / "quick.toml"
 
 
+def labels(nadir: np.ndarray) -> Labels:
+    z = np.zeros(len(nadir))
+    return Labels(nadir, nadir, z, z, z, np.zeros(len(nadir), int), np.ones(len(nadir), bool), z)
+
+
 def lost_power_simulator(secure_up_to_mw: float):
     """A stand-in physics: the nadir falls 1 mHz per MW lost; secure (49.2 Hz) up to
     ``secure_up_to_mw``."""
     def simulate(system, points):
         lost = points.dispatch_mw[np.arange(len(points)), points.tripped]
-        nadir = 49.2 + 1e-3 * (secure_up_to_mw - lost)
-        z = np.zeros(len(points))
-        return Labels(nadir, nadir, z, z, z, np.zeros(len(points), int),
-                      np.ones(len(points), bool), z)
+        return labels(49.2 + 1e-3 * (secure_up_to_mw - lost))
     return simulate
 
 
@@ -54,15 +56,38 @@ def test_an_hour_is_secure_iff_a_dispatch_keeps_every_unit_below_the_secure_trip
     assert more.best_largest_nadir_hz >= bad.best_largest_nadir_hz - 1e-12
 
 
-def test_quick_day_peak_cannot_be_secured_unshed(capsys):
-    """The built-in day's 7 GW hour 18: the line limits into bus 39 keep G10 high, no
-    dispatch found secures the largest trip unshed (swing), shedding does; hour 3 is easy."""
-    main(["securable", str(QUICK), "--hours", "3,18", "--samples", "0", "--json"])
+def interior_simulator(best_p0_mw: float, hz_per_mw: float):
+    """Every trip's nadir peaks when unit 0 runs at ``best_p0_mw``, an interior point that
+    LP vertices miss: secure within (0.01 / hz_per_mw) MW of it."""
+    def simulate(system, points):
+        return labels(49.21 - hz_per_mw * np.abs(points.dispatch_mw[:, 0] - best_p0_mw))
+    return simulate
+
+
+def test_the_local_search_finds_an_interior_secure_dispatch():
+    system, day = small_system(), small_day(4)
+    be = CbcBackend()
+    sim = interior_simulator(120.0, 1e-3)  # secure for 110 <= P_0 <= 130 MW
+    plain = hour_security(system, day, 2, simulate=sim, backend=be, limit_hz=49.2, samples=3)
+    assert not plain.secure_unshed and not plain.every_trip_secure_unshed  # P_0 = 153.3 or a bound
+    found = hour_security(system, day, 2, simulate=sim, backend=be, limit_hz=49.2, samples=3,
+                          climb=200)
+    assert found.secure_unshed and found.every_trip_secure_unshed
+    assert found.least_shed_mw == 0.0 and found.best_largest_nadir_hz >= 49.2
+
+
+def test_quick_day_peak(capsys):
+    """The built-in day's 7 GW hour 18 (measured): the min-max dispatch and LP vertices do
+    not secure even the largest unit's trip unshed (the line limits into bus 39 keep G10 at
+    788 MW there), shedding does; hour 3 is easy."""
+    main(["securable", str(QUICK), "--hours", "3,18", "--samples", "2", "--climb", "0",
+          "--json"])
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     easy, peak = rows
-    assert easy["hour"] == 3 and easy["secure_unshed"] and easy["least_shed_mw"] == 0.0
-    assert easy["best_largest_nadir_hz"] >= 49.2
+    assert easy["hour"] == 3 and easy["secure_unshed"] and easy["every_trip_secure_unshed"]
+    assert easy["least_shed_mw"] == 0.0 and easy["best_largest_nadir_hz"] >= 49.2
     assert peak["hour"] == 18 and peak["feasible"] and not peak["secure_unshed"]
+    assert not peak["every_trip_secure_unshed"]
     assert peak["best_largest_nadir_hz"] < 49.2
     assert 0.0 < peak["least_shed_mw"] < 300.0
 
