@@ -83,7 +83,10 @@ class _Hour:
         pts = OperatingPoints(np.repeat(u[None], g, 0).astype(np.int8),
                               np.repeat(p[None], g, 0), np.repeat(w, g, 0), np.full(g, load),
                               np.arange(g))
-        nad = np.asarray(self.simulate(self.system, pts).nadir_hz, dtype=float)
+        lab = self.simulate(self.system, pts)
+        nad = np.asarray(lab.nadir_hz, dtype=float)
+        # an unconverged trip counts as insecure: the search must not rest on it
+        nad = np.where(np.asarray(lab.converged, bool) & np.isfinite(nad), nad, -np.inf)
         near = p >= p.max() - self.tie_mw  # the largest and its near ties
         return {"lu": float(nad[near].min()), "eou": float(nad.min())}
 
@@ -167,6 +170,10 @@ def hour_security(system: System, day: Day, t: int, *, simulate: Simulate, backe
         h.climb(crit, climb, limit_hz, rng)
     (lu, p_lu), (eou, _) = h.best["lu"], h.best["eou"]
     shed, cap = (0.0, None) if lu >= limit_hz else h.least_shed(limit_hz)
-    return HourSecurity(t, load, wind, True, lu, float(np.max(p_lu)), eou,
+    if p_lu is None:  # no dispatch with every near-tie trip converged
+        lu, p_lu = float("nan"), np.zeros(0)
+    return HourSecurity(t, load, wind, True, lu,
+                        float(p_lu.max()) if len(p_lu) else float("nan"),
+                        eou if np.isfinite(eou) else float("nan"),
                         shed is not None and shed <= 1e-6, eou >= limit_hz, shed, cap,
                         tuple(float(v) for v in p_lu))

@@ -105,3 +105,16 @@ def test_bad_flags_are_one_line_and_exit_2(argv, words, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert all(w in err for w in words), err
+
+
+def test_an_unconverged_trip_counts_as_insecure():
+    system, day = small_system(), small_day(4)
+
+    def never_converges(system, points):
+        out = lost_power_simulator(1e4)(system, points)  # secure, but not converged
+        out.converged[:] = False
+        return out
+    r = hour_security(system, day, 2, simulate=never_converges, backend=CbcBackend(),
+                      limit_hz=49.2, climb=3)
+    assert r.feasible and not r.secure_unshed and not r.every_trip_secure_unshed
+    assert r.least_shed_mw is None and np.isnan(r.best_largest_nadir_hz)
