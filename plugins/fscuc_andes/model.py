@@ -3,28 +3,34 @@
 Everything here runs inside a worker process (or in-process for ``processes = 1``) and imports
 ANDES lazily, so the plugin itself imports without it.
 
-The full-order model is ANDES' own ``ieee39/ieee39_full.xlsx`` (GENROU + TGOV1N + IEEEX1 +
-IEEEST) with the fscuc :class:`~fscuc.types.System` written over it, so that ``swing`` and
-``andes`` simulate the same units:
+The full-order model is an ANDES case -- ``ieee39/ieee39_full`` (GENROU + TGOV1N + IEEEX1 +
+IEEEST) for ieee39-wind, ``wecc/wecc_full`` (GENROU + IEEEG1 + four exciter and two
+stabiliser models) for wecc179-wind, chosen by :mod:`fscuc_andes.bases` -- with the fscuc
+:class:`~fscuc.types.System` written over it, so that ``swing`` and ``andes`` simulate the same
+units:
 
 * 50 Hz (or ``system.f_nominal_hz``): ``System.freq`` and ``fn`` of every GENROU, BusFreq and
   Shunt (the device data are 60 Hz; BusFreq reports per unit of its own ``fn``).
 * Each unit is the GENROU at the unit's bus: ``Sn = mva``, ``M = 2H`` (machine base),
   ``xd1``, and its TGOV1N gets ``R, T1, T2, T3`` with ``Tn = pmax_mw`` (droop on the MW rating)
-  and ``VMAX = gov_pmax_pu, VMIN = 0`` (output limited to the rating).  GENROU ``D`` stays 0:
+  and ``VMAX = gov_pmax_pu, VMIN = 0`` (output limited to the rating); an IEEEG1 keeps its own
+  turbine and takes the droop and limit (:func:`_ieeeg1`).  GENROU ``D`` stays 0:
   the case's ``d_pu`` stands in for damper windings, which GENROU models itself, and ANDES'
   ``D`` would act on absolute speed (an extra governor) rather than on speed relative to the COI.
 * Static generators are rebuilt per point: a PV per online unit, and the Slack on the online,
   not-tripped unit with the most headroom (so AC losses are not added to the lost unit and the
-  slack stays under its governor limit).  Offline units: ``u = 0`` on GENROU and its generator.
+  slack stays under its governor limit).  Offline units: ``u = 0`` on GENROU and its generator
+  (on wecc, the generator stays at P = 0 holding its voltage: ``Base.hold_voltage_offline``).
 * Wind farms are static PV injections (no inertia, no droop; ``synthetic_h_s``/``droop_r_pu``
   are not modelled), their voltage set-point moved to where they carry no reactive power
   before the trip (:func:`_power_flow`).  The calibration runs showed REGCA1/REECA1 diverging
   on most points, static PV on none.
-* Load: ``load_mw`` spread over buses by ``network.load_share`` at each bus's MATPOWER power
-  factor (:data:`LOAD_QD_OVER_PD`), constant power in voltage (``PQ.p2p = 1``).  With
-  ``load_damping`` the loads become ANDES ``FLoad`` with frequency exponent
-  ``system.load_damping_pu`` (the same 1 %/1 % sensitivity the swing model uses).
+* Load: ``load_mw`` spread over buses by ``network.load_share`` at each bus's own power
+  factor (ieee39: MATPOWER's, :data:`fscuc_andes.bases.LOAD_QD_OVER_PD`; wecc: the file's),
+  constant power in voltage on ieee39 (``PQ.p2p = 1``), constant impedance on wecc; wecc's
+  net injections (HVDC terminals) stay as they are.  With ``load_damping`` the loads become
+  ANDES ``FLoad`` with the frequency sensitivity of ``system.load_damping_pu`` on ``load_mw``
+  (the same 1 %/1 % the swing model uses).
 * A BusFreq on every bus; the trip is the case's ``Toggle`` on the unit's GENROU (never on its
   PV/Slack) at ``t_trip_s``.
 """
@@ -36,29 +42,17 @@ import sys
 import time
 import warnings
 from collections.abc import Mapping
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from fscuc.system.imports.governors import ieeeg1_form
 from fscuc.types import System
+from fscuc_andes.bases import Base, base_of
 
-CASE = "ieee39/ieee39_full.xlsx"
 #: Reactive capability of a wind farm's static PV, share of its rating (0.95 power factor).
 WIND_Q_SHARE = 0.33
-#: Load reactive power Qd / Pd by bus, from MATPOWER data/case39.m -- the source of the case
-#: file's active-load shares, so each bus keeps its own power factor as the load scales.
-#: (ieee39_full's own loads differ: e.g. 400 MW + 250 Mvar at bus 39 against MATPOWER's
-#: 1104 MW + 250 Mvar; its Q/P ratio on the MATPOWER share gave 750 Mvar there and voltage
-#: collapse whenever G10 tripped at high load.)  Buses not listed use the mean ratio.
-LOAD_QD_OVER_PD = {
-    1: 44.2 / 97.6, 3: 2.4 / 322.0, 4: 184.0 / 500.0, 7: 84.0 / 233.8, 8: 176.6 / 522.0,
-    9: -66.6 / 6.5, 12: 88.0 / 8.53, 15: 153.0 / 320.0, 16: 32.3 / 329.0, 18: 30.0 / 158.0,
-    20: 103.0 / 680.0, 21: 115.0 / 274.0, 23: 84.6 / 247.5, 24: -92.2 / 308.6,
-    25: 47.2 / 224.0, 26: 17.0 / 139.0, 27: 75.5 / 281.0, 28: 27.6 / 206.0, 29: 26.9 / 283.5,
-    31: 4.6 / 9.2, 39: 250.0 / 1104.0,
-}
-#: MATPOWER totals (MW, Mvar) for the mean ratio.
-LOAD_Q_RATIO_MEAN = 1409.4 / 6254.23
 
 LABEL_KEYS = ("nadir_hz", "coi_nadir_hz", "rocof_hz_s", "qss_hz", "t_nadir_s")
 
@@ -68,7 +62,7 @@ class WallClockExceeded(BaseException):
 
 
 class CaseMismatch(ValueError):
-    """The fscuc System does not fit ieee39_full (a unit bus with no GENROU, ...)."""
+    """The fscuc System does not fit an ANDES case (a unit bus with no GENROU, ...)."""
 
 
 def _andes():
@@ -80,40 +74,70 @@ def _andes():
     return andes
 
 
+#: Per process: "pycode" (ANDES' generated model code), "rows" {case file: device rows},
+#: "loaded" {case file: the System andes.load gave, not yet used}, "failed" (no fast path).
 _CACHE: dict[str, Any] = {}
 
 
-def _fresh_system():
-    """A new ANDES System of CASE, not set up (a System cannot be reused across samples).
-
-    ``andes.load`` re-parses the workbook (0.25 s) and recompiles the generated model code
-    (0.2 s where .pyc files are not written) for every System.  The first call per process
-    does that and keeps the device rows and the loaded code module; later calls add those
-    rows to an empty System (0.2 s instead of 0.5-0.9 s).  If that fast path fails (it uses
-    ``codegen._expand_pycode``, not public API), every call uses ``andes.load``.
-    """
+def _load(file: str):
+    """``andes.load`` of a case (not set up), its device rows and the generated code cached."""
     andes = _andes()
-    if "rows" in _CACHE:
+    with warnings.catch_warnings():  # pandas deprecations inside ANDES' workbook reader
+        warnings.simplefilter("ignore")
+        ss = andes.load(andes.get_case(file), setup=False, no_output=True, default_config=True)
+    pycode = sys.modules.get("pycode")
+    if pycode is not None:
+        _CACHE.setdefault("pycode", pycode)
+    _CACHE.setdefault("rows", {})[file] = {name: m.as_df(vin=True).to_dict(orient="records")
+                                           for name, m in ss.models.items() if m.n}
+    return ss
+
+
+def _fresh_system(file: str):
+    """A new ANDES System of a case, not set up (a System cannot be reused across samples).
+
+    ``andes.load`` re-parses the workbook (0.25 s for ieee39, 1.3 s for wecc) and recompiles
+    the generated model code (0.2 s where .pyc files are not written) for every System.  The
+    first call per process and case does that and keeps the device rows and the loaded code
+    module; later calls add those rows to an empty System (0.2 s instead of 0.5-0.9 s on
+    ieee39).  If that fast path fails (it uses ``codegen._expand_pycode``, not public API),
+    every call uses ``andes.load``.
+    """
+    loaded = _CACHE.setdefault("loaded", {})
+    if file in loaded:
+        return loaded.pop(file)
+    rows = _CACHE.get("rows", {}).get(file)
+    if rows is not None and "pycode" in _CACHE and "failed" not in _CACHE:
+        andes = _andes()
         try:
             ss = andes.System(no_undill=True, no_output=True, default_config=True)
             ss.codegen._expand_pycode(_CACHE["pycode"])
             ss.with_calls = True
-            for model, rows in _CACHE["rows"].items():
-                for row in rows:
+            for model, model_rows in rows.items():
+                for row in model_rows:
                     ss.add(model, dict(row))  # add() consumes its dict
             return ss
         except Exception:  # noqa: BLE001 - private ANDES API: fall back to the public one
-            _CACHE.clear()
             _CACHE["failed"] = True
-    with warnings.catch_warnings():  # pandas deprecations inside ANDES' workbook reader
-        warnings.simplefilter("ignore")
-        ss = andes.load(andes.get_case(CASE), setup=False, no_output=True, default_config=True)
-    pycode = sys.modules.get("pycode")
-    if "failed" not in _CACHE and pycode is not None:
-        _CACHE["pycode"] = pycode
-        _CACHE["rows"] = {name: m.as_df(vin=True).to_dict(orient="records")
-                          for name, m in ss.models.items() if m.n}
-    return ss
+    return _load(file)
+
+
+def _signature(file: str) -> tuple[set, set]:
+    """(bus ids, GENROU buses) of a case, for :func:`fscuc_andes.bases.base_of`."""
+    rows = _CACHE.get("rows", {}).get(file)
+    if rows is None:
+        _CACHE.setdefault("loaded", {})[file] = _load(file)
+        rows = _CACHE["rows"][file]
+    return ({r["idx"] for r in rows.get("Bus", [])},
+            {r["bus"] for r in rows.get("GENROU", [])})
+
+
+def _base(system: System) -> Base:
+    base = base_of(system, _signature)
+    if base is None:
+        raise CaseMismatch("no ANDES case has every bus of the System and a GENROU at each "
+                           "unit's bus (known: ieee39/ieee39_full, wecc/wecc_full)")
+    return base
 
 
 def _set(model, name: str, uid: int, value) -> None:
@@ -133,7 +157,8 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
         ``tripped`` (unit index, or -1 for no trip).
     :raises CaseMismatch: when the System cannot be mapped onto the ANDES case.
     """
-    ss = _fresh_system()
+    base = _base(system)
+    ss = _fresh_system(base.file)
     units = system.units
     f0 = float(system.f_nominal_hz)
     commitment = np.asarray(point["commitment"]) > 0
@@ -144,13 +169,17 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
     for model in (ss.GENROU, ss.BusFreq, ss.Shunt):
         for i in range(model.n):
             _set(model, "fn", i, f0)
-    genrou = _genrou_of_units(ss, units)
-    _write_units(ss, units, genrou, commitment, dispatch,
+    genrou = _genrou_of_units(ss, units, base)
+    _write_units(ss, units, genrou, commitment, dispatch, base,
                  slack=_slack_unit(units, commitment, dispatch, tripped))
     _add_wind(ss, system.wind, np.asarray(point["wind_mw"], dtype=np.float64))
-    _spread_load(ss, system.network, float(point["load_mw"]))
-    _add_frequency_devices(ss, system, params, f0)
+    injected = _spread_load(ss, system.network, float(point["load_mw"]), base)
+    _add_frequency_devices(ss, system, params, f0, float(point["load_mw"]), injected,
+                           base.load_ap)
     # -- the trip ------------------------------------------------------------------------------
+    if ss.Toggle.n == 0:  # ieee39_full has one to reuse, wecc_full none
+        ss.add("Toggle", dict(idx="FSCUC_TRIP", name="FSCUC_TRIP", u=0, model="GENROU",
+                              dev=ss.GENROU.idx.v[0], t=float(params["t_trip_s"])))
     if 0 <= tripped < units.count:
         _set(ss.Toggle, "u", 0, 1)
         _set(ss.Toggle, "model", 0, "GENROU")
@@ -163,7 +192,7 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
     return ss, np.asarray(genrou)
 
 
-def _genrou_of_units(ss, units) -> list[int]:
+def _genrou_of_units(ss, units, base: Base) -> list[int]:
     """The GENROU uid at each unit's terminal bus."""
     gen_of_bus = _uid(ss.GENROU, "bus")
     genrou = []
@@ -171,7 +200,7 @@ def _genrou_of_units(ss, units) -> list[int]:
         j = gen_of_bus.get(int(units.bus[g]))
         if j is None:
             raise CaseMismatch(f"unit {units.name[g]} at bus {units.bus[g]} has no GENROU in "
-                               f"{CASE}")
+                               f"{base.file}")
         genrou.append(j)
     return genrou
 
@@ -187,11 +216,12 @@ def _slack_unit(units, commitment: np.ndarray, dispatch: np.ndarray, tripped: in
 
 
 def _write_units(ss, units, genrou: list[int], commitment: np.ndarray, dispatch: np.ndarray,
-                 *, slack: int) -> None:
-    """Units onto GENROU / TGOV1N by terminal bus: the old static generators off, one new
-    PV (the Slack for ``slack``) per unit, linked from its GENROU."""
+                 case: Base, *, slack: int) -> None:
+    """Units onto GENROU and the case's governors by terminal bus: the old static generators
+    off, one new PV (the Slack for ``slack``) per unit, linked from its GENROU."""
     base = float(ss.config.mva)
-    gov_of_syn = _uid(ss.TGOV1N, "syn")
+    gov = getattr(ss, case.governor)
+    gov_of_syn = _uid(gov, "syn")
     unmapped = set(range(ss.GENROU.n)) - set(genrou)
     static_data: dict[int, dict] = {}
     for model in (ss.PV, ss.Slack):
@@ -204,7 +234,8 @@ def _write_units(ss, units, genrou: list[int], commitment: np.ndarray, dispatch:
     for g, j in enumerate(genrou):
         old = static_data[ss.GENROU.gen.v[j]]
         sg = dict(idx=f"SG_{units.name[g]}", name=f"SG_{units.name[g]}",
-                  u=int(commitment[g]), bus=int(units.bus[g]), Sn=float(units.mva[g]),
+                  u=int(commitment[g] or case.hold_voltage_offline), bus=int(units.bus[g]),
+                  Sn=float(units.mva[g]),
                   Vn=old["Vn"], p0=dispatch[g] / base, q0=0.0, v0=old["v0"],
                   pmax=units.pmax_mw[g] / base, pmin=0.0, qmax=old["qmax"],
                   qmin=old["qmin"], ra=old["ra"], xs=old["xs"])
@@ -218,13 +249,57 @@ def _write_units(ss, units, genrou: list[int], commitment: np.ndarray, dispatch:
         _set(ss.GENROU, "xd1", j, float(units.xd1_pu[g]))
         k = gov_of_syn.get(ss.GENROU.idx.v[j])
         if k is not None:
-            _set(ss.TGOV1N, "Tn", k, float(units.pmax_mw[g]))
-            _set(ss.TGOV1N, "R", k, float(units.gov_r_pu[g]))
-            _set(ss.TGOV1N, "T1", k, float(units.gov_t1_s[g]))
-            _set(ss.TGOV1N, "T2", k, float(units.gov_t2_s[g]))
-            _set(ss.TGOV1N, "T3", k, float(units.gov_t3_s[g]))
-            _set(ss.TGOV1N, "VMAX", k, float(units.gov_pmax_pu[g]))
-            _set(ss.TGOV1N, "VMIN", k, 0.0)
+            GOVERNORS[case.governor](gov, k, units, g, base)
+
+
+def _tgov1n(gov, k: int, units, g: int, base_mva: float) -> None:
+    """The case's TGOV1 form as it is, droop and limit on the MW rating (Tn = Pmax)."""
+    _set(gov, "Tn", k, float(units.pmax_mw[g]))
+    _set(gov, "R", k, float(units.gov_r_pu[g]))
+    _set(gov, "T1", k, float(units.gov_t1_s[g]))
+    _set(gov, "T2", k, float(units.gov_t2_s[g]))
+    _set(gov, "T3", k, float(units.gov_t3_s[g]))
+    _set(gov, "VMAX", k, float(units.gov_pmax_pu[g]))
+    _set(gov, "VMIN", k, 0.0)
+
+
+class _Inputs:
+    """A model's parameter values before setup under the ``.vin`` name ``ieeeg1_form`` reads."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def __getattr__(self, name):
+        return SimpleNamespace(vin=getattr(self.model, name).v)
+
+
+def _ieeeg1(gov, k: int, units, g: int, base_mva: float) -> None:
+    """The full-order IEEEG1 keeps its time constants and stage fractions (the case's TGOV1
+    form must be their reduction, else the two simulators would model different turbines)
+    and takes the case's droop and output limit on the MW rating (Tn = Pmax).
+
+    The valve rate limits UO/UC are per unit of the governor base per second (PSS/E), but
+    ANDES converts K and PMAX to the system base and not UO/UC (no ``power=True``): as
+    shipped, wecc_full's UO = 1 would open every valve at 100 MW/s, a 2-GW unit's at 5 % of its
+    rating per second (measured: a 4.1-GW trip's nadir 0.64 Hz deeper, 48.33 against 48.97
+    Hz).  They are written in system pu: the source's rate times its base over base_mva."""
+    pmax, mva = float(units.pmax_mw[g]), float(units.mva[g])
+    src = float(gov.Tn.v[k]) or mva  # the source's governor base (Tn, else the machine's)
+    red = ieeeg1_form("IEEEG1", _Inputs(gov), k, src, "")
+    case = (float(units.gov_t1_s[g]), float(units.gov_t2_s[g]), float(units.gov_t3_s[g]))
+    own = None if red is None else (red.t1_s, red.t2_s, red.t3_s)
+    if own is None or not np.allclose(case, own, rtol=1e-6):
+        raise CaseMismatch(f"unit {units.name[g]}: gov_t1_s, gov_t2_s, gov_t3_s = {case} are "
+                           f"not the reduction {own} of its IEEEG1, which andes keeps")
+    for name in ("UO", "UC"):
+        _set(gov, name, k, float(getattr(gov, name).v[k]) * src / base_mva)
+    _set(gov, "Tn", k, pmax)
+    _set(gov, "K", k, 1.0 / float(units.gov_r_pu[g]))
+    _set(gov, "PMAX", k, float(units.gov_pmax_pu[g]))
+    _set(gov, "PMIN", k, 0.0)
+
+
+GOVERNORS = {"TGOV1N": _tgov1n, "IEEEG1": _ieeeg1}
 
 
 def _add_wind(ss, wind, wind_mw: np.ndarray) -> None:
@@ -240,18 +315,25 @@ def _add_wind(ss, wind, wind_mw: np.ndarray) -> None:
                           qmin=-WIND_Q_SHARE * cap / base))
 
 
-def _spread_load(ss, net, load_mw: float) -> None:
-    """Load over the buses by share, at each bus's MATPOWER power factor."""
+def _spread_load(ss, net, load_mw: float, case: Base) -> float:
+    """Load over the buses by share, at each bus's own power factor (the case's table, else
+    the file's PQ); with ``case.keep_injections`` the file's injections stay as they are and
+    the loads carry them too.  Returns the MW injected that way."""
     base = float(ss.config.mva)
     bus_uid = _uid(ss.Bus, "idx")
-    pq_of_bus = _uid(ss.PQ, "bus")  # one PQ per bus in ieee39_full
+    pq_of_bus = _uid(ss.PQ, "bus")  # one PQ per bus in ieee39_full and wecc_full
     n_pq = ss.PQ.n
-    load_bus_mw = load_mw * np.asarray(net.load_share, dtype=np.float64)
-    used = set()
+    ratio, mean = _load_q(ss, case)
+    kept = {i for i in range(n_pq) if case.keep_injections and ss.PQ.p0.v[i] < 0}
+    injected = -sum(float(ss.PQ.p0.v[i]) for i in kept) * base
+    load_bus_mw = (load_mw + injected) * np.asarray(net.load_share, dtype=np.float64)
+    used = set(kept)
     for b, p_mw in zip(net.bus, load_bus_mw):
         b = int(b)
-        q_mvar = LOAD_QD_OVER_PD.get(b, LOAD_Q_RATIO_MEAN) * p_mw
+        q_mvar = ratio.get(b, mean) * p_mw
         i = pq_of_bus.get(b)
+        if i in kept:
+            continue
         if i is not None:
             used.add(i)
             _set(ss.PQ, "p0", i, p_mw / base)
@@ -261,22 +343,39 @@ def _spread_load(ss, net, load_mw: float) -> None:
                               Vn=ss.Bus.Vn.v[bus_uid[b]], p0=p_mw / base, q0=q_mvar / base))
     for i in set(range(n_pq)) - used:
         _set(ss.PQ, "u", i, 0)
-    ss.PQ.config.p2p, ss.PQ.config.p2i, ss.PQ.config.p2z = 1.0, 0.0, 0.0
+    z = case.load_ap / 2.0  # constant power (0) or constant impedance (2)
+    ss.PQ.config.p2p, ss.PQ.config.p2i, ss.PQ.config.p2z = 1.0 - z, 0.0, z
+    return injected
 
 
-def _add_frequency_devices(ss, system: System, params: Mapping[str, Any], f0: float) -> None:
-    """A BusFreq on every bus; frequency-dependent loads (FLoad) with ``load_damping``."""
+def _load_q(ss, case: Base) -> tuple[Mapping[int, float], float]:
+    """Q/P by bus and the ratio elsewhere: the case's table, else the file's positive loads."""
+    if case.q_over_p is not None:
+        return case.q_over_p, float(case.q_ratio_mean)
+    pos = [(int(b), float(p), float(q)) for b, p, q in zip(ss.PQ.bus.v, ss.PQ.p0.v, ss.PQ.q0.v)
+           if p > 0]
+    mean = sum(q for _, _, q in pos) / sum(p for _, p, _ in pos)
+    return {b: q / p for b, p, q in pos}, mean
+
+
+def _add_frequency_devices(ss, system: System, params: Mapping[str, Any], f0: float,
+                           load_mw: float, injected_mw: float, ap: float) -> None:
+    """A BusFreq on every bus; frequency-dependent loads (FLoad) with ``load_damping``, their
+    exponent scaled so the relief in MW per Hz is the case's on ``load_mw`` although the loads
+    also carry ``injected_mw`` (the injections themselves stay constant)."""
     have = set(ss.BusFreq.bus.v)
     for b in ss.Bus.idx.v:
         if b not in have:
             ss.add("BusFreq", dict(idx=f"BF_{b}", name=f"BF_{b}", bus=b, Tf=0.02, Tw=0.02,
                                    fn=f0))
     if params["load_damping"] and system.load_damping_pu:
+        bp = float(system.load_damping_pu)
+        if injected_mw:
+            bp *= load_mw / (load_mw + injected_mw)
         for i in range(ss.PQ.n):
-            if ss.PQ.u.v[i]:
+            if ss.PQ.u.v[i] and ss.PQ.p0.v[i] >= 0:
                 ss.add("FLoad", dict(idx=f"FL_{ss.PQ.idx.v[i]}", pq=ss.PQ.idx.v[i],
-                                     kp=100.0, kq=100.0, ap=0.0, aq=2.0,
-                                     bp=float(system.load_damping_pu), bq=0.0))
+                                     kp=100.0, kq=100.0, ap=ap, aq=2.0, bp=bp, bq=0.0))
 
 
 def _unconverged(reason: str, wall_s: float, t_end: float = math.nan) -> dict:

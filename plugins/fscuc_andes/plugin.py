@@ -79,7 +79,7 @@ def _points(points: OperatingPoints):
 
 
 class AndesSimulator:
-    """Full-order reference simulator: ANDES 2 time-domain runs of ieee39_full.
+    """Full-order reference simulator: ANDES 2 time-domain runs of ieee39_full or wecc_full.
 
     Slow (about a second per sample) but models what the swing equation leaves out: AC network,
     sub-transient machines, exciters and PSS, per-bus frequency.  See :mod:`fscuc_andes.model`

@@ -4,7 +4,7 @@ Model (all powers in MW, speed deviations ``w`` in pu of nominal, angles in rad)
 
 * Network: the linearised (DC, x-only) network of the case plus each online machine's
   transient reactance x'd from its terminal bus to an internal node.  Eliminating the buses
-  (Kron reduction) gives ``Pe = K delta + L P_bus``: ``K`` the reduced [G, G] synchronising
+  (Kron reduction, :mod:`fscuc_swing.network`) gives ``Pe = K delta + L P_bus``: ``K`` the reduced [G, G] synchronising
   matrix, ``L`` [G, B] maps bus injections to machine powers.  Bus angles are a linear map of
   the internal angles, ``theta = Gamma delta + Z P_bus``, so bus frequencies are
   ``w_bus = Gamma w`` (rows of Gamma sum to 1: a weighted mean of nearby machine speeds; the
@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fscuc.types import OperatingPoints, System
+from fscuc_swing import network
 
 
 @dataclass
@@ -67,63 +68,9 @@ class Prepared:
     load_eff: np.ndarray  # [n] MW of load (after absorbing the small balance mismatch)
 
 
-def _reduced(system: System, online: np.ndarray):
-    """For online masks [n, G]: X = Z E^T [n, B, G] and the machine admittances (system pu)."""
-    net, units = system.network, system.units
-    base = net.base_mva
-    nb = len(net.bus)
-    index = {b: i for i, b in enumerate(net.bus.tolist())}
-    fb = np.array([index[b] for b in net.branch_from.tolist()])
-    tb = np.array([index[b] for b in net.branch_to.tolist()])
-    yb = 1.0 / net.branch_x_pu
-    bbus = np.zeros((nb, nb))
-    np.add.at(bbus, (fb, fb), yb)
-    np.add.at(bbus, (tb, tb), yb)
-    np.add.at(bbus, (fb, tb), -yb)
-    np.add.at(bbus, (tb, fb), -yb)
-    gb = np.array([index[b] for b in units.bus.tolist()])
-    y = units.mva / (units.xd1_pu * base)  # 1 / x'd on the system base
-    uy = online * y[None, :]  # [n, G]
-    n = online.shape[0]
-    bbb = np.broadcast_to(bbus, (n, nb, nb)).copy()
-    # Several machines may share a bus: accumulate their admittances on the diagonal.
-    diag = np.zeros((n, nb))
-    np.add.at(diag.T, gb, uy.T)
-    bbb[:, np.arange(nb), np.arange(nb)] += diag
-    # Buses unreachable from any online machine cannot occur (the network is connected and at
-    # least one machine is online), so B_bb is non-singular.
-    e_t = np.zeros((nb, len(gb)))
-    e_t[gb, np.arange(len(gb))] = 1.0
-    x = np.linalg.solve(bbb, np.broadcast_to(e_t, (n, nb, len(gb))))  # Z E^T
-    return x, uy, gb
-
-
-def _pre_trip_angles(system: System, u0: np.ndarray, p: np.ndarray, p_bus_pu: np.ndarray
-                     ) -> np.ndarray:
-    """DC power-flow angles of the internal nodes before the trip, [n, G].
-
-    Solves ``K0 delta = P / base - L0 P_bus`` pinned by ``u^T delta = 0``.  Samples sharing a
-    pre-trip state (every-online-unit expansion) are solved once.
-    """
-    base = system.network.base_mva
-    key = np.concatenate([u0, p, p_bus_pu], axis=1)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    u0, p, p_bus_pu = u0[first], p[first], p_bus_pu[first]
-    g = u0.shape[1]
-    x0, uy0, gb = _reduced(system, u0)
-    zgg0 = x0[:, gb, :]  # [m, G, G]
-    k0 = uy0[:, :, None] * np.eye(g)[None] - uy0[:, :, None] * zgg0 * uy0[:, None, :]
-    k0 = np.where(np.eye(g, dtype=bool)[None], k0 * u0[:, :, None] + (1.0 - u0[:, :, None]), k0)
-    l0p = -uy0 * np.einsum("nbg,nb->ng", x0, p_bus_pu)
-    rhs = (p / base - l0p) * u0
-    scale = np.abs(k0).max(axis=(1, 2), keepdims=True)
-    delta0 = np.linalg.solve(k0 + scale * u0[:, :, None] * u0[:, None, :], rhs[..., None])[..., 0]
-    return (delta0 * u0)[inverse.reshape(-1)]
-
-
 def prepare(system: System, points: OperatingPoints, *, wind_response: bool = True,
-            all_buses: bool = False) -> Prepared:
-    """Post-trip matrices for a batch.
+            all_buses: bool = False, method: str | None = None) -> Prepared:
+    """Post-trip matrices for a batch (``method``: see :func:`fscuc_swing.network.terms`).
 
     ``all_buses=False`` watches only the terminal buses of the machines online after the trip:
     every other bus angle solves ``sum_j y_bj (theta_b - theta_j) = P_b``, so its frequency is a
@@ -131,7 +78,6 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
     principle).  The nadir is therefore the same as over all buses (tested), at G/B the cost.
     """
     units, net, wind = system.units, system.network, system.wind
-    base = net.base_mva
     index = {b: i for i, b in enumerate(net.bus.tolist())}
     u0 = points.commitment.astype(np.float64)
     n, g = u0.shape
@@ -150,19 +96,8 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
     wb = np.array([index[b] for b in wind.bus.tolist()], dtype=np.int64)
     if len(wb):
         np.add.at(p_bus.T, wb, w_mw.T)
-    p_bus_pu = p_bus / base
-
-    delta0 = _pre_trip_angles(system, u0, p, p_bus_pu)
-
-    # Post-trip network.
-    x1, uy1, gb = _reduced(system, u1)
-    zgg1 = x1[:, gb, :]
-    k1 = (uy1[:, :, None] * np.eye(g)[None] - uy1[:, :, None] * zgg1 * uy1[:, None, :]) * base
-    gamma = x1 * uy1[:, None, :]  # [n, B, G]
-    lmat = -uy1[:, :, None] * np.transpose(x1, (0, 2, 1))  # [n, G, B]
-    c = np.einsum("ngb,nb->ng", lmat, p_bus)
-    load_bus = load_eff[:, None] * net.load_share[None, :]
-    dn = -np.einsum("ngb,nb,nbk->ngk", lmat, system.load_damping_pu * load_bus, gamma)
+    nt = network.terms(system, u0, u1, p, p_bus, load_eff, wb, all_buses, method)
+    gb = nt.gb
 
     m = 2.0 * units.h_s * units.mva * u1
     m_safe = np.where(u1 > 0, m, 1.0)
@@ -173,8 +108,7 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
         h_w = wind.synthetic_h_s[None, :] * injecting
         r_w = wind.droop_r_pu
         k_w = np.where(r_w > 0, wind.capacity_mw / np.where(r_w > 0, r_w, 1.0), 0.0)
-        lw = lmat[:, :, wb]
-        gamma_w = gamma[:, wb, :]
+        lw, gamma_w = nt.lw, nt.gamma_w
         if np.any(h_w > 0):
             a = -np.einsum("ngw,nw,nwk->ngk", lw, 2.0 * h_w * wind.capacity_mw[None, :], gamma_w)
             minv = np.linalg.inv(np.eye(g)[None] * m_safe[:, :, None] + a * u1[:, :, None]
@@ -196,20 +130,32 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
         bus_mask = np.ones((n, len(net.bus)), dtype=bool)
     else:
         bus_row = gb
-        gamma_watch = gamma[:, gb, :]
         bus_mask = u1 > 0
     # The tripped unit's bus never counts (a bus shared with another unit included).
     trip_bus = np.where(has_trip, gb[np.maximum(tripped, 0)], -1)
     bus_mask &= bus_row[None, :] != trip_bus[:, None]
     return Prepared(
-        kd=np.concatenate([k1, dn], axis=2), c=c, minv=minv, m=m,
+        kd=np.concatenate([nt.k1, nt.dn], axis=2), c=nt.c, minv=minv, m=m,
         coi_w=m / np.maximum(m.sum(axis=1, keepdims=True), 1e-12),
         d_rel=units.d_pu * units.mva * u1, k_gov=k_gov, v_max=v_max, p0=p0,
-        gamma=gamma if all_buses else gamma_watch, bus_mask=bus_mask, bus_row=bus_row, dead=dead,
-        delta0=delta0 * u1, lw=lw, gamma_w=gamma_w,
+        gamma=nt.gamma_watch, bus_mask=bus_mask, bus_row=bus_row, dead=dead,
+        delta0=nt.delta0 * u1, lw=lw, gamma_w=gamma_w,
         droop_k=droop_k, droop_lo=droop_lo, droop_hi=droop_hi, p_trip=p_trip,
         headroom=np.maximum(v_max - p0, 0.0) * u1, load_eff=load_eff,
     )
+
+
+#: Every RK4 stage reads each sample's [G, 2G] coupling matrix; batches whose matrices fit in
+#: this much cache run faster per sample on wecc179-wind (29 units, 10,000 points on one
+#: thread: 19.8 s CPU in batches of 311 against 26.8 s in batches of 2048) and give the same
+#: labels (each sample's arithmetic is its own).
+CACHE_BYTES = 4 * 2**20
+
+
+def cache_batch(g: int) -> int:
+    """Samples per batch for G units: the coupling matrices within CACHE_BYTES (ieee39-wind,
+    10 units: 2,621, above the default batch_size)."""
+    return max(128, CACHE_BYTES // (16 * g * g))
 
 
 def _take(pr: Prepared, keep: np.ndarray) -> Prepared:
@@ -365,12 +311,13 @@ def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, ste
 
 def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, dt_s: float,
                     t_trip_s: float, stop_after_nadir: bool, hold_s: float, settle_hz: float,
-                    qss: str, wind_response: bool, all_buses: bool = False
-                    ) -> dict[str, np.ndarray]:
+                    qss: str, wind_response: bool, all_buses: bool = False,
+                    method: str | None = None) -> dict[str, np.ndarray]:
     """Simulate one batch; returns label arrays (see :class:`fscuc.types.Labels`)."""
     start = time.perf_counter()
     f0 = system.f_nominal_hz
-    pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses)
+    pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses,
+                 method=method)
     n, g = pr.m.shape
     deriv = _derivative(system, g)
     x = np.concatenate([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0], axis=1)

@@ -34,7 +34,8 @@ class SwingSimulator:
         rising (with hold_s = 1 the labels equal full 20 s runs on 2,267 samples tested);
         ``qss`` ("equilibrium": the model's exact settled frequency, or "end": COI frequency at
         the end of the run); ``wind_response`` ("system": the case's synthetic inertia and
-        droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory);
+        droop, or "none"); ``batch_size`` (2048) samples per vectorised batch (memory; with many
+        units also at most :func:`fscuc_swing.model.cache_batch`, for the cache);
         ``buses`` ("terminals": watch only online machines' terminal buses, which is exact
         for the minimum, see :func:`fscuc_swing.model.prepare`; or "all"); ``threads`` (2)
         batches simulated at once (numpy releases the GIL, so threads use several cores;
@@ -64,8 +65,9 @@ class SwingSimulator:
         p = self.check_params(params)
         check_points(system, points)
         n = len(points)
-        # Contiguous chunks: at least one per thread, none above batch_size.
-        n_chunks = max(p["threads"], -(-n // p["batch_size"])) if n else 0
+        batch = min(p["batch_size"], model.cache_batch(system.units.count))
+        # Contiguous chunks: at least one per thread, none above batch_size (or cache_batch).
+        n_chunks = max(p["threads"], -(-n // batch)) if n else 0
         bounds = np.linspace(0, n, n_chunks + 1).round().astype(int) if n else np.zeros(1, int)
         slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
