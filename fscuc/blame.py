@@ -18,6 +18,7 @@ import types
 from dataclasses import dataclass
 from typing import Any
 
+from fscuc.errors import FscucError, PluginError
 from fscuc.plugin_info import Entry, PluginInfo
 
 DEBUG_ENV = "FSCUC_DEBUG"
@@ -153,3 +154,16 @@ def describe(exc: BaseException, plugin: Any, during: str | None = None) -> str:
     """
     head = label(plugin) + (f" raised inside {during}" if during else "")
     return located(head, locate(exc, plugin), exc, during=during)
+
+
+def call(registry: Any, kind: str, name: str, during: str, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with any exception but fscuc's own (and interrupts) raised as a
+    :class:`PluginError` naming component ``name`` of ``kind`` in ``registry`` and where it
+    failed, ``during`` its method of that name."""
+    try:
+        return fn(*args, **kwargs)
+    except (KeyboardInterrupt, SystemExit, StopIteration, FscucError):
+        raise
+    except Exception as exc:
+        raise PluginError(describe(exc, registry.entry(kind, name), during=during),
+                          original=exc) from exc

@@ -312,7 +312,7 @@ class TaskRegistry:
         """``fn(*args, **kwargs)`` of component ``name``: an exception from the plugin's code
         becomes a PluginError naming the plugin, its file and line.  Made here, in the
         worker: a traceback does not cross a process boundary, its message does."""
-        return _blamed(self.registry, kind, name, during, fn, *args, **kwargs)
+        return blame.call(self.registry, kind, name, during, fn, *args, **kwargs)
 
 
 #: Tasks built without a registry (tests, benchmarks): the installed plugins.
@@ -321,16 +321,6 @@ ENTRY_POINTS = TaskRegistry(RegistrySpec())
 
 def _task_registry(task: dict) -> TaskRegistry:
     return task.get("registry") or ENTRY_POINTS
-
-
-def _blamed(registry: Registry, kind: str, name: str, during: str, fn, *args, **kwargs):
-    try:
-        return fn(*args, **kwargs)
-    except (KeyboardInterrupt, SystemExit, StopIteration, FscucError):
-        raise
-    except Exception as exc:
-        raise PluginError(blame.describe(exc, registry.entry(kind, name), during=during),
-                          original=exc) from exc
 
 
 class _BlamedBackend:
@@ -577,11 +567,11 @@ class Runner:
         """The executor's ``map``; an exception of the executor itself (not of a task) is
         the executor plugin's error."""
         name, reg = self.options.executor, self.registry
-        it = _blamed(reg, "executor", name, "map", self.executor.map, fn, tasks, jobs=jobs,
+        it = blame.call(reg, "executor", name, "map", self.executor.map, fn, tasks, jobs=jobs,
                      params=self.options.executor_params)
         while True:
             try:
-                item = _blamed(reg, "executor", name, "map", next, it)
+                item = blame.call(reg, "executor", name, "map", next, it)
             except StopIteration:
                 return
             yield item

@@ -7,23 +7,15 @@ import json
 import click
 
 from fscuc.cli.common import registry
-from fscuc.errors import FscucError, PluginError, closest
+from fscuc.errors import FscucError, closest
 
 
 def _blamed_simulate(reg, name: str, params: dict):
     from fscuc import blame
 
     sim = reg.get("simulator", name)
-
-    def simulate(system, points):
-        try:
-            return sim.simulate(system, points, params)
-        except (KeyboardInterrupt, SystemExit, FscucError):
-            raise
-        except Exception as exc:
-            raise PluginError(blame.describe(exc, reg.entry("simulator", name),
-                                             during="simulate"), original=exc) from exc
-    return simulate
+    return lambda system, points: blame.call(reg, "simulator", name, "simulate",
+                                             sim.simulate, system, points, params)
 
 
 @click.command("securable")
