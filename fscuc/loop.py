@@ -52,6 +52,15 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
     Key("margin", Table(MARGIN, _round_margin), None, "a margin for every round's model "
         "instead of the predictor's own, calibrated on the closed-loop points added so far",
         optional=True),
+    # iterative back-off (Roald & Andersson, IEEE TPWRS 2018): the learned constraint stays,
+    # each hour the re-simulation finds insecure has its bound raised by the shortfall
+    Key("backoff", "bool", False, "raise each violating hour's bound by its simulated "
+        "shortfall plus `backoff_step_hz` for the next round's solve (`[uc] backoff_hz`), "
+        "accumulated over the rounds"),
+    Key("backoff_step_hz", "num", 0.01, "added to a violating (or unchecked) hour's "
+        "shortfall (Hz)", range=(0.0, 1.0)),
+    Key("retrain", "bool", True, "retrain the predictor on the added points each round "
+        "(false: keep the case's model, with `backoff` the bounds alone move)"),
     Key("simulator", Ref("simulator"), Derived("the dataset's simulator",
                                                lambda v: v["simulator"]),
         "labels the added points (read only when there are rounds)"),
@@ -132,6 +141,36 @@ def _switch(u: np.ndarray, p: np.ndarray, pmin: np.ndarray, pmax: np.ndarray,
     if abs(left) > 1e-6 or p2[g] < (pmin[g] - 1e-9 if u2[g] else -1e-9):
         return None
     return u2, np.where(u2 > 0, np.clip(p2, pmin, pmax), 0.0)
+
+
+def next_backoff(prev_hz: np.ndarray, hour: np.ndarray, nadir_hz: np.ndarray,
+                 converged: np.ndarray, limit_hz: float, step_hz: float,
+                 predicted_hz: np.ndarray | None = None, bound_hz: float | None = None
+                 ) -> np.ndarray:
+    """Round k+1's per-hour back-off from round k's and its re-simulated schedule's trips
+    (``hour``, nadir, converged, and the schedule's model's ``predicted_hz`` with its
+    ``bound_hz``).  A violating trip asks for a prediction above the one that misled the
+    solve by its shortfall plus ``step_hz`` (the error taken as locally constant): the hour's
+    back-off becomes at least ``predicted - bound + (limit - nadir) + step``, and at least
+    its own plus the shortfall plus the step; an hour with an unconverged trip gains
+    ``step_hz``.  Never decreases, so the loop cannot go back to a schedule it saw violate."""
+    out = np.array(prev_hz, dtype=np.float64, copy=True)
+    nad = np.asarray(nadir_hz, dtype=np.float64)
+    ok = np.asarray(converged, dtype=bool) & np.isfinite(nad)
+    hour = np.asarray(hour, dtype=np.int64)
+    short = np.where(ok, limit_hz - nad, -np.inf)
+    for t in np.unique(hour):
+        mine = hour == t
+        bad = mine & ok & (short > 0)
+        if bad.any():
+            need = out[t] + short[bad].max() + step_hz
+            if predicted_hz is not None and bound_hz is not None:
+                pred = np.asarray(predicted_hz, dtype=np.float64)[bad]
+                need = max(need, float(np.max(pred - bound_hz + short[bad])) + step_hz)
+            out[t] = need
+        elif not ok[mine].all():
+            out[t] += step_hz
+    return out
 
 
 def hours_of_interest(hour: np.ndarray, labels: Labels, limit_hz: float, band_hz: float,

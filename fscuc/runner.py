@@ -13,6 +13,7 @@ import time
 import traceback
 import uuid
 from collections.abc import Iterable
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -65,11 +66,16 @@ def model_key(study: Study, registry: Registry, ds_key: str, spec) -> str:
                          "feature_set": spec.feature_set, "margin": spec.margin})
 
 
-def solve_key(study: Study, registry: Registry, case, m_key: str | None) -> str:
-    return content_hash({"stage": "solve", "system": system_hash(study.system),
-                         "day": study.day, "uc": case.uc, "model": m_key,
-                         "backend": _ref(registry, "backend", case.backend),
-                         "limit_hz": study.limit_hz})
+def solve_key(study: Study, registry: Registry, case, m_key: str | None,
+              backoff_loops: list[str] | None = None) -> str:
+    """``backoff_loops``: a closed-loop round with ``backoff``: the rounds whose checks set
+    its per-hour bounds (left out otherwise, so other solves keep their keys)."""
+    doc = {"stage": "solve", "system": system_hash(study.system), "day": study.day,
+           "uc": case.uc, "model": m_key, "backend": _ref(registry, "backend", case.backend),
+           "limit_hz": study.limit_hz}
+    if backoff_loops:
+        doc["backoff_loops"] = backoff_loops
+    return content_hash(doc)
 
 
 def fidelity_key(registry: Registry, ds_key: str, sim, n_points: int, seed: int) -> str:
@@ -92,9 +98,11 @@ def loop_key(registry: Registry, case, parent_solve_key: str, round_: int, crite
     rounds it shares with a shorter one."""
     cl = case.closed_loop
     sim = ComponentRef(**cl["simulator"])
+    params = {k: cl[k] for k in ("neighbours", "band_hz", "commitment_share")}
+    if cl.get("backoff"):  # only when set: loops without it keep their keys
+        params["backoff_step_hz"] = cl["backoff_step_hz"]
     return content_hash({"stage": "loop", "solve": parent_solve_key, "round": round_,
-                         "params": {k: cl[k] for k in ("neighbours", "band_hz",
-                                                       "commitment_share")},
+                         "params": params,
                          "simulator": _ref(registry, "simulator", sim), "criterion": criterion,
                          "tie_mw": tie_mw if criterion == "largest-unit" else None,
                          "limit_hz": limit_hz, "seed": seed})
@@ -177,10 +185,13 @@ def plan(s: Study, registry: Registry) -> Plan:
             item, prev = round_item(case.name, r), round_item(case.name, r - 1)
             loops.append(loop_key(registry, case, s_key, r, crit, s.tie_mw, s.limit_hz, s.seed))
             p.add(("loop", item), loops[-1], ("solve", prev))
-            m_key = round_model_key(m_keys[case.predictor], list(loops),
-                                    case.closed_loop["weight"], case.closed_loop["margin"])
+            cl = case.closed_loop
+            # without retraining every round keeps the case's model (its bounds move instead)
+            m_key = round_model_key(m_keys[case.predictor], list(loops), cl["weight"],
+                                    cl["margin"]) if cl["retrain"] else m_keys[case.predictor]
             p.add(("model", item), m_key, ("loop", item))
-            s_key = solve_key(s, registry, case, m_key)
+            s_key = solve_key(s, registry, case, m_key,
+                              list(loops) if cl["backoff"] else None)
             p.add(("solve", item), s_key, ("model", item))
             for sim, label in sims:
                 p.add(("validation", f"{item}@{label}"),
@@ -877,7 +888,9 @@ class Runner:
         re-simulate the previous schedule, stop when it has no violation, else add its trips
         and their neighbours to the training data, retrain, re-solve, validate."""
         s = self.study
-        chains = {name: {"case": case, "solve": key, "points": [], "labels": []}
+        chains = {name: {"case": case, "solve": key, "points": [], "labels": [],
+                         "backoff": np.asarray(case.uc.get("backoff_hz") or
+                                               np.zeros(self.day.hours), dtype=float)}
                   for name, (key, case) in solves.items() if case.rounds}
         if not chains or ds_key is None:
             return
@@ -896,6 +909,9 @@ class Runner:
                 row, pts, y = got
                 chain["points"].append(pts)
                 chain["labels"].append(y)
+                if case.closed_loop["backoff"]:
+                    chain["backoff"] = self._next_backoff(chain["backoff"], row,
+                                                          case.closed_loop["backoff_step_hz"])
                 key = self.plan.keys[("model", item)]
                 if not self._have("models", key, "model", item):
                     models.append((item, s.predictor(case.predictor), key, r))
@@ -910,12 +926,28 @@ class Runner:
                 key = self.plan.keys[("solve", item)]
                 chains[name]["solve"] = key
                 if not self._have("solves", key, "solve", item):
+                    if case.closed_loop["backoff"]:  # the round's per-hour bounds
+                        case = dataclasses.replace(case, uc={
+                            **case.uc, "backoff_hz": [float(b) for b in
+                                                      chains[name]["backoff"]]})
                     solves_todo.append((item, case, key, self.plan.keys[("model", item)]))
             pts_of = {round_item(n, r): chains[n]["points"] for n in chains}
             for item in self._solve(solves_todo, pts_of):
                 chains.pop(item.split("#")[0])
             for name in [n for n in chains if chains[n]["case"].rounds >= r]:
                 self._validate(round_item(name, r), chains[name]["solve"], chains[name]["case"])
+
+    def _next_backoff(self, prev_hz: np.ndarray, row: dict[str, Any], step_hz: float
+                      ) -> np.ndarray:
+        """The next round's per-hour back-off from a stored round's check of its schedule
+        (:func:`fscuc.loop.next_backoff`; the bound is the schedule's model's)."""
+        from fscuc.loop import next_backoff
+
+        with self.store.transaction() as con:
+            hour, nadir, conv, pred = records.read_loop_checks(con, row["loop_key"])
+        bound = self._model(row["prev_model_key"]).bound
+        return next_backoff(prev_hz, hour, nadir, conv, self.study.limit_hz, step_hz, pred,
+                            bound)
 
     def _unneeded(self, case, r: int, row: dict[str, Any]) -> None:
         """The loop stopped at round ``r``'s check: the rest of the chain is not computed."""

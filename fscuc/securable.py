@@ -93,7 +93,10 @@ class _Hour:
     def offer(self, sched: dict) -> None:
         sc = self.score(sched)
         for crit, val in sc.items():
-            if val > self.best[crit][0]:
+            # the first dispatch is kept even when no trip of it converged: the local search
+            # starts from it (ANDES at the quick day's 7 GW hour 18 converged on none of the
+            # min-max dispatch's near-tie trips, and the search never moved)
+            if val > self.best[crit][0] or self.best[crit][1] is None:
                 self.best[crit] = (val, np.array(sched["dispatch_mw"][0], dtype=float))
 
     def vertex(self, weights: np.ndarray | None) -> dict | None:
@@ -118,13 +121,14 @@ class _Hour:
         m.objective = mip.xsum(dev)
         return uc.schedule() if _solve(self.backend, m) else None
 
-    def climb(self, crit: str, steps: int, limit_hz: float, rng) -> None:
-        """Random moves of the best dispatch for ``crit``, kept when they improve it; stops
-        once the criterion is met."""
+    def climb(self, crit: str, steps: int, rng) -> None:
+        """Random moves of the best dispatch for ``crit``, kept when they improve it.  It goes
+        on past the limit: the room an hour leaves is the best nadir found, not the first
+        secure one (session 9 reported first-secure values as the room)."""
         step = CLIMB_STEP_MW
         for i in range(steps):
             val, p = self.best[crit]
-            if val >= limit_hz or p is None:
+            if p is None:
                 return
             cand = self.project(p + rng.normal(scale=step, size=len(p)))
             if cand is not None:
@@ -167,10 +171,10 @@ def hour_security(system: System, day: Day, t: int, *, simulate: Simulate, backe
         if sched is not None:
             h.offer(sched)
     for crit in ("lu", "eou"):
-        h.climb(crit, climb, limit_hz, rng)
+        h.climb(crit, climb, rng)
     (lu, p_lu), (eou, _) = h.best["lu"], h.best["eou"]
     shed, cap = (0.0, None) if lu >= limit_hz else h.least_shed(limit_hz)
-    if p_lu is None:  # no dispatch with every near-tie trip converged
+    if p_lu is None or not np.isfinite(lu):  # no dispatch with every near-tie trip converged
         lu, p_lu = float("nan"), np.zeros(0)
     return HourSecurity(t, load, wind, True, lu,
                         float(p_lu.max()) if len(p_lu) else float("nan"),

@@ -1,6 +1,7 @@
 """The closed loop (``[closed_loop]``): rounds of re-simulation, retraining and re-solving."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -225,3 +226,47 @@ def test_a_rounds_check_counts_the_schedules_trips(loop_run):
         prev = "opt" if r == 1 else f"opt#{r - 1}"
         assert n_checks == _rows(db, "SELECT n_checks FROM current_validations WHERE item = ?",
                                  [f"{prev}@swing"])[0][0]
+
+
+def test_next_backoff_raises_violating_hours_by_their_shortfall():
+    hour = np.array([0, 0, 1, 2, 3])
+    nadir = np.array([49.25, 49.15, 49.30, np.nan, 49.10])
+    conv = np.array([True, True, True, False, True])
+    pred = np.array([49.30, 49.24, 49.35, 49.30, 49.21])
+    prev = np.array([0.0, 0.0, 0.0, 0.02])
+    out = loop.next_backoff(prev, hour, nadir, conv, 49.2, 0.01)
+    # hour 0: its worst trip 0.05 Hz short; 1 secure; 2 unchecked: the step; 3: its own too
+    assert out == pytest.approx([0.06, 0.0, 0.01, 0.02 + 0.10 + 0.01])
+    # with the misleading predictions: above the prediction that let the trip through
+    out = loop.next_backoff(prev, hour, nadir, conv, 49.2, 0.01, pred, 49.2)
+    assert out == pytest.approx([0.04 + 0.05 + 0.01, 0.0, 0.01, max(0.13, 0.01 + 0.10 + 0.01)])
+    assert (out >= prev).all() and prev[3] == 0.02  # never lower, input untouched
+
+
+def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
+    """``backoff = true, retrain = false``: the model stays the same; each round raises the
+    hours its check of the previous schedule found violated (or unconverged), never lowers
+    one, records the back-off in the round's solve settings, and the loop ends with a
+    schedule that re-simulates secure."""
+    reg = _registry()
+    path = _study(tmp_path, rounds=5, margin=False)
+    path.write_text(path.read_text().replace(
+        "neighbours = 6", "neighbours = 0, backoff = true, retrain = false"))
+    db = tmp_path / "bo.duckdb"
+    summary = run_study(load_study(path, reg), reg, db)
+    assert not summary.failed
+    assert _violation_hours(db, "opt") > 0
+    rounds = _rows(db, "SELECT round, converged, violation_hours FROM current_loop_rounds "
+                       "WHERE case_name = 'opt' ORDER BY round")
+    last, converged, viol = rounds[-1]
+    assert converged and viol == 0 and _violation_hours(db, f"opt#{last - 1}") == 0
+    models = {k for (k,) in _rows(db, "SELECT DISTINCT model_key FROM current_solves "
+                                      "WHERE item LIKE 'opt%'")}
+    assert len(models) == 1  # not retrained
+    prev = np.zeros(6)
+    for r in range(1, last):
+        (settings,) = _rows(db, "SELECT settings FROM current_solves WHERE item = ?",
+                            [f"opt#{r}"])[0]
+        backoff = np.array(json.loads(settings)["backoff_hz"])
+        assert backoff.shape == (6,) and (backoff >= prev).all() and backoff.max() > 0
+        prev = backoff

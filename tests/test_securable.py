@@ -74,6 +74,9 @@ def test_the_local_search_finds_an_interior_secure_dispatch():
                           climb=200)
     assert found.secure_unshed and found.every_trip_secure_unshed
     assert found.least_shed_mw == 0.0 and found.best_largest_nadir_hz >= 49.2
+    # the search goes on past the limit: the room reported is the best found (peak 49.21 at
+    # P_0 = 120 MW), not the first secure dispatch (49.200-49.201 within 1 MW of the edge)
+    assert found.best_largest_nadir_hz > 49.209
 
 
 def test_quick_day_peak(capsys):
@@ -118,3 +121,18 @@ def test_an_unconverged_trip_counts_as_insecure():
                       limit_hz=49.2, climb=3)
     assert r.feasible and not r.secure_unshed and not r.every_trip_secure_unshed
     assert r.least_shed_mw is None and np.isnan(r.best_largest_nadir_hz)
+
+
+def test_the_search_starts_from_a_dispatch_whose_trips_all_failed():
+    """ANDES at the quick day's 7 GW hour converged on none of the min-max dispatch's trips;
+    the local search must still move from it to the dispatches it converges on."""
+    system, day = small_system(), small_day(4)
+
+    def converges_near_120(system, points):
+        out = labels(np.full(len(points.tripped), 49.3))
+        out.converged[:] = np.abs(points.dispatch_mw[:, 0] - 120.0) < 15.0
+        return out
+    r = hour_security(system, day, 2, simulate=converges_near_120, backend=CbcBackend(),
+                      limit_hz=49.2, climb=100)
+    assert r.secure_unshed and r.best_largest_nadir_hz == pytest.approx(49.3)
+    assert abs(r.best_largest_dispatch_mw[0] - 120.0) < 15.0

@@ -43,7 +43,8 @@ from fscuc.milp.embed import FEAS_EPS_HZ, TIE_BELOW, add_top_cut, start_values
 from fscuc.milp.envelopes import largest_envelope
 from fscuc.milp.incumbent import Start
 from fscuc.milp.master import Master, build_master, proven, take_round
-from fscuc.milp.record import LoopOutcome, count_insecure_hours, loop_solution, model_sizes
+from fscuc.milp.record import (LoopOutcome, count_insecure_hours, loop_solution, model_sizes,
+                               shortfall_hz)
 from fscuc.milp.rounds import root_rounds, separate_envelopes
 from fscuc.milp.start import predicted
 from fscuc.types import Solution, TrainedModel
@@ -76,7 +77,7 @@ class _Check:
         """The forward pass: every trip the criterion selects is predicted secure."""
         ctx = self.ctx
         y = predicted(ctx.net, ctx.cfg.criterion, ctx.day, sched, ctx.system.units.pmax_mw)
-        return bool((np.nan_to_num(y, nan=np.inf) >= ctx.net.bound).all())
+        return count_insecure_hours(y, ctx.bound_t) == 0
 
     def start_values(self, sched: dict) -> list:
         """The master's MIP start of a secure schedule (mu: its selection; gap sides)."""
@@ -282,13 +283,13 @@ def _build(ctx: UCSolve, shed_cap_mw: float | None) -> tuple[Master, CapTable]:
     ms = build_master(ctx.system, ctx.day, ctx.cfg, ctx.backend, shed_cap_mw)
     tb = time.perf_counter()
     uc = ms.uc
-    table = CapTable(uc, net, ms.polys, mu=ms.mu)
+    table = CapTable(uc, net, ms.polys, mu=ms.mu, bound_t=ctx.bound_t)
     table.mu_none = ms.emb.mu_none
     info.secure_sets_with_gaps = table.holes
     info.update(table.add_static_rows(ms.emb))
     if ms.mu is not None:  # the hour's largest output may trip securely
-        need_hz = net.bound + FEAS_EPS_HZ
         for t in range(uc.hours):
+            need_hz = float(ctx.bound_t[t]) + FEAS_EPS_HZ
             env = largest_envelope(net.layers, ms.polys[t], False, need_hz, TIE_BELOW)
             if env is not None:
                 add_top_cut(uc, ms.emb, t, env)
@@ -359,13 +360,13 @@ def _finish(ctx: UCSolve, ms: Master, table: CapTable, out: LoopOutcome, root_lp
     if out.incumbent is not None:
         pn = predicted(net, ctx.cfg.criterion, ctx.day, out.incumbent[0],
                        ctx.system.units.pmax_mw)
-        info.insecure_hours = count_insecure_hours(pn, net.bound)
+        info.insecure_hours = count_insecure_hours(pn, ctx.bound_t)
     first = info.start_found_s if start is not None else None
     sol = loop_solution(out, ctx.t0, first, root_lp, info, "branch-and-check", **common)
     if pn is not None:
         # No network is embedded: the schedule is accepted by the forward pass itself, so
-        # the stored error is how far any secured trip's prediction falls short of the
-        # bound (0).
+        # the stored error is how far any secured trip's prediction falls short of its
+        # hour's bound (0).
         sol.predicted_nadir = pn
-        sol.exactness_err = float(max(0.0, net.bound - np.nan_to_num(pn, nan=np.inf).min()))
+        sol.exactness_err = shortfall_hz(pn, ctx.bound_t)
     return sol

@@ -5,7 +5,9 @@ from __future__ import annotations
 import time
 
 import mip
+import numpy as np
 
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.embed import Embedding, hour_polytopes
 from fscuc.milp.embed_paper import embed_paper
 from fscuc.milp.embed_tight import embed_tight
@@ -16,19 +18,22 @@ from fscuc.types import Day, System, TrainedModel
 
 def embed_network(uc: UCModel, net: TrainedModel, criterion: str, formulation: str,
                   tighten: bool, presolve: bool = True, cut_deadline: float | None = None,
-                  bounds: str = "enumerate") -> Embedding:
+                  bounds: str = "enumerate", bound_t: np.ndarray | None = None) -> Embedding:
     """Add the frequency constraint of ``net`` for every hour of ``uc``: the ``paper``
     formulation, or else the gated copies of ``tight`` (also what a ``check`` model exports).
 
     ``presolve`` (tight with tightening): drop copies proven always secure and fix off units
     (or mu) proven never secure.  ``bounds``: ``"enumerate"`` (exact over the hour's integer
     commitments, where the case is small enough and the features have no context) or
-    ``"lp"`` (the hour's relaxation)."""
+    ``"lp"`` (the hour's relaxation).  ``bound_t``: each hour's bound (default: from
+    ``uc.settings.backoff_hz``, see :func:`fscuc.milp.backoff.hour_bounds`)."""
     polys = hour_polytopes(uc)
+    if bound_t is None:
+        bound_t = hour_bounds(net, uc.settings.backoff_hz, uc.hours)
     if formulation == "paper":
-        return embed_paper(uc, net, criterion, tighten, polys, Embedding())
+        return embed_paper(uc, net, criterion, tighten, polys, Embedding(), bound_t)
     return embed_tight(uc, net, criterion, tighten, presolve and tighten, polys, Embedding(),
-                       cut_deadline, bounds == "enumerate")
+                       bound_t, cut_deadline, bounds == "enumerate")
 
 
 def build(system: System, day: Day, model: TrainedModel | None, settings, backend,

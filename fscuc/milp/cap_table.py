@@ -15,6 +15,7 @@ import numpy as np
 
 from fscuc.milp import embed as em
 from fscuc.milp import lp
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.envelopes import finish_envelope
 from fscuc.milp.kinks import (commitments, largest_range, secure_intervals_1d,
                               secure_span_1d, trip_range)
@@ -32,16 +33,19 @@ class CapTable:
     """Per (hour, unit): every commitment the hour allows with the unit online and the exact
     secure interval of the unit's output for each; plus the cuts added so far."""
 
-    def __init__(self, uc: UCModel, net: TrainedModel, polys: list, mu: dict | None = None):
+    def __init__(self, uc: UCModel, net: TrainedModel, polys: list, mu: dict | None = None,
+                 bound_t: np.ndarray | None = None):
         """``mu``: t -> the selection binaries of the largest-unit criterion (None:
-        every-online-unit, gated by the commitment)."""
+        every-online-unit, gated by the commitment); ``bound_t``: each hour's bound
+        (default: from ``uc.settings.backoff_hz``)."""
         self.uc, self.net, self.polys, self.mu = uc, net, polys, mu
         G = uc.system.units.count
         self.G = G
         self.largest = mu is not None
         self.mu_none: dict = {}  # t -> the "nobody online" variable (largest-unit)
-        need = net.bound + em.FEAS_EPS_HZ
-        w1, b1 = net.layers[0].weight, net.layers[0].bias
+        if bound_t is None:
+            bound_t = hour_bounds(net, uc.settings.backoff_hz, uc.hours)
+        need_t = [float(b) + em.FEAS_EPS_HZ for b in bound_t]
         self.rows: dict[tuple, np.ndarray] = {}
         self.hour_rows: dict[int, np.ndarray] = {}  # t -> every commitment the hour allows
         self.index: dict[tuple, dict[bytes, int]] = {}
@@ -66,32 +70,39 @@ class CapTable:
                 per_g[g].append((t, on, lo, hi))
         for g in range(G):  # one batched evaluation per unit (the slot weights are g's)
             parts = [p for p in per_g[g] if len(p[1])]
-            if not parts:
-                continue
-            on_all = np.concatenate([p[1] for p in parts])
-            z0 = on_all @ w1[:, :G].T + b1
-            lo = np.concatenate([p[2] for p in parts])
-            hi = np.concatenate([p[3] for p in parts])
-            a, b, one = secure_span_1d(net.layers, z0, w1[:, G + g], lo, hi, need)
-            holed = np.nonzero(~one & np.isfinite(b))[0]
-            self.holes += len(holed)
-            spans = secure_intervals_1d(net.layers, z0[holed], w1[:, G + g], lo[holed],
-                                        hi[holed], need) if len(holed) else []
-            k = 0
-            for t, on, lo_t, hi_t in parts:
-                n = len(on)
-                key = (t, g)
-                self.rows[key] = on
-                self.lo[key], self.hi[key] = lo_t, hi_t
-                self.a[key], self.b[key] = a[k:k + n], b[k:k + n]
-                self.index[key] = {r.astype(np.int8).tobytes(): i for i, r in enumerate(on)}
-                for j in np.nonzero((holed >= k) & (holed < k + n))[0]:
-                    iv = spans[j]  # the insecure gaps between consecutive secure intervals
-                    self.gaps.setdefault(key, {})[int(holed[j] - k)] = [
-                        (iv[q][1], iv[q + 1][0]) for q in range(len(iv) - 1)]
-                k += n
+            # and per bound: one batch without back-off, one per distinct bound with it
+            for need in dict.fromkeys(need_t[p[0]] for p in parts):
+                self._tabulate(g, [p for p in parts if need_t[p[0]] == need], need)
         self.cuts = 0
         self.hole_cuts: list[tuple] = []  # (z, t, g, gap middle): the disjunctions added
+
+    def _tabulate(self, g: int, parts: list, need: float) -> None:
+        """The secure intervals of unit g's output at every commitment of ``parts`` ((t, the
+        commitments with g online, the output range each admits)), all of bound ``need``."""
+        net, G = self.net, self.G
+        w1, b1 = net.layers[0].weight, net.layers[0].bias
+        on_all = np.concatenate([p[1] for p in parts])
+        z0 = on_all @ w1[:, :G].T + b1
+        lo = np.concatenate([p[2] for p in parts])
+        hi = np.concatenate([p[3] for p in parts])
+        a, b, one = secure_span_1d(net.layers, z0, w1[:, G + g], lo, hi, need)
+        holed = np.nonzero(~one & np.isfinite(b))[0]
+        self.holes += len(holed)
+        spans = secure_intervals_1d(net.layers, z0[holed], w1[:, G + g], lo[holed],
+                                    hi[holed], need) if len(holed) else []
+        k = 0
+        for t, on, lo_t, hi_t in parts:
+            n = len(on)
+            key = (t, g)
+            self.rows[key] = on
+            self.lo[key], self.hi[key] = lo_t, hi_t
+            self.a[key], self.b[key] = a[k:k + n], b[k:k + n]
+            self.index[key] = {r.astype(np.int8).tobytes(): i for i, r in enumerate(on)}
+            for j in np.nonzero((holed >= k) & (holed < k + n))[0]:
+                iv = spans[j]  # the insecure gaps between consecutive secure intervals
+                self.gaps.setdefault(key, {})[int(holed[j] - k)] = [
+                    (iv[q][1], iv[q + 1][0]) for q in range(len(iv) - 1)]
+            k += n
 
     def gate(self, t: int, g: int):
         """The binary that makes (t, g) binding: u_g (every-online-unit) or mu_g."""

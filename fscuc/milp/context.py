@@ -11,7 +11,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from fscuc.milp.backend import relax
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.deadline import Deadline
 from fscuc.milp.record import SolveInfo
 from fscuc.milp.settings import UCSettings
@@ -31,6 +34,14 @@ class UCSolve:
     progress: Progress = no_progress
     #: ``resolve(settings) -> Solution``: the same day solved again with other settings
     resolve: Callable[[UCSettings], Solution] | None = None
+    #: [T] each hour's bound, ``net.bound + backoff_hz[t]``, computed when the solve is
+    #: built (:func:`fscuc.milp.backoff.hour_bounds`: a back-off that does not fit the day
+    #: or the model raises ParamError there); None without a network (a back-off is ignored)
+    bound_t: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.bound_t is None and self.net is not None:
+            self.bound_t = hour_bounds(self.net, self.cfg.backoff_hz, self.day.hours)
 
     @property
     def t0(self) -> float:

@@ -16,9 +16,10 @@ from fscuc.types import TrainedModel
 
 
 def embed_paper(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool, polys: list,
-                emb: Embedding) -> Embedding:
+                emb: Embedding, bound_t: np.ndarray) -> Embedding:
     """Add every hour's copies; ``tighten``: per-copy bounds over the disjuncts (the
-    largest interval bound is the constant big-M either way)."""
+    largest interval bound is the constant big-M either way); ``bound_t``: each hour's
+    bound."""
     m = uc.model
     G = uc.system.units.count
     context = layout_of(net, uc.system)
@@ -29,9 +30,10 @@ def embed_paper(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool, p
                           for _, nb, _ in plans if nb is not None
                           for lo, hi in nb.pre[:-1])) if n_hidden else 0.0
     gamma = float(np.asarray(uc.system.units.pmax_mw, float).max())
-    need = net.bound + FEAS_EPS_HZ
     for key, nb, g in plans:
         t = key[0]
+        bound = float(bound_t[t])
+        need = bound + FEAS_EPS_HZ
         emb.neurons_total += n_hidden
         if nb is None:  # hour/unit relaxation empty: nothing to constrain
             emb.neurons_folded += n_hidden
@@ -44,7 +46,7 @@ def embed_paper(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool, p
             x = input_exprs(uc, t, slots, context)
             y, neurons, folded = add_network(m, net, x, nb.pre, fold=False,
                                              const_m=emb.big_m, name=f"n{t}_{g}")
-            big = max(emb.big_m or 0.0, net.bound - out_lo, 0.0) * 1.0 + 1.0
+            big = max(emb.big_m or 0.0, bound - out_lo, 0.0) * 1.0 + 1.0
             m.add_constr(y >= need - big * (1 - uc.u[t][g]), name=f"freq_{t}_{g}")
         else:
             slots = _largest_unit_slots(uc, emb, t, gamma)

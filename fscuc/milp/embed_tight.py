@@ -32,26 +32,28 @@ from fscuc.types import TrainedModel
 
 
 def embed_tight(uc: UCModel, net: TrainedModel, criterion: str, tighten: bool,
-                presolve: bool, polys: list, emb: Embedding,
+                presolve: bool, polys: list, emb: Embedding, bound_t: np.ndarray,
                 cut_deadline: float | None = None, enumerate_ok: bool = True) -> Embedding:
     """Add every hour's gated copies of ``net`` to ``uc`` (see the module doc).
-    ``cut_deadline``: envelope cuts are skipped past it (they are optional);
-    ``enumerate_ok``: exact enumerated bounds where the case allows them."""
-    _Tight(uc, net, criterion, tighten, presolve, emb, cut_deadline, enumerate_ok).embed(polys)
+    ``bound_t``: each hour's bound; ``cut_deadline``: envelope cuts are skipped past it
+    (they are optional); ``enumerate_ok``: exact enumerated bounds where the case allows
+    them."""
+    _Tight(uc, net, criterion, tighten, presolve, emb, bound_t, cut_deadline,
+           enumerate_ok).embed(polys)
     return emb
 
 
 class _Tight:
     """The state every copy of one embedding shares."""
 
-    def __init__(self, uc, net, criterion, tighten, presolve, emb, cut_deadline,
+    def __init__(self, uc, net, criterion, tighten, presolve, emb, bound_t, cut_deadline,
                  enumerate_ok):
         self.uc, self.net, self.emb, self.m = uc, net, emb, uc.model
         self.G = uc.system.units.count
         self.context = layout_of(net, uc.system)
         self.tighten, self.presolve, self.cut_deadline = tighten, presolve, cut_deadline
         self.lu = criterion == "largest-unit"
-        self.need = net.bound + FEAS_EPS_HZ
+        self.need_t = [float(b) + FEAS_EPS_HZ for b in bound_t]  # what hour t's rows ask
         self.n_hidden = sum(net.hidden)
         self.exact = enumerate_ok and tighten and not self.context and self.G <= 12
         self.share = shared_neurons(net, self.context) if self.context else []
@@ -105,7 +107,7 @@ class _Tight:
     def top_cut(self, t: int, poly) -> tuple | None:
         """The largest output this commitment can trip securely (largest-unit): a ``top_t``
         above every output and its envelope cut; returns the cut's (alpha, beta)."""
-        env = largest_envelope(self.net.layers, poly, self.context, self.need, TIE_BELOW)
+        env = largest_envelope(self.net.layers, poly, self.context, self.need_t[t], TIE_BELOW)
         if env is None:
             return None
         add_top_cut(self.uc, self.emb, t, env)
@@ -114,9 +116,9 @@ class _Tight:
     def copy(self, t: int, g: int, gate, poly, top_cut, shared) -> tuple[bool, float]:
         """The copy of g's trip in hour t, unless the bounds drop it; returns (whether g's
         trip can be secure, the largest output seen while active)."""
-        emb = self.emb
+        emb, need = self.emb, self.need_t[t]
         if self.exact:
-            cb = gated_copy_bounds(self.net.layers, poly, g, self.need, largest=self.lu,
+            cb = gated_copy_bounds(self.net.layers, poly, g, need, largest=self.lu,
                                    tie_mw=TIE_BELOW, top_cut=top_cut,
                                    envelope=not self.lu and self.cuts_ok())
             on_full, on, off = cb.on_full, cb.on, cb.off
@@ -126,14 +128,14 @@ class _Tight:
             p_on, box = self.active_region(poly, g)
             on, off = self.region_bounds(poly, g, p_on, box)
             on_full = on
-            never = on is None or on[-1][1][0] < self.need
+            never = on is None or on[-1][1][0] < need
             hi = -np.inf if on is None else float(on[-1][1][0])
         if self.presolve and never:
             gate.ub = 0.0  # no secure point while active: g must not be online / largest
             emb.units_fixed_off += 1
             self.drop()
             return False, hi
-        if self.presolve and on_full[-1][0][0] >= self.need:
+        if self.presolve and on_full[-1][0][0] >= need:
             self.drop()  # always secure while active: no copy needed
             return True, hi
         if self.exact:  # the rows the active region's bounds rely on: added always
@@ -142,9 +144,9 @@ class _Tight:
                 self.add_envelope(t, g, gate, cb.envelope)
         elif self.tighten:
             self.add_cap(t, g, gate, bd.secure_output_cap(self.net.layers, p_on, g,
-                                                          self.context, box, self.need))
+                                                          self.context, box, need))
             if not self.lu and self.cuts_ok():
-                env = secure_envelope(self.net.layers, p_on, g, self.context, self.need)
+                env = secure_envelope(self.net.layers, p_on, g, self.context, need)
                 if env is not None:
                     self.add_envelope(t, g, gate, env)
         self.add_copy(t, g, gate, on, off, shared)
@@ -152,7 +154,7 @@ class _Tight:
 
     def add_copy(self, t: int, g: int, gate, on, off, shared) -> None:
         """The slot, the network (eqs. 8a-8g) and the gated row y >= bound - M (1 - gate)."""
-        uc, m, G = self.uc, self.m, self.G
+        uc, m, G, need = self.uc, self.m, self.G, self.need_t[t]
         pmin_g, pmax_g = float(uc.system.units.pmin_mw[g]), float(uc.system.units.pmax_mw[g])
         pre = _hull(on, off)
         slot = m.add_var(f"s_{t}_{g}", lb=pmin_g, ub=pmax_g)
@@ -170,11 +172,11 @@ class _Tight:
         if shared:  # the shared neurons range over every commitment, the copy's own not
             floor = output_floor(self.net, off if off is not None else pre, shared,
                                  None if self.lu else g)
-            big = max(0.0, self.need - floor)
+            big = max(0.0, need - floor)
         else:
             off_lo = off[-1][0][0] if off is not None else pre[-1][0][0]
-            big = max(0.0, self.need - float(min(off_lo, pre[-1][0][0])))
-        m.add_constr(y >= self.need - big * (1 - gate), name=f"freq_{t}_{g}")
+            big = max(0.0, need - float(min(off_lo, pre[-1][0][0])))
+        m.add_constr(y >= need - big * (1 - gate), name=f"freq_{t}_{g}")
         self.emb.neurons_folded += folded
         self.emb.copies.append(NetCopy((t, g), y, neurons, gate=gate, slot=slot, trip=g))
 

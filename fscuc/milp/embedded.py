@@ -43,7 +43,8 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
                      "envelopes_skipped": emb.info.get("envelopes_skipped", 0)})
         bad = emb.info.get("hours_no_secure") or {}
         if bad:  # proven before any solve: the bounds say no commitment there is secure
-            return failed_solution("infeasible", no_secure_message(bad, net.bound, FEAS_EPS_HZ),
+            return failed_solution("infeasible",
+                                   no_secure_message(bad, ctx.bound_t, FEAS_EPS_HZ),
                                    deadline.elapsed(), info=info,
                                    neurons_total=emb.neurons_total,
                                    neurons_folded=emb.neurons_folded, **sizes)
@@ -129,7 +130,7 @@ def _finish(ctx: UCSolve, uc, emb, res: dict, from_start, start, common: dict) -
     pn = None
     if net is not None:
         pn = predicted(net, cfg.criterion, ctx.day, sched, uc.system.units.pmax_mw)
-        info.insecure_hours = count_insecure_hours(pn, net.bound)
+        info.insecure_hours = count_insecure_hours(pn, ctx.bound_t)
     sol = solution(status, sched, objective, res["best_bound"], ctx.t0,
                    _first_incumbent_s(ctx, res, start), res["nodes"],
                    res.get("message", ""), **common)

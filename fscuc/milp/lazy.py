@@ -42,7 +42,7 @@ from fscuc.milp.incumbent import Start
 from fscuc.milp.lazy_copies import CopyTable, commitment_key, near_tie_gates
 from fscuc.milp.master import Master, build_master, proven, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, failed_solution,
-                               loop_solution, model_sizes, no_secure_message)
+                               loop_solution, model_sizes, no_secure_message, shortfall_hz)
 from fscuc.milp.repair import repair
 from fscuc.milp.start import predicted
 from fscuc.milp.trips import LAZY_FEATURE_SETS, insecure, reads_dispatch, trips
@@ -154,7 +154,8 @@ class _Loop:
                 status = "infeasible" if stop == "infeasible" else status
                 break
             sched = uc.schedule()
-            bad = insecure(table.net, uc.system, uc.day, sched, cfg.criterion, cfg.tie_mw)
+            bad = insecure(table.net, uc.system, uc.day, sched, cfg.criterion, cfg.tie_mw,
+                           table.bound_t)
             entry["violations"] = len(bad)
             fresh = sum(table.add(t, g, sched["commitment"][t]) for t, g in bad)
             entry["fresh"] = fresh
@@ -203,15 +204,15 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     gates = mu
     if mu is not None and cfg.tie_mw > 0:  # near ties are credible largest units
         gates = near_tie_gates(uc, mu, cfg.tie_mw)
-    table = CopyTable(uc, net, layout_of(net, system), ms.polys, gates)
+    table = CopyTable(uc, net, layout_of(net, system), ms.polys, gates, bound_t=ctx.bound_t)
     hopeless = table.never_secure()
     if hopeless:  # proven before any solve
-        return failed_solution("infeasible", no_secure_message(hopeless, net.bound,
+        return failed_solution("infeasible", no_secure_message(hopeless, ctx.bound_t,
                                                                FEAS_EPS_HZ),
                                ctx.deadline.elapsed(), info=info)
 
     def secure(sched) -> bool:
-        return not insecure(net, system, day, sched, cfg.criterion, cfg.tie_mw)
+        return not insecure(net, system, day, sched, cfg.criterion, cfg.tie_mw, ctx.bound_t)
 
     incumbent = None
     if start is not None and secure(start):
@@ -251,14 +252,14 @@ def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel) -> So
     pn = None
     if out.incumbent is not None:
         # Accepted by the forward pass itself: the stored error is how far any secured
-        # trip's prediction falls short of the bound (0); the copies are exact where they
+        # trip's prediction falls short of its hour's bound (0); the copies are exact where they
         # bind.
         pn = predicted(net, ctx.cfg.criterion, ctx.day, out.incumbent[0],
                        ctx.system.units.pmax_mw)
-        info.insecure_hours = count_insecure_hours(pn, net.bound)
+        info.insecure_hours = count_insecure_hours(pn, ctx.bound_t)
     first = info.start_found_s if out.source == "start" else None
     sol = loop_solution(out, ctx.t0, first, None, info, "lazy branch-and-check", **common)
     if pn is not None:
         sol.predicted_nadir = pn
-        sol.exactness_err = float(max(0.0, net.bound - np.nan_to_num(pn, nan=np.inf).min()))
+        sol.exactness_err = shortfall_hz(pn, ctx.bound_t)
     return sol

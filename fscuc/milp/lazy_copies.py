@@ -32,9 +32,13 @@ class CopyTable:
     #: the repair model's per-hour shortfall variables (Hz): copies there are soft
     slack: dict | None = None
 
-    @property
-    def need(self) -> float:
-        return self.net.bound + em.FEAS_EPS_HZ
+    #: [T] each hour's bound (``net.bound + backoff_hz[t]``); None: ``net.bound`` everywhere
+    bound_t: np.ndarray | None = None
+
+    def need(self, t: int) -> float:
+        """What hour t's rows ask of the prediction: its bound plus the feasibility margin."""
+        bound = self.net.bound if self.bound_t is None else float(self.bound_t[t])
+        return bound + em.FEAS_EPS_HZ
 
     def add(self, t: int, g: int, u_t: np.ndarray) -> bool:
         """Add the copy for trip g at hour t with commitment ``u_t``; False if present.  A
@@ -54,11 +58,11 @@ class CopyTable:
             d = d + (1 - self.mu[t][g])
         pre = self.bounds(poly, g if on.any() else None)
         soft = self.slack[t] if self.slack is not None else 0.0
-        if pre is None or pre[-1][1][0] < self.need:  # never secure at this commitment
+        if pre is None or pre[-1][1][0] < self.need(t):  # never secure at this commitment
             if self.slack is None:
                 m.add_constr(d >= 1, name=f"nogood_{t}_{g}_{len(self.copies)}")
             elif pre is not None:  # the repair (u fixed, d = 0): the hour falls this short
-                m.add_constr(soft >= self.need - float(pre[-1][1][0]))
+                m.add_constr(soft >= self.need(t) - float(pre[-1][1][0]))
             self.copies.add(key)
             return True
         shadow = self._shadow(t, on, poly, d)
@@ -70,8 +74,8 @@ class CopyTable:
         name = f"lz{t}_{g}_{len(self.copies)}"
         y, neurons, folded = em.add_network(m, self.net, x, pre, fold=True, const_m=None,
                                             name=name)
-        big = max(0.0, self.need - float(pre[-1][0][0]))
-        m.add_constr(y + soft >= self.need - big * d, name=f"{name}_freq")
+        big = max(0.0, self.need(t) - float(pre[-1][0][0]))
+        m.add_constr(y + soft >= self.need(t) - big * d, name=f"{name}_freq")
         self.neurons += sum(self.net.hidden)
         self.folded += folded
         self.binaries += sum(1 for layer in neurons for kind, _, _ in layer if kind == "relu")
@@ -102,7 +106,7 @@ class CopyTable:
                 pre = self.bounds(poly.with_status(g, True), g)
                 hi = -np.inf if pre is None else float(pre[-1][1][0])
                 best = max(best, hi)
-                if hi < self.need and pre is not None:  # g may not trip (be online)
+                if hi < self.need(t) and pre is not None:  # g may not trip (be online)
                     gate = self.mu[t][g] if self.mu is not None else uc.u[t][g]
                     gate.ub = 0.0
             off = poly.all_off()
@@ -112,7 +116,7 @@ class CopyTable:
                     best = max(best, float(pre[-1][1][0]))
             # (every-online-unit counts an hour no unit can trip securely as hopeless even
             # if all of its load could be shed, as the tight formulation does)
-            if best < self.need:
+            if best < self.need(t):
                 hopeless[t] = best
         return hopeless
 

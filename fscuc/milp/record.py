@@ -130,11 +130,12 @@ def model_sizes(m) -> dict[str, int]:
     return {"n_vars": m.num_cols, "n_binaries": m.num_int, "n_constraints": m.num_rows}
 
 
-def no_secure_message(bad: dict, bound: float, eps_hz: float) -> str:
+def no_secure_message(bad: dict, bound_t: np.ndarray, eps_hz: float) -> str:
     """The infeasibility proven before solving: per hour, the largest prediction any
-    commitment can reach is below the bound."""
+    commitment can reach is below the hour's bound (``bound_t``, see
+    :func:`fscuc.milp.backoff.hour_bounds`)."""
     return "; ".join(f"hour {t}: no commitment is predicted secure (the largest possible "
-                     f"prediction, {hi:.6f}, is below the bound {bound:.6f} + "
+                     f"prediction, {hi:.6f}, is below the bound {bound_t[t]:.6f} + "
                      f"{eps_hz:g})" for t, hi in sorted(bad.items()))
 
 
@@ -159,11 +160,23 @@ def solution(status: str, sched: dict, objective: float, bound: float | None, t0
     return sol
 
 
-def count_insecure_hours(predicted: np.ndarray, bound: float) -> int:
-    """Hours whose predicted nadir (per hour, or per hour and unit with NaN offline) is
-    below ``bound``."""
+def hour_minimum(predicted: np.ndarray) -> np.ndarray:
+    """[T] the smallest prediction of each hour (per hour, or per hour and unit with NaN
+    offline: an offline unit's counts as +inf)."""
     pn = np.nan_to_num(predicted, nan=np.inf)
-    return int(((pn.min(axis=1) if pn.ndim == 2 else pn) < bound).sum())
+    return pn.min(axis=1) if pn.ndim == 2 else pn
+
+
+def count_insecure_hours(predicted: np.ndarray, bound) -> int:
+    """Hours whose predicted nadir (as :func:`hour_minimum` reads it) is below ``bound``
+    (one number, or the hour's, [T])."""
+    return int((hour_minimum(predicted) < bound).sum())
+
+
+def shortfall_hz(predicted: np.ndarray, bound) -> float:
+    """How far the worst secured trip's prediction falls short of its hour's ``bound``
+    (one number or [T]); 0 when every hour is secure."""
+    return float(max(0.0, np.max(bound - hour_minimum(predicted), initial=-np.inf)))
 
 
 @dataclasses.dataclass

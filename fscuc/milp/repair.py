@@ -15,6 +15,7 @@ import time
 import mip
 import numpy as np
 
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp import embed as em
 from fscuc.milp.lazy_copies import CopyTable, near_tie_gates
 from fscuc.milp.master import build_master
@@ -79,7 +80,8 @@ def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limi
     if gates and cfg.tie_mw > 0:
         gates = near_tie_gates(uc, gates, cfg.tie_mw, hours=sorted(lu_hours))
     slack = {t: m.add_var(f"short_{t}", lb=0.0) for t in range(uc.hours)}
-    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack)
+    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack,
+                      bound_t=hour_bounds(net, cfg.backoff_hz, uc.hours))
     for t in range(uc.hours):
         for g in range(system.units.count):
             uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
@@ -114,7 +116,8 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
         polished, objective, _ = out
         # the study's criterion decides (the polish secured every online unit, if it could)
         bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg.criterion,
-                                             cfg.tie_mw)})
+                                             cfg.tie_mw,
+                                             hour_bounds(net, cfg.backoff_hz, day.hours))})
         if not bad:
             return polished, objective
         progress = False

@@ -8,13 +8,29 @@ from (its layout is part of the cache keys: ``tie_mw`` is left out when 0, as it
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
 from fscuc.config import Key, Section
+from fscuc.errors import ParamError
 
 FORMULATIONS = ("tight", "paper", "check")
 CRITERIA = ("largest-unit", "every-online-unit")
+#: The largest back-off of one hour (Hz): far beyond any nadir predictor's error.
+MAX_BACKOFF_HZ = 10.0
+_BACKOFF_VALUES = f"a list of numbers in [0, {MAX_BACKOFF_HZ:g}] Hz, one per hour of the day " \
+                  "(empty: no back-off)"
+
+
+def _backoff(value: Any) -> list[float]:
+    """``backoff_hz`` checked: finite numbers in [0, MAX_BACKOFF_HZ]; all zeros is none ([])."""
+    ok = isinstance(value, (list, tuple)) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        and 0.0 <= v <= MAX_BACKOFF_HZ for v in value)
+    if not ok:
+        raise ParamError("backoff_hz", f"expected {_BACKOFF_VALUES}, got {value!r}")
+    return [float(v) for v in value] if any(value) else []
 
 UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}` overrides "
              "single keys).", (
@@ -63,6 +79,10 @@ UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}
     Key("tie_mw", "num", 0.0,
         "largest-unit: also secure every online unit within this of the hour's largest "
         "output (near ties; check-lazy only so far)", range=(0.0, 1e4)),
+    Key("backoff_hz", "any", [],
+        "per-hour back-off of a nadir predictor's bound: hour t asks prediction >= bound + "
+        "backoff_hz[t] (iterative back-off, Roald & Andersson 2018)", check=_backoff,
+        values=_BACKOFF_VALUES),
 ))
 
 
@@ -71,9 +91,15 @@ def check_uc_settings(params: dict | None) -> dict[str, Any]:
 
     Unknown key -> ParamError with the closest name; out of range -> ParamError with the range.
     """
-    out = UC.read(params)
-    if out["tie_mw"] == 0.0:  # written only when set: existing solves keep their keys
+    return _written(UC.read(params))
+
+
+def _written(out: dict[str, Any]) -> dict[str, Any]:
+    """``out`` without the keys written only when set (existing solves keep their keys)."""
+    if out["tie_mw"] == 0.0:
         del out["tie_mw"]
+    if not out["backoff_hz"]:
+        del out["backoff_hz"]
     return out
 
 
@@ -107,21 +133,21 @@ class UCSettings:
     hull_rounds: int
     stricter_start: bool
     tie_mw: float = 0.0
+    backoff_hz: tuple[float, ...] = ()  # empty: no back-off (all zeros are read as empty)
 
     @classmethod
     def of(cls, params: "UCSettings | Mapping[str, Any] | None") -> "UCSettings":
         """``params`` validated (a ``[uc]`` table) or as it is (already settings)."""
         if isinstance(params, cls):
             return params
-        return cls(**UC.read(params))
+        values = UC.read(params)
+        return cls(**{**values, "backoff_hz": tuple(values["backoff_hz"])})
 
     def replace(self, **changes: Any) -> "UCSettings":
         """The same settings with ``changes`` (validated again)."""
         return UCSettings.of({**self.as_dict(), **changes})
 
     def as_dict(self) -> dict[str, Any]:
-        """Exactly :func:`check_uc_settings`'s dict (``tie_mw`` only when set)."""
-        out = dataclasses.asdict(self)
-        if out["tie_mw"] == 0.0:
-            del out["tie_mw"]
-        return out
+        """Exactly :func:`check_uc_settings`'s dict (``tie_mw``, ``backoff_hz`` only when
+        set)."""
+        return _written({**dataclasses.asdict(self), "backoff_hz": list(self.backoff_hz)})

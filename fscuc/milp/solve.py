@@ -45,6 +45,7 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings, bac
     cfg = UCSettings.of(settings)  # a bad table raises ParamError: not a solver fault
     deadline = Deadline.starting_now(cfg.time_limit_s)
     info = SolveInfo(cfg.formulation, cfg.criterion, getattr(backend, "name", "?"))
+    # so does a back-off that does not fit the day or the model (UCSolve.bound_t)
     ctx = UCSolve(system, day, model, cfg, backend, deadline, info, progress,
                   resolve=lambda sub: solve_uc(system, day, model, sub, backend))
     try:

@@ -24,6 +24,7 @@ from typing import Any
 import mip
 import numpy as np
 
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.deadline import SHARES
 from fscuc.milp.settings import UCSettings
 from fscuc.milp.uc import build_uc
@@ -53,17 +54,22 @@ def predicted(net: TrainedModel, criterion: str, day: Day, sched: dict[str, np.n
 
 
 def insecure_hours(net: TrainedModel, criterion: str, day: Day, sched: dict,
-                   pmax_mw: np.ndarray | None = None) -> np.ndarray:
+                   pmax_mw: np.ndarray | None = None, bound_t=None) -> np.ndarray:
+    """[T] bool: the hours whose predicted nadir is below the hour's bound (``bound_t``, [T];
+    None: ``net.bound``)."""
     y = predicted(net, criterion, day, sched, pmax_mw)
+    bound = net.bound if bound_t is None else np.asarray(bound_t)
     if y.ndim == 1:
-        return y < net.bound
-    return np.nan_to_num(y, nan=np.inf).min(axis=1) < net.bound
+        return y < bound
+    return np.nan_to_num(y, nan=np.inf).min(axis=1) < bound
 
 
 def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: float,
-               hi: float, n: int = 48, pmax_mw: np.ndarray | None = None) -> float | None:
+               hi: float, n: int = 48, pmax_mw: np.ndarray | None = None,
+               bound: float | None = None) -> float | None:
     """Largest output of unit g in [lo, hi] (a grid of n points) at which tripping g is
-    predicted secure with hour t's commitment; None if no grid point is."""
+    predicted secure (at ``bound``, default ``net.bound``) with hour t's commitment; None if
+    no grid point is."""
     u, p = sched["commitment"][t], sched["dispatch_mw"][t]
     grid = np.linspace(lo, max(lo, hi), n)
     uu = np.repeat(u[None, :], n, axis=0)
@@ -73,7 +79,7 @@ def secure_cap(net: TrainedModel, day: Day, sched: dict, t: int, g: int, lo: flo
                      np.repeat(sched["wind_used_mw"][t:t + 1], n, axis=0))
     y = net.forward(features(uu, pp, np.full(n, g), feature_set=net.feature_set,
                              pmax_mw=pmax_mw, **ctx))
-    ok = np.flatnonzero(y >= net.bound + CAP_MARGIN_HZ)
+    ok = np.flatnonzero(y >= (net.bound if bound is None else bound) + CAP_MARGIN_HZ)
     return None if not len(ok) else float(grid[ok[-1]])
 
 
@@ -90,6 +96,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     out: dict[str, Any] = {"schedule": None, "base": None, "objective": None, "rounds": 0,
                            "log": []}
+    bound_t = hour_bounds(net, settings.backoff_hz, T)
     caps = np.tile(pmax, (T, 1))  # per hour and unit, only ever lowered
     n_on = np.zeros(T, dtype=int)
 
@@ -105,11 +112,11 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
             if criterion == "largest-unit":
                 trips = [int(np.argmax(np.where(u[t] > 0, p[t], -np.inf)))]
             else:
-                trips = [g for g in range(G) if u[t, g] and y[t, g] < net.bound]
+                trips = [g for g in range(G) if u[t, g] and y[t, g] < bound_t[t]]
             more = False
             for g in trips:
                 cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]),
-                                 pmax_mw=pmax)
+                                 pmax_mw=pmax, bound=float(bound_t[t]))
                 if cap is None:  # no output helps with this commitment: add a unit
                     more = True
                     continue
@@ -128,7 +135,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
         return changed
 
     def accept(sched: dict, obj: float, tag: str) -> bool:
-        bad = insecure_hours(net, criterion, day, sched, pmax)
+        bad = insecure_hours(net, criterion, day, sched, pmax, bound_t)
         out["log"].append(f"{tag}: objective {obj:.6g}, {int(bad.sum())} insecure hours")
         if not bad.any() and (out["objective"] is None or obj < out["objective"]):
             if out["schedule"] is None:
@@ -164,7 +171,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
             out["base"] = sched
         if accept(sched, res["objective"], f"round {rnd}"):
             break
-        if not repair(sched, insecure_hours(net, criterion, day, sched, pmax)):
+        if not repair(sched, insecure_hours(net, criterion, day, sched, pmax, bound_t)):
             break
         # Keep what is online (the next round only adds units): a much smaller MILP.
         for t in range(T):
@@ -214,4 +221,5 @@ def _tighten(m, uc, caps, n_on, added) -> None:
 
 
 def _bad(net, settings, day, sched, pmax_mw):
-    return insecure_hours(net, settings.criterion, day, sched, pmax_mw)
+    return insecure_hours(net, settings.criterion, day, sched, pmax_mw,
+                          hour_bounds(net, settings.backoff_hz, day.hours))

@@ -49,7 +49,11 @@ def trip_outputs(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarr
                                 pmax_mw=system.units.pmax_mw, **ctx))
 
 
-def insecure(net, system, day, sched, criterion, tie_mw: float = 0.0) -> list[tuple[int, int]]:
+def insecure(net, system, day, sched, criterion, tie_mw: float = 0.0,
+             bound_t: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """The secured (hour, unit) trips predicted below their hour's bound (``bound_t``, [T];
+    None: ``net.bound`` in every hour)."""
     pairs = trips(sched, criterion, tie_mw)
     y = trip_outputs(net, system, day, sched, pairs)
-    return [pq for pq, v in zip(pairs, y) if v < net.bound]
+    return [pq for pq, v in zip(pairs, y)
+            if v < (net.bound if bound_t is None else bound_t[pq[0]])]

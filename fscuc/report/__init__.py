@@ -89,8 +89,8 @@ CASE_SPEC = Spec(
               "binaries", "1st inc s", "exact err", "folded"))
 LOOP_SPEC = Spec(
     essential=("round", "added points", "UC cost $", "viol. hours (sim)", "round s"),
-    optional=("prev MAE Hz", "prev bias Hz", "vs base", "min nadir Hz (sim)", "solve s",
-              "train s", "loop s", "gap %"))
+    optional=("prev MAE Hz", "prev bias Hz", "back-off", "vs base", "min nadir Hz (sim)",
+              "solve s", "train s", "loop s", "gap %"))
 SECURITY_SPEC = Spec(
     essential=("case", "viol. hours (sim)"),
     optional=("violations (sim)", "coverage %", "near ties", "min nadir Hz (sim)",

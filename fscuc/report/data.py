@@ -148,8 +148,10 @@ def _case(con, items: list[dict[str, Any]], keys: dict, name: str, model_by_key:
     rounds = []
     for r, cr in per_round.items():
         m = model_by_key.get(cr["model_key"])
+        settings = json.loads(cr["settings"]) if cr.get("settings") else {}
         rounds.append({"round": r, "item": cr["item"], "loop": loops.get(r),
                        "train_s": m["train_s"] if m else None,
+                       "backoff_hz": settings.get("backoff_hz"),
                        **{k: cr[k] for k in ("objective", "gap", "wall_s", "status",
                                              "validations")}})
     final = max(per_round)

@@ -575,6 +575,18 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
                                   else np.asarray(prev_predicted, dtype=float))})
 
 
+def read_loop_checks(con: duckdb.DuckDBPyConnection, key: str
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(hour, nadir_hz, converged, prev_predicted_hz)`` of a stored round's check of its
+    schedule (its ``schedule`` points, every trip the criterion secures, unconverged kept)."""
+    r = con.execute("SELECT hour, nadir_hz, converged, prev_predicted_hz FROM loop_points "
+                    "WHERE loop_key = ? AND kind = 'schedule' ORDER BY sample_idx",
+                    [key]).fetchnumpy()
+    return (np.asarray(r["hour"], dtype=np.int64), np.asarray(r["nadir_hz"], dtype=float),
+            np.asarray(r["converged"], dtype=bool),
+            np.asarray(r["prev_predicted_hz"], dtype=float))
+
+
 def read_loop_round(con: duckdb.DuckDBPyConnection, key: str
                     ) -> tuple[dict[str, Any], OperatingPoints, np.ndarray, np.ndarray]:
     """``(row, points, nadir_hz, converged)`` of a stored round (points ordered as added)."""
