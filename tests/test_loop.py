@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from fscuc import loop
 from fscuc.closedloop import secured_trips
 from fscuc.errors import StudyError
 from fscuc.plugins import load_registry
+from fscuc.report import render_markdown, resolve_study
 from fscuc.runner import Runner, run_study
 from fscuc.store import Store
 from fscuc.study import load_study
@@ -270,3 +272,6 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
         backoff = np.array(json.loads(settings)["backoff_hz"])
         assert backoff.shape == (6,) and (backoff >= prev).all() and backoff.max() > 0
         prev = backoff
+    # the report's per-round table shows each round's back-off
+    md = render_markdown(str(db), resolve_study(str(db), None))
+    assert "back-off" in md and re.search(r"\| \d h, max \d\.\d{3} Hz \|", md)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import multiprocessing as mp
+import threading
 from collections import Counter
 from collections.abc import Mapping
 from importlib import metadata
@@ -180,10 +181,7 @@ class AndesSimulator:
             for task in tasks:
                 yield _run_task(task)
             return
-        # fork where the OS has it: workers start in milliseconds with ANDES already imported
-        # and callers need no `if __name__ == "__main__"` guard (spawn re-imports __main__).
-        methods = mp.get_all_start_methods()
-        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+        ctx = mp.get_context(_start_method())
         done: set[int] = set()
         try:
             with cf.ProcessPoolExecutor(processes, mp_context=ctx, initializer=_init_worker,
@@ -205,6 +203,22 @@ class AndesSimulator:
             for task in tasks:
                 if task[0] not in done:
                     yield _run_task(task)
+
+
+def _start_method() -> str:
+    """fork where the OS has it and this process runs one thread: workers start in
+    milliseconds with ANDES already imported, and callers need no ``if __name__ ==
+    "__main__"`` guard (spawn re-imports ``__main__``).  A fork of a threaded process can
+    deadlock in the child on a lock another thread held (measured: pytest-xdist workers,
+    which run an I/O thread, hung in test_andes): then a fork server, single-threaded, with
+    ANDES preloaded; spawn where neither exists."""
+    methods = mp.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1:
+        return "fork"
+    if "forkserver" in methods:
+        mp.set_forkserver_preload(["fscuc_andes.model"])
+        return "forkserver"
+    return "spawn"
 
 
 _SIMULATOR = AndesSimulator()
