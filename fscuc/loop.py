@@ -59,6 +59,11 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
         "accumulated over the rounds"),
     Key("backoff_step_hz", "num", 0.01, "added to a violating (or unchecked) hour's "
         "shortfall (Hz)", range=(0.0, 1.0)),
+    # a loop simulated by a faster, less exact simulator than the one the schedule must pass
+    # (swing for ANDES: +0.013 Hz bias on the quick study's schedule hours, session 10)
+    Key("target_margin_hz", "num", 0.0, "the loop's check and back-off count a trip as "
+        "violated below the limit plus this (Hz); the validations keep the limit",
+        range=(0.0, 1.0)),
     Key("retrain", "bool", True, "retrain the predictor on the added points each round "
         "(false: keep the case's model, with `backoff` the bounds alone move)"),
     Key("simulator", Ref("simulator"), Derived("the dataset's simulator",

@@ -101,6 +101,8 @@ def loop_key(registry: Registry, case, parent_solve_key: str, round_: int, crite
     params = {k: cl[k] for k in ("neighbours", "band_hz", "commitment_share")}
     if cl.get("backoff"):  # only when set: loops without it keep their keys
         params["backoff_step_hz"] = cl["backoff_step_hz"]
+    if cl.get("target_margin_hz"):
+        params["target_margin_hz"] = cl["target_margin_hz"]
     return content_hash({"stage": "loop", "solve": parent_solve_key, "round": round_,
                          "params": params,
                          "simulator": _ref(registry, "simulator", sim), "criterion": criterion,
@@ -911,7 +913,7 @@ class Runner:
                 chain["labels"].append(y)
                 if case.closed_loop["backoff"]:
                     chain["backoff"] = self._next_backoff(chain["backoff"], row,
-                                                          case.closed_loop["backoff_step_hz"])
+                                                          case.closed_loop)
                 key = self.plan.keys[("model", item)]
                 if not self._have("models", key, "model", item):
                     models.append((item, s.predictor(case.predictor), key, r))
@@ -937,17 +939,19 @@ class Runner:
             for name in [n for n in chains if chains[n]["case"].rounds >= r]:
                 self._validate(round_item(name, r), chains[name]["solve"], chains[name]["case"])
 
-    def _next_backoff(self, prev_hz: np.ndarray, row: dict[str, Any], step_hz: float
+    def _next_backoff(self, prev_hz: np.ndarray, row: dict[str, Any], cl: dict[str, Any]
                       ) -> np.ndarray:
         """The next round's per-hour back-off from a stored round's check of its schedule
-        (:func:`fscuc.loop.next_backoff`; the bound is the schedule's model's)."""
+        (:func:`fscuc.loop.next_backoff`; the bound is the schedule's model's, the target
+        the limit plus ``target_margin_hz``)."""
         from fscuc.loop import next_backoff
 
         with self.store.transaction() as con:
             hour, nadir, conv, pred = records.read_loop_checks(con, row["loop_key"])
         bound = self._model(row["prev_model_key"]).bound
-        return next_backoff(prev_hz, hour, nadir, conv, self.study.limit_hz, step_hz, pred,
-                            bound)
+        return next_backoff(prev_hz, hour, nadir, conv,
+                            self.study.limit_hz + cl["target_margin_hz"],
+                            cl["backoff_step_hz"], pred, bound)
 
     def _unneeded(self, case, r: int, row: dict[str, Any]) -> None:
         """The loop stopped at round ``r``'s check: the rest of the chain is not computed."""
@@ -996,7 +1000,8 @@ class Runner:
                                                          f"the schedule ({sim.name})")
             ok = labels.converged & np.isfinite(labels.nadir_hz)
             n_checks = len(points)  # the schedule's trips (the neighbours come after)
-            viol = np.unique(hour[ok & (labels.nadir_hz < s.limit_hz)])
+            target_hz = s.limit_hz + cl["target_margin_hz"]  # the limit, unless a margin
+            viol = np.unique(hour[ok & (labels.nadir_hz < target_hz)])
             unchecked = np.unique(hour[~ok])
             converged = len(viol) == 0 and len(unchecked) == 0
             kind = np.zeros(len(points), dtype=np.int64)

@@ -150,3 +150,28 @@ def test_two_processes_match_one(case):
     assert lab2.converged.all()
     np.testing.assert_allclose(lab2.nadir_hz, lab1.nadir_hz[:2], atol=1e-9)
     np.testing.assert_array_equal(lab2.nadir_bus, lab1.nadir_bus[:2])
+
+
+
+def test_a_threaded_process_does_not_fork_its_workers(monkeypatch):
+    """A fork of a threaded process can deadlock in the child (pytest-xdist workers did)."""
+    monkeypatch.setattr(andes_plugin.threading, "active_count", lambda: 1)
+    assert andes_plugin._start_method() == "fork"
+    monkeypatch.setattr(andes_plugin.threading, "active_count", lambda: 3)
+    assert andes_plugin._start_method() == "forkserver"
+
+
+@needs_andes
+def test_workers_from_a_fork_server_match_one_process(case, monkeypatch):
+    system, points, lab1 = case
+    seen = []
+    real = andes_plugin.mp.get_context
+    monkeypatch.setattr(andes_plugin.threading, "active_count", lambda: 3)
+    monkeypatch.setattr(andes_plugin.mp, "get_context",
+                        lambda name=None: seen.append(name) or real(name))
+    two = OperatingPoints(commitment=points.commitment[:2], dispatch_mw=points.dispatch_mw[:2],
+                          wind_mw=points.wind_mw[:2], load_mw=points.load_mw[:2],
+                          tripped=points.tripped[:2])
+    lab2 = andes_plugin.AndesSimulator().simulate(system, two, {"processes": 2})
+    assert seen == ["forkserver"] and lab2.converged.all()
+    np.testing.assert_allclose(lab2.nadir_hz, lab1.nadir_hz[:2], atol=1e-9)

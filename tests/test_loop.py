@@ -249,11 +249,13 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
     """``backoff = true, retrain = false``: the model stays the same; each round raises the
     hours its check of the previous schedule found violated (or unconverged), never lowers
     one, records the back-off in the round's solve settings, and the loop ends with a
-    schedule that re-simulates secure."""
+    schedule that re-simulates secure.  With ``target_margin_hz`` the check counts every
+    hour below the limit plus the margin."""
     reg = _registry()
     path = _study(tmp_path, rounds=5, margin=False)
-    path.write_text(path.read_text().replace(
-        "neighbours = 6", "neighbours = 0, backoff = true, retrain = false"))
+    text = path.read_text()
+    path.write_text(text.replace("neighbours = 6", "neighbours = 0, backoff = true, "
+                                                   "retrain = false"))
     db = tmp_path / "bo.duckdb"
     summary = run_study(load_study(path, reg), reg, db)
     assert not summary.failed
@@ -275,3 +277,15 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
     # the report's per-round table shows each round's back-off
     md = render_markdown(str(db), resolve_study(str(db), None))
     assert "back-off" in md and re.search(r"\| \d h, max \d\.\d{3} Hz \|", md)
+
+    # the same round-0 schedule checked against the limit plus a margin: every hour whose
+    # worst re-simulated trip is below 49.2 + 0.15 Hz counts (validation: the limit alone)
+    path.write_text(text.replace("rounds = 5, neighbours = 6", "rounds = 1, neighbours = 0, "
+                                 "backoff = true, retrain = false, target_margin_hz = 0.15"))
+    assert not run_study(load_study(path, reg), reg, db).failed
+    worst = dict(_rows(db, "SELECT c.hour, min(c.nadir_hz) FROM validation_checks c JOIN "
+                           "current_validations v USING (validation_key) WHERE v.item = "
+                           "'opt@swing' GROUP BY c.hour"))
+    (viol,) = _rows(db, "SELECT violation_hours FROM current_loop_rounds WHERE item = 'opt#1' "
+                        "AND study_hash = ?", [resolve_study(str(db), None)])[0]
+    assert viol == sum(w < 49.2 + 0.15 for w in worst.values()) > _violation_hours(db, "opt")

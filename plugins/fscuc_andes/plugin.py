@@ -187,16 +187,22 @@ class AndesSimulator:
             with cf.ProcessPoolExecutor(processes, mp_context=ctx, initializer=_init_worker,
                                         initargs=(system, params)) as pool:
                 futures = {pool.submit(_run_task, task): task[0] for task in tasks}
-                for fut in cf.as_completed(futures):
-                    i = futures[fut]
-                    try:
-                        res = fut.result()[1]
-                    except cf.process.BrokenProcessPool:
-                        raise
-                    except Exception:  # noqa: BLE001 - a lost task is an unconverged sample
-                        res = {"converged": False, "wall_s": 0.0}
-                    done.add(i)
-                    yield i, res
+                try:
+                    for fut in cf.as_completed(futures):
+                        i = futures[fut]
+                        try:
+                            res = fut.result()[1]
+                        except cf.process.BrokenProcessPool:
+                            raise
+                        except Exception:  # noqa: BLE001 - a lost task is an unconverged sample
+                            res = {"converged": False, "wall_s": 0.0}
+                        done.add(i)
+                        yield i, res
+                except BaseException:
+                    # an interrupt (or a caller that stops reading) must not wait for every
+                    # queued trip: the pool's exit would run them all (measured: 80 trips)
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
         except cf.process.BrokenProcessPool:
             # A worker died (killed for memory, a crash in native code): finish in-process.
             _init_worker(system, params)
