@@ -148,6 +148,10 @@ def test_lazy_branch_and_check_reaches_the_embedded_optimum(criterion, seed):
     assert lazy.info["formulation"] == "check-lazy" and len(lazy.info["lazy_rounds"]) > 1
     assert lazy.objective == pytest.approx(tight.objective, rel=1e-6)
     assert lazy.exactness_err == 0.0
+    # the bound starts at case (a)'s (the heuristic start solved it): valid, and kept
+    base = lazy.info["base_bound"]
+    assert base is not None and base <= free.objective + 1e-6
+    assert lazy.best_bound >= base - 1e-9
     assert (np.nan_to_num(lazy.predicted_nadir, nan=np.inf) >= net.bound).all()
 
 

@@ -26,6 +26,9 @@ class Start:
     schedule: dict | None = None  # a secure schedule: the MIP start / first incumbent
     shed_cap_mw: float | None = None  # the proven cap on the day's shed load
     base: dict | None = None  # the start's case (a) schedule (where a repair begins)
+    #: case (a)'s proven lower bound (the start's solve of it): valid for the constrained UC,
+    #: whose every schedule is one of case (a)'s
+    base_bound: float | None = None
 
 
 def shed_cap(system, day, cfg, backend, upper_bound: float, tries: int = 4,
@@ -92,7 +95,7 @@ def start_and_cap(ctx: UCSolve) -> Start:
         info.start_error = f"{type(exc).__name__}: {exc}"
     info.start_log = hs["log"]
     info.start_s = hs["wall_s"]
-    start = Start(hs["schedule"], None, hs.get("base"))
+    start = Start(hs["schedule"], None, hs.get("base"), hs.get("base_bound"))
     if start.schedule is None:
         return start
     info.start_objective = hs.get("objective")
@@ -147,4 +150,4 @@ def repaired_start(ctx: UCSolve, start: Start) -> Start:
             info.shed_cap_mwh = cap
         except Exception as exc:
             info.shed_cap_error = f"{type(exc).__name__}: {exc}"
-    return Start(sched, cap, start.base)
+    return Start(sched, cap, start.base, start.base_bound)

@@ -131,11 +131,11 @@ class _Loop:
                     table.add(t, g, rep[0]["commitment"][t])
         return cand
 
-    def run(self, incumbent: tuple | None) -> LoopOutcome:
-        """Until an incumbent is within ``mip_gap`` of the master's bound, no trip is
-        insecure, or the deadline."""
+    def run(self, incumbent: tuple | None, lb0: float | None = None) -> LoopOutcome:
+        """Until an incumbent is within ``mip_gap`` of the best bound (the masters', or
+        ``lb0``: case (a)'s), no trip is insecure, or the deadline."""
         ctx, uc, table, cfg = self.ctx, self.uc, self.table, self.ctx.cfg
-        lb, rounds, nodes, message = -np.inf, [], 0, ""
+        lb, rounds, nodes, message = -np.inf if lb0 is None else lb0, [], 0, ""
         status = "no_incumbent"
         source = "start" if incumbent is not None else None
         m = uc.model
@@ -235,8 +235,9 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
                                                    or rep[1] < incumbent[1] - 1e-9):
             incumbent = rep
             info.incumbent_from_base_repair = True
+    info.base_bound = starts.base_bound  # case (a)'s bound: the loop's bound starts there
     out = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
-                repaired).run(incumbent)
+                repaired).run(incumbent, starts.base_bound)
     return _finish(ctx, out, table, uc)
 
 

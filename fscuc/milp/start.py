@@ -169,6 +169,8 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
             break  # a poor incumbent; the fallback does better
         if rnd == 0:
             out["base"] = sched
+            if res["best_bound"] is not None:  # case (a) relaxes every constrained UC
+                out["base_bound"] = float(res["best_bound"])
         if accept(sched, res["objective"], f"round {rnd}"):
             break
         if not repair(sched, insecure_hours(net, criterion, day, sched, pmax, bound_t)):
