@@ -42,7 +42,7 @@ from fscuc.milp.deadline import FLOORS_S
 from fscuc.milp.embed import FEAS_EPS_HZ, TIE_BELOW, add_top_cut, start_values
 from fscuc.milp.envelopes import largest_envelope
 from fscuc.milp.incumbent import Start
-from fscuc.milp.master import Master, build_master, proven, take_round
+from fscuc.milp.master import Master, build_master, proven, root_lp, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, loop_solution, model_sizes,
                                shortfall_hz)
 from fscuc.milp.rounds import root_rounds, separate_envelopes
@@ -309,15 +309,7 @@ def _root(ctx: UCSolve, ms: Master, table: CapTable) -> float | None:
                                   functools.partial(root_rounds, relax=ctx.relax)))
     elif emb.envelopes and cfg.cut_rounds > 0:
         info.update(separate_envelopes(m, emb, cfg.cut_rounds, budget, ctx.relax))
-    if not cfg.root_lp:
-        return None
-    tr = time.perf_counter()
-    root_lp = None
-    limit = max(FLOORS_S["root_lp"], ctx.deadline.share_s("root_lp"))
-    if ctx.relax(m, limit) == mip.OptimizationStatus.OPTIMAL:
-        root_lp = float(m.objective_value)
-    info.root_lp_s = time.perf_counter() - tr
-    return root_lp
+    return root_lp(ctx, m)
 
 
 def solve(ctx: UCSolve, starts: Start) -> Solution:

@@ -40,7 +40,7 @@ from fscuc.milp.deadline import FLOORS_S, SHARES
 from fscuc.milp.embed import FEAS_EPS_HZ, layout_of
 from fscuc.milp.incumbent import Start
 from fscuc.milp.lazy_copies import CopyTable, commitment_key, near_tie_gates
-from fscuc.milp.master import Master, build_master, proven, take_round
+from fscuc.milp.master import Master, build_master, proven, root_lp, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, failed_solution,
                                loop_solution, model_sizes, no_secure_message, shortfall_hz)
 from fscuc.milp.repair import repair
@@ -235,13 +235,18 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
                                                    or rep[1] < incumbent[1] - 1e-9):
             incumbent = rep
             info.incumbent_from_base_repair = True
-    info.base_bound = starts.base_bound  # case (a)'s bound: the loop's bound starts there
+    # the loop's bound starts at the master's root LP or case (a)'s from the start: a master
+    # stopped early by its time share reports a useless one (47,557 on the quick day)
+    info.base_bound = starts.base_bound
+    lp = root_lp(ctx, uc.model)
+    lb0 = max((b for b in (lp, starts.base_bound) if b is not None), default=None)
     out = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
-                repaired).run(incumbent, starts.base_bound)
-    return _finish(ctx, out, table, uc)
+                repaired).run(incumbent, lb0)
+    return _finish(ctx, out, table, uc, lp)
 
 
-def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel) -> Solution:
+def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel,
+            root_lp_obj: float | None) -> Solution:
     info, net = ctx.info, ctx.net
     info.update({"lazy_rounds": out.rounds, "lazy_copies": len(table.copies),
                  "lazy_binaries": table.binaries, "incumbent_from": out.source,
@@ -259,7 +264,8 @@ def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel) -> So
                        ctx.system.units.pmax_mw)
         info.insecure_hours = count_insecure_hours(pn, ctx.bound_t)
     first = info.start_found_s if out.source == "start" else None
-    sol = loop_solution(out, ctx.t0, first, None, info, "lazy branch-and-check", **common)
+    sol = loop_solution(out, ctx.t0, first, root_lp_obj, info, "lazy branch-and-check",
+                        **common)
     if pn is not None:
         sol.predicted_nadir = pn
         sol.exactness_err = shortfall_hz(pn, ctx.bound_t)

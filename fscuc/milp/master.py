@@ -6,7 +6,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import mip
+
 from fscuc.milp import embed as em
+from fscuc.milp.deadline import FLOORS_S
 from fscuc.milp.build import build
 from fscuc.milp.settings import UCSettings
 from fscuc.milp.uc import UCModel
@@ -55,3 +58,17 @@ def proven(incumbent: tuple | None, lb: float, mip_gap: float) -> bool:
     """The incumbent ``(schedule, objective)`` is within ``mip_gap`` of the bound ``lb``."""
     return incumbent is not None and lb > -float("inf") and \
         incumbent[1] - lb <= mip_gap * max(abs(incumbent[1]), 1e-9) + 1e-6
+
+
+def root_lp(ctx, m) -> float | None:
+    """The LP relaxation of ``m`` (a master, with its cuts so far) within the ``root_lp``
+    share of ``ctx``'s limit: its objective is a valid lower bound (None if not optimal)."""
+    if not ctx.cfg.root_lp:
+        return None
+    tr = time.perf_counter()
+    out = None
+    if ctx.relax(m, max(FLOORS_S["root_lp"], ctx.deadline.share_s("root_lp"))) == \
+            mip.OptimizationStatus.OPTIMAL:
+        out = float(m.objective_value)
+    ctx.info.root_lp_s = time.perf_counter() - tr
+    return out
