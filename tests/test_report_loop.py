@@ -148,3 +148,10 @@ def test_collect_a_loop_that_converged(loop_db, tmp_path):
     assert [r[1] for r in case_rows(d) if r[0] == "b"] == ["0/2"]
     assert loop_summary(b).startswith("converged: round 0's schedule has no violation by "
                                       "swing (0 rounds, ")
+    # a check that aimed above the limit says so (its params hold target_margin_hz)
+    with Store(db).transaction() as con:
+        con.execute("UPDATE loop_rounds SET params = '{\"target_margin_hz\": 0.02}' "
+                    "WHERE loop_key = ?", [key])
+    b = next(c for c in collect(str(db), study_hash).cases if c["item"] == "b")
+    assert loop_summary(b).startswith("converged: round 0's schedule has no trip below the "
+                                      "limit + 0.02 Hz by swing (0 rounds, ")

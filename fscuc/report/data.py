@@ -141,8 +141,12 @@ def _case(con, items: list[dict[str, Any]], keys: dict, name: str, model_by_key:
         if i["stage"] == "solve" and key:
             solved[r] = (i["item"], key)
         elif i["stage"] == "loop":
-            loops[r] = _rows(con, "SELECT * EXCLUDE (params) FROM loop_rounds WHERE "
-                                  "loop_key = ?", [key])[0] if key else None
+            row = _rows(con, "SELECT * FROM loop_rounds WHERE loop_key = ?", [key])[0] \
+                if key else None
+            if row is not None:  # what the check aimed at (the limit plus this)
+                row["target_margin_hz"] = json.loads(row.pop("params") or "{}").get(
+                    "target_margin_hz", 0.0)
+            loops[r] = row
     per_round = {r: _solve_result(con, keys, item, key, model_by_key)
                  for r, (item, key) in sorted(solved.items())}
     rounds = []

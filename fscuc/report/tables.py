@@ -150,8 +150,11 @@ def loop_summary(c: dict[str, Any]) -> str:
     plural = lambda n: f"{n} round{'' if n == 1 else 's'}"  # noqa: E731
     spent = f"{total:.1f} s in all"
     if c["loop_converged"]:
-        return (f"converged: round {k}'s schedule has no violation by "
-                f"{c['loop_check']['simulator']} ({plural(k)}, {spent})")
+        check = c["loop_check"]
+        what = "no violation" if not check.get("target_margin_hz") else \
+            f"no trip below the limit + {check['target_margin_hz']:g} Hz"
+        return (f"converged: round {k}'s schedule has {what} by {check['simulator']} "
+                f"({plural(k)}, {spent})")
     after = plural(k) if k == planned else f"{k} of {planned} rounds"
     vals = c["validations"]
     if c["objective"] is None:
