@@ -8,12 +8,12 @@ back here.  A failing item is recorded in ``failures`` and the study goes on.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 import traceback
 import uuid
 from collections.abc import Iterable
-import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
