@@ -571,7 +571,7 @@ def _cases(r: _Reader, specs: list[PredictorSpec], time_limit_s: float | None
         raise r.fail("cases", "expected a non-empty array of tables ([[cases]])")
     cases: list[CaseSpec] = []
     for at, c in r.array("cases", value):
-        cases.append(_case(r, c, at, under, specs, cases))
+        cases.append(_case(r, c, at, under, specs, cases, day["hours"]))
     r.known["cases"] = [c.name for c in cases]
     return day, cases
 
@@ -581,7 +581,7 @@ def _pick(table: dict[str, Any], key: str) -> dict[str, Any]:
 
 
 def _case(r: _Reader, value: Any, at: str, under: _Under, specs: list[PredictorSpec],
-          before: list[CaseSpec]) -> CaseSpec:
+          before: list[CaseSpec], hours: int) -> CaseSpec:
     v = r.read(CASE, value, at, only=("name", "predictor", "description"))
     name, pred = v["name"], v["predictor"]
     if any(c.name == name for c in before):
@@ -592,6 +592,10 @@ def _case(r: _Reader, value: Any, at: str, under: _Under, specs: list[PredictorS
     backend = r.layered(lambda t: CASE.key("backend").read(t, r.scope),
                         [("uc", under.backend), (at, _pick(value, "backend"))])
     _check_near_ties(r, at, value, uc, next((p for p in specs if p.name == pred), None))
+    if uc.get("backoff_hz") and len(uc["backoff_hz"]) != hours:  # before anything is computed
+        where = f"{at}.uc.backoff_hz" if "backoff_hz" in value.get("uc", {}) else "uc.backoff_hz"
+        raise r.fail(where, f"{len(uc['backoff_hz'])} values for a day of {hours} hours; "
+                            f"give one per hour (or none)")
     loop = _closed_loop(r, value, at, under.closed_loop, pred)
     return CaseSpec(name, None if pred == NO_PREDICTOR else pred, uc, backend,
                     v["description"], loop)

@@ -109,6 +109,12 @@ CATALOGUE = [
                               'name = "b"\npredictor = "mlp-mae"\nclosed_loop = { rounds = 1, '
                               'margin = {kind = "conformal", coverage = 2} }'),
      ["cases[2].closed_loop.margin.coverage", "range"]),
+    ("case-backoff-length", _sub('name = "b"\npredictor = "mlp-mae"',
+                                 'name = "b"\npredictor = "mlp-mae"\n'
+                                 'uc = { backoff_hz = [0.1, 0.2] }'),
+     ["cases[2].uc.backoff_hz", "2 values for a day of 6 hours"]),
+    ("uc-backoff-negative", _sub("time_limit_s = 20", "time_limit_s = 20\nbackoff_hz = [-1]"),
+     ["uc.backoff_hz", "[0, 10] Hz"]),
     ("loop-simulator", _append('[closed_loop]\nrounds = 1\nsimulator = "swimg"'),
      ["closed_loop.simulator", "did you mean 'swing'"]),
     ("validation-simulator-param",
