@@ -10,13 +10,21 @@ plugin failure.
 from __future__ import annotations
 
 import signal
+import warnings
 
 _requested = False
+_filters: list | None = None  # the warning filters before a stop request silenced them
 
 
 def _on_signal(_signum, _frame):
-    global _requested
+    global _requested, _filters
     _requested = True
+    if _filters is None:
+        _filters = warnings.filters[:]
+    # what follows a stop request is the one-line "interrupted": a library whose import the
+    # signal cut short warns when it is imported again (torch: "previous kernel registered",
+    # 10 lines, seen when SIGTERM landed in torch's import on a loaded machine)
+    warnings.simplefilter("ignore")
     raise KeyboardInterrupt
 
 
@@ -33,5 +41,8 @@ def requested() -> bool:
 
 def reset() -> None:
     """Forget a request (each CLI invocation starts afresh; ``main`` also runs in-process)."""
-    global _requested
+    global _requested, _filters
     _requested = False
+    if _filters is not None:
+        warnings.filters[:] = _filters
+        _filters = None

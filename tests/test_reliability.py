@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import duckdb
@@ -262,3 +263,23 @@ def test_readers_and_a_second_run_while_a_study_writes(tmp_path):
     finally:
         out, err = writer.communicate(timeout=600)
     assert writer.returncode == 0, err
+
+
+def test_a_stop_request_silences_later_warnings_until_reset():
+    """After SIGINT/SIGTERM only "interrupted" is printed: a library re-imported after the
+    signal cut its import short warns (torch, 10 lines); the next invocation warns again."""
+    from fscuc import interrupt
+
+    interrupt.reset()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            interrupt._on_signal(signal.SIGTERM, None)
+        assert interrupt.requested()
+        with warnings.catch_warnings(record=True) as got:
+            warnings.warn("after the stop request", UserWarning)
+        assert got == []
+    finally:
+        interrupt.reset()
+    with warnings.catch_warnings(record=True) as got:
+        warnings.warn("a new invocation", UserWarning)
+    assert [str(w.message) for w in got] == ["a new invocation"]
