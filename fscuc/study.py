@@ -29,6 +29,7 @@ from fscuc.config import Derived, Key, Many, Ref, Required, Scope, Section, Tabl
 from fscuc.errors import FscucError, ParamError, PluginError, StudyError
 from fscuc.loop import LOOP, check_loop_params
 from fscuc.margins import MARGIN, check_margin_params, min_calibration_samples
+from fscuc.milp.backoff import length_problem
 from fscuc.milp.settings import UC, check_uc_settings
 from fscuc.plugins import Registry
 from fscuc.system.case import SYSTEM, load_system
@@ -592,10 +593,10 @@ def _case(r: _Reader, value: Any, at: str, under: _Under, specs: list[PredictorS
     backend = r.layered(lambda t: CASE.key("backend").read(t, r.scope),
                         [("uc", under.backend), (at, _pick(value, "backend"))])
     _check_near_ties(r, at, value, uc, next((p for p in specs if p.name == pred), None))
-    if uc.get("backoff_hz") and len(uc["backoff_hz"]) != hours:  # before anything is computed
+    wrong = length_problem(uc.get("backoff_hz") or [], hours)  # before anything is computed
+    if wrong:
         where = f"{at}.uc.backoff_hz" if "backoff_hz" in value.get("uc", {}) else "uc.backoff_hz"
-        raise r.fail(where, f"{len(uc['backoff_hz'])} values for a day of {hours} hours; "
-                            f"give one per hour (or none)")
+        raise r.fail(where, wrong)
     loop = _closed_loop(r, value, at, under.closed_loop, pred)
     return CaseSpec(name, None if pred == NO_PREDICTOR else pred, uc, backend,
                     v["description"], loop)

@@ -17,6 +17,13 @@ from fscuc.errors import ParamError
 from fscuc.types import TrainedModel
 
 
+def length_problem(backoff_hz: Sequence[float], hours: int) -> str | None:
+    """Why a (non-empty) back-off does not fit a day of ``hours`` hours, or None."""
+    if len(backoff_hz) and len(backoff_hz) != hours:
+        return f"{len(backoff_hz)} values for a day of {hours} hours; give one per hour (or none)"
+    return None
+
+
 def hour_bounds(net: TrainedModel, backoff_hz: Sequence[float], hours: int) -> np.ndarray:
     """[hours] float64: ``net.bound + backoff_hz[t]`` (``net.bound`` in every hour when
     ``backoff_hz`` is empty).  A back-off of another length than the day, or on a score
@@ -24,9 +31,9 @@ def hour_bounds(net: TrainedModel, backoff_hz: Sequence[float], hours: int) -> n
     bound = np.full(hours, net.bound, dtype=np.float64)
     if not len(backoff_hz):
         return bound
-    if len(backoff_hz) != hours:
-        raise ParamError("backoff_hz", f"{len(backoff_hz)} values for a day of {hours} hours; "
-                                       "give one per hour (or none)")
+    wrong = length_problem(backoff_hz, hours)
+    if wrong:
+        raise ParamError("backoff_hz", wrong)
     if net.output != "nadir_hz" and any(v > 0 for v in backoff_hz):
         raise ParamError("backoff_hz", f"the predictor's output is {net.output!r}, not a nadir "
                                        "in Hz: a back-off in Hz applies only to "

@@ -103,6 +103,7 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
     ``deadline``: a ``perf_counter`` time."""
     cfg = UCSettings.of(cfg)
     u = np.rint(sched["commitment"]).astype(np.int8)
+    bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
     lu_hours: set = set()  # largest-unit hours that no unit can be added to
     for _ in range(max_rounds):
         left = deadline - time.perf_counter()
@@ -116,8 +117,7 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
         polished, objective, _ = out
         # the study's criterion decides (the polish secured every online unit, if it could)
         bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg.criterion,
-                                             cfg.tie_mw,
-                                             hour_bounds(net, cfg.backoff_hz, day.hours))})
+                                             cfg.tie_mw, bound_t)})
         if not bad:
             return polished, objective
         progress = False
