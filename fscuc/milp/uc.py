@@ -13,6 +13,7 @@ from typing import Any
 import mip
 import numpy as np
 
+from fscuc.milp.line_screen import binding_sides
 from fscuc.milp.settings import UCSettings
 from fscuc.types import Day, Network, System
 
@@ -86,6 +87,17 @@ def ptdf(network: Network) -> np.ndarray:
     theta = np.zeros((nb, nb))
     theta[1:, 1:] = np.linalg.pinv(bbus[1:, 1:])
     return (y[:, None] * a) @ theta
+
+
+def flow_factors(system: System) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each branch's flow per MW injected by each unit [branch, G], each wind farm
+    [branch, W] and per MW of system load spread by the buses' shares [branch]."""
+    net = system.network
+    sf = ptdf(net)
+    bus_index = {int(b): i for i, b in enumerate(net.bus)}
+    gb = np.array([bus_index[int(b)] for b in system.units.bus], dtype=int)
+    wb = np.array([bus_index[int(b)] for b in system.wind.bus], dtype=int)
+    return sf[:, gb], sf[:, wb], sf @ np.asarray(net.load_share, dtype=np.float64)
 
 
 def forced_status(system: System, hours: int, use_initial: bool) -> np.ndarray:
@@ -235,7 +247,9 @@ def _add_reserve(uc: UCModel) -> None:
 
 
 def _add_lines(uc: UCModel) -> int:
-    """DC line-flow limits through the PTDF; returns the number of rows added."""
+    """DC line-flow limits through the PTDF, only the sides some dispatch of the hour's
+    relaxation can violate (:mod:`fscuc.milp.line_screen`); returns the number of rows
+    added."""
     model, un, wf, net = uc.model, uc.system.units, uc.system.wind, uc.system.network
     p, wind, shed = uc.p, uc.wind, uc.shed
     G, W = un.count, len(wf.name)
@@ -244,22 +258,35 @@ def _add_lines(uc: UCModel) -> int:
     if not (len(rating) and np.any(rating > 0)):
         return 0
     n_lines = 0
-    sf = ptdf(net)
-    bus_index = {int(b): i for i, b in enumerate(net.bus)}
-    gb = np.array([bus_index[int(b)] for b in un.bus])
-    wb = np.array([bus_index[int(b)] for b in wf.bus], dtype=int)
-    load_sf = sf @ np.asarray(net.load_share, dtype=np.float64)
-    for ln in np.flatnonzero(rating > 0):
-        cg, cw = sf[ln, gb], sf[ln, wb] if W else np.zeros(0)
+    sf_g, sf_w, load_sf = flow_factors(uc.system)
+    lines = np.flatnonzero(rating > 0)
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    sides = []
+    for t in range(uc.hours):
+        p_lo = np.where(uc.forced[t] > 0, pmin, 0.0)
+        p_hi = np.where(uc.forced[t] < 0, 0.0, pmax)
+        w_lo = np.array([wind[t][k].lb for k in range(W)], dtype=float)
+        w_hi = np.array([wind[t][k].ub for k in range(W)], dtype=float)
+        shed_hi = float(load[t]) if shed[t] is not None else 0.0
+        sides.append(binding_sides(sf_g[lines], sf_w[lines], load_sf[lines], rating[lines],
+                                   float(load[t]), p_lo, p_hi, w_lo, w_hi, shed_hi))
+    for i, ln in enumerate(lines):
+        cg, cw = sf_g[ln], sf_w[ln]
         for t in range(uc.hours):
+            up, dn = sides[t][0][i], sides[t][1][i]
+            if not (up or dn):
+                continue
             terms = [float(cg[g]) * p[t][g] for g in range(G) if abs(cg[g]) > 1e-9]
             terms += [float(cw[k]) * wind[t][k] for k in range(W) if abs(cw[k]) > 1e-9]
             flow = mip.xsum(terms) - float(load_sf[ln]) * float(load[t])
             if shed[t] is not None and abs(load_sf[ln]) > 1e-9:
                 flow = flow + float(load_sf[ln]) * shed[t]
-            model.add_constr(flow <= float(rating[ln]), name=f"line_{ln}_{t}_up")
-            model.add_constr(flow >= -float(rating[ln]), name=f"line_{ln}_{t}_dn")
-            n_lines += 2
+            if up:
+                model.add_constr(flow <= float(rating[ln]), name=f"line_{ln}_{t}_up")
+                n_lines += 1
+            if dn:
+                model.add_constr(flow >= -float(rating[ln]), name=f"line_{ln}_{t}_dn")
+                n_lines += 1
     return n_lines
 
 
