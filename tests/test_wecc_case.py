@@ -136,3 +136,19 @@ def test_andes_keeps_the_full_order_turbine(points, andes_params):
     res = simulate_point(other, _point(points, ANDES_POINT), andes_params)
     assert not res["converged"]
     assert res["reason"].startswith("case: unit G3: gov_t1_s")
+
+
+def test_large_quick_study_is_the_case_with_a_closed_loop():
+    """studies/large-quick.toml loads: the 29-unit case, its sampler's load range on the
+    day too, the two references and a learned case with closed-loop back-off rounds."""
+    from fscuc.plugins import load_registry
+    from fscuc.study import load_study
+
+    study = load_study(ROOT / "studies" / "large-quick.toml", load_registry())
+    assert study.system.units.count == 29 and study.system.name == "wecc179-wind"
+    assert study.sampler["load_mw"] == [29500.0, 61400.0]
+    assert (study.day["load_min_mw"], study.day["load_max_mw"]) == (29500, 61400)
+    by_name = {c.name: c for c in study.cases}
+    assert set(by_name) == {"a-no-constraint", "d-inertia-floor", "b-mlp16"}
+    loop = by_name["b-mlp16"].closed_loop
+    assert loop["rounds"] == 2 and loop["backoff"] and not loop["retrain"]
