@@ -1,0 +1,134 @@
+"""The 29-unit UC targets of issue 20 (bigger systems), one solve per row, as one table.
+
+Targets, on ``wecc179-wind`` with a [32] network: every-online-unit and largest-unit, first
+feasible schedule <= 60 s, gap <= 1 % at 300 s, exactness <= 1e-6 Hz.  Case (a) (no
+constraint) is a row too: the gap the plain 29-unit UC leaves is the floor of the others.
+
+Network: the ``bench_milp`` MSE MLP on ``swing`` labels of ``--samples`` operating points
+drawn with the sampler of ``studies/wecc179-wind.toml`` (seed 0; every online unit tripped for
+every-online-unit); the UC day of that study; ``[uc]`` defaults, 2 threads.  Each row also
+re-simulates the schedule's trips by ``swing`` and prints the violation hours.
+
+    python benchmarks/bench_large.py --only lu:32 --scale 0.2
+
+Measured (session 11, 2 cores, one run each; ``tight`` is what ``check`` runs beyond 12 units;
+violation hours by ``swing``, 1,676 samples):
+
+    row                 solver  status    wall s  first s  gap %   objective   exact    viol h
+    case (a)            cbc     feasible   300.1        -  0.258  15,506,641        -   21/24
+    case (a)            highs   optimal     12.2      0.5  0.008  15,498,251        -   21/24
+    every-online [32]   cbc     feasible   302.9      0.5  3.242  15,901,134  3.6e-14   21/24
+    every-online [32]   highs   feasible   302.8      0.5  1.991  15,895,661  2.1e-14   23/24
+    largest-unit [32]   cbc     feasible   301.4      0.4  14.537 18,100,528  0        0/24
+    largest-unit [32]   highs   feasible   301.3      0.6  0.709  15,574,416  2.8e-14   20/24
+
+HiGHS meets the largest-unit target, neither backend the every-online-unit one; the networks'
+violation hours are the dataset's (n-1 sampled points, MAE 0.011-0.018 Hz), not the MILP's.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import bench_milp as bm  # noqa: E402
+from bench_headroom import violation_hours  # noqa: E402
+
+from fscuc.plugins import load_registry  # noqa: E402
+from fscuc.system.case import load_system  # noqa: E402
+from fscuc.system.day import make_day  # noqa: E402
+from fscuc.system.features import features  # noqa: E402
+from fscuc.system.sampler import (check_sampler_params, expand_contingencies,  # noqa: E402
+                                  sample_operating_points)
+
+STUDY = Path(__file__).resolve().parents[1] / "studies" / "wecc179-wind.toml"
+# (short criterion, hidden, time limit s, gap target); "none" is case (a)
+TARGETS = [
+    ("none", "-", 300.0, 0.01),
+    ("eou", "32", 300.0, 0.01),
+    ("lu", "32", 300.0, 0.01),
+]
+FIRST_FEASIBLE_S = 60.0
+
+
+def case_and_day():
+    with open(STUDY, "rb") as fh:
+        study = tomllib.load(fh)
+    system = load_system(study["system"])
+    return system, make_day(system, study["uc"]["day"]), study["dataset"]["sampler"]
+
+
+def dataset(system, sampler: dict, criterion: str, n: int, seed: int = 0):
+    pts = sample_operating_points(system, n, seed, check_sampler_params(sampler))
+    if criterion == "every-online-unit":
+        pts = expand_contingencies(pts, "every-online-unit")
+    sim = bm._simulator()
+    lab = sim.simulate(system, pts, sim.check_params({}))
+    ok = lab.converged
+    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok])
+    return x, lab.nadir_hz[ok]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--backends", default="cbc,highs")
+    ap.add_argument("--only", default="", help="e.g. eou:32,lu:32 (default: every target)")
+    ap.add_argument("--formulations", default="check")
+    ap.add_argument("--samples", type=int, default=1676)
+    ap.add_argument("--scale", type=float, default=1.0, help="multiply every time limit")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    system, day, sampler = case_and_day()
+    reg = load_registry()
+    bm.CRITERION.setdefault("none", "largest-unit")
+    print(f"{'criterion':17} {'net':4} {'form':10} {'solver':6} {'limit':>6} {'status':9} "
+          f"{'wall s':>7} {'first s':>7} {'gap %':>7} {'objective':>11} {'bins':>6} "
+          f"{'exact':>8} {'MAE Hz':>6} {'viol h':>6}  verdict")
+    data: dict = {}
+    for short, net, limit, target in TARGETS:
+        if args.only and f"{short}:{net}" not in args.only.split(",") and short != "none":
+            continue
+        criterion = bm.CRITERION[short]
+        model = None
+        if short != "none":
+            if criterion not in data:
+                data[criterion] = dataset(system, sampler, criterion, args.samples)
+            x, y = data[criterion]
+            model = bm.train_mlp(x, y, [int(h) for h in net.split("-")])
+        lim = limit * args.scale
+        for form in args.formulations.split(","):
+            for bname in args.backends.split(","):
+                sol = bm.solve(system, day, model, {"criterion": criterion, "time_limit_s": lim,
+                                                    "threads": args.threads,
+                                                    "formulation": form}, bname)
+                viol = violation_hours(reg, system, day, sol, criterion)
+                _print_row(short, criterion, net, form, bname, lim, sol, target,
+                           args.scale != 1.0, viol, model)
+    return 0
+
+
+def _print_row(short, criterion, net, form, bname, lim, sol, target, scaled, viol,
+               model) -> None:
+    fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
+    verdict = bm.verdict(sol, target, lim, scaled, exact=model is not None)
+    first = sol.first_incumbent_s
+    if not scaled and verdict == "met" and model is not None and \
+            (first is None or first > FIRST_FEASIBLE_S):
+        verdict = "NOT met (first feasible)"
+    name = "none (case a)" if short == "none" else criterion
+    mae = "-" if model is None else f"{model.info['mae_hz']:6.3f}"
+    print(f"{name:17} {net:4} {sol.info.get('formulation', form):10} {bname:6} {lim:6.0f} "
+          f"{sol.status:9} {sol.wall_s:7.1f} {fmt(first, '7.1f'):>7} "
+          f"{fmt(None if sol.gap is None else 100 * sol.gap, '7.3f'):>7} "
+          f"{fmt(sol.objective, '11.0f'):>11} {sol.n_binaries:6d} "
+          f"{fmt(sol.exactness_err, '8.1e'):>8} {mae:>6} {viol:>6}  {verdict}", flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
