@@ -48,6 +48,16 @@ def test_dropped_sides_never_bind_on_the_wecc_case():
                            load)
     assert (up | dn).mean() < 0.5
     rng = np.random.default_rng(0)
+    # the LP over the same relaxation cannot push a dropped side past its rating
+    coef = np.concatenate([sf_g[lines], sf_w[lines], lsf[lines][:, None]], axis=1)
+    box = list(zip(np.zeros(coef.shape[1]), np.concatenate([un.pmax_mw, wind_hi, [load]])))
+    closest = knapsack_max(coef, np.zeros(coef.shape[1]), np.array([b for _, b in box]), load) \
+        - lsf[lines] * load - rating[lines]
+    dropped = np.flatnonzero(~up)
+    for i in dropped[np.argsort(-closest[dropped])[:10]]:  # the ten nearest their rating
+        lp = linprog(-coef[i], A_eq=np.ones((1, coef.shape[1])), b_eq=[load], bounds=box,
+                     method="highs")
+        assert -lp.fun - lsf[lines][i] * load <= rating[lines][i] + 1e-6
     hi = np.concatenate([un.pmax_mw, wind_hi, [load]])
     for _ in range(2000):
         x = rng.uniform(0, 1, len(hi)) ** rng.uniform(0.2, 4) * hi
