@@ -278,3 +278,20 @@ def test_envelope_cuts_keep_every_secure_point(seed):
             x = features(u[None], p[None])[0]
             if net.forward(x) >= need:
                 assert p.max() <= alpha + beta @ u + 1e-6
+
+
+@pytest.mark.parametrize("formulation", ["tight", "paper"])
+def test_embedded_bound_is_floored_by_case_a_and_stays_valid(formulation):
+    """A solve stopped early reports at least case (a)'s bound from its heuristic start
+    (case (a) relaxes every constrained UC), and never more than the proven optimum."""
+    system, day = small_system(), small_day(5)
+    net = random_net(2 * system.units.count, [6], 7, system.units.count)
+    cfg = {"criterion": "largest-unit", "threads": 1, "formulation": formulation}
+    best = solve_uc(system, day, net, dict(cfg, time_limit_s=30, mip_gap=0.0), HighsBackend())
+    plain = solve_uc(system, day, None, dict(cfg, time_limit_s=30, mip_gap=0.0),
+                     HighsBackend())
+    assert best.status == "optimal" and plain.status == "optimal"
+    base = best.info["base_bound"]
+    assert base is not None and base <= plain.objective + 1e-6
+    assert best.best_bound >= base - 1e-6
+    assert best.best_bound <= best.objective + 1e-6

@@ -53,6 +53,11 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
                      deadline.at("root_rounds_end") - time.perf_counter())
         info.update(separate_envelopes(m, emb, cfg.cut_rounds, budget, ctx.relax))
     root_lp = _root_lp(ctx, m)
+    # case (a)'s bound from the heuristic start relaxes every constrained UC: with many units
+    # the solver's own can be below it (large-quick: 15,458,211 against case (a)'s optimum
+    # 15,497,025)
+    base_bound = start.base_bound if net is not None else None
+    info.base_bound = base_bound
     start_values, start = None, start.schedule
     if start is not None:
         start_values = mip_start_values(uc, emb, net, start)
@@ -60,6 +65,9 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
     left = max(FLOORS_S["solver"], deadline.limit_s - deadline.elapsed())
     info.solver_offset_s = deadline.elapsed()
     res = ctx.optimize(m, left)
+    if base_bound is not None and res["status"] != "infeasible":
+        res = dict(res, best_bound=max(res["best_bound"] if res["best_bound"] is not None
+                                       else -float("inf"), base_bound))
     info.solver_s = res["wall_s"]
     info.solver_message = res.get("message", "")
     info.log = res.get("log", [])  # (wall s into the solve, bound, incumbent) if reported

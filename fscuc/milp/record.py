@@ -71,7 +71,7 @@ class SolveInfo:
     stricter_start_objective: float | None = None
     incumbent_from_stricter: bool | None = None
     base_repair: float | None = None  # check-lazy: the repaired case (a) schedule's cost
-    base_bound: float | None = None  # check-lazy: case (a)'s bound from the start (the first lb)
+    base_bound: float | None = None  # case (a)'s bound from the start: a floor of every bound
     incumbent_from_base_repair: bool | None = None
     # -- the solver and the loops -----------------------------------------------------------
     solver_offset_s: float | None = None  # when the (first) MILP started
