@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import time
 
-import mip
-
 from fscuc.milp.build import build
 from fscuc.milp.context import UCSolve
 from fscuc.milp.copy_values import exactness, mip_start_values
 from fscuc.milp.deadline import FLOORS_S
 from fscuc.milp.embed import FEAS_EPS_HZ
 from fscuc.milp.incumbent import Start, repaired_start
+from fscuc.milp.master import root_lp as lp_bound
 from fscuc.milp.polish import polish_fixed
 from fscuc.milp.record import (count_insecure_hours, failed_solution, model_sizes,
                                no_secure_message, solution, stored_status)
@@ -52,7 +51,7 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
         budget = min(deadline.share_s("separation"),
                      deadline.at("root_rounds_end") - time.perf_counter())
         info.update(separate_envelopes(m, emb, cfg.cut_rounds, budget, ctx.relax))
-    root_lp = _root_lp(ctx, m)
+    root_lp = lp_bound(ctx, m)
     # case (a)'s bound from the heuristic start relaxes every constrained UC: with many units
     # the solver's own can be below it (large-quick: 15,458,211 against case (a)'s optimum
     # 15,497,025)
@@ -66,8 +65,8 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
     info.solver_offset_s = deadline.elapsed()
     res = ctx.optimize(m, left)
     if base_bound is not None and res["status"] != "infeasible":
-        res = dict(res, best_bound=max(res["best_bound"] if res["best_bound"] is not None
-                                       else -float("inf"), base_bound))
+        res = dict(res, best_bound=max(b for b in (res["best_bound"], base_bound)
+                                       if b is not None))
     info.solver_s = res["wall_s"]
     info.solver_message = res.get("message", "")
     info.log = res.get("log", [])  # (wall s into the solve, bound, incumbent) if reported
@@ -88,19 +87,6 @@ def solve(ctx: UCSolve, start: Start) -> Solution:
         sol.nodes = res["nodes"]
         return sol
     return _finish(ctx, uc, emb, res, from_start, start, common)
-
-
-def _root_lp(ctx: UCSolve, m) -> float | None:
-    """The root LP's objective (a valid bound, kept beside the solver's), or None."""
-    if not ctx.cfg.root_lp:
-        return None
-    tr = time.perf_counter()
-    root_lp = None
-    st = ctx.relax(m, max(FLOORS_S["root_lp"], ctx.deadline.share_s("root_lp")))
-    if st == mip.OptimizationStatus.OPTIMAL:
-        root_lp = float(m.objective_value)
-    ctx.info.root_lp_s = time.perf_counter() - tr
-    return root_lp
 
 
 def _first_incumbent_s(ctx: UCSolve, res: dict, start) -> float | None:

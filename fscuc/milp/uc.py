@@ -261,6 +261,7 @@ def _add_lines(uc: UCModel) -> int:
     sf_g, sf_w, load_sf = flow_factors(uc.system)
     lines = np.flatnonzero(rating > 0)
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    sf_gl, sf_wl, load_sfl, rating_l = sf_g[lines], sf_w[lines], load_sf[lines], rating[lines]
     sides = []
     for t in range(uc.hours):
         p_lo = np.where(uc.forced[t] > 0, pmin, 0.0)
@@ -268,8 +269,8 @@ def _add_lines(uc: UCModel) -> int:
         w_lo = np.array([wind[t][k].lb for k in range(W)], dtype=float)
         w_hi = np.array([wind[t][k].ub for k in range(W)], dtype=float)
         shed_hi = float(load[t]) if shed[t] is not None else 0.0
-        sides.append(binding_sides(sf_g[lines], sf_w[lines], load_sf[lines], rating[lines],
-                                   float(load[t]), p_lo, p_hi, w_lo, w_hi, shed_hi))
+        sides.append(binding_sides(sf_gl, sf_wl, load_sfl, rating_l, float(load[t]), p_lo,
+                                   p_hi, w_lo, w_hi, shed_hi))
     for i, ln in enumerate(lines):
         cg, cw = sf_g[ln], sf_w[ln]
         for t in range(uc.hours):
