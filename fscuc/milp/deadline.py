@@ -34,6 +34,9 @@ SHARES: dict[str, float] = {
     "repair_reserve": 0.1,
     # tight with multi-input features: the lazy repair of the start's case (a) schedule
     "repair_start": 1.0 / 3.0,
+    # check-lazy: the commitment-cost bound (fscuc.milp.commit_costs), of the time left
+    # after the start's repair: the masters alone prove little beyond case (a)
+    "commit_costs": 0.7,
     # check-lazy: a round's polish at most
     "lazy_polish": 0.25,
     # check-lazy: one repair, as a share of the time *left* (at short limits the repair is

@@ -35,6 +35,7 @@ import time
 
 import numpy as np
 
+from fscuc.milp import commit_costs
 from fscuc.milp.context import UCSolve
 from fscuc.milp.deadline import FLOORS_S, SHARES
 from fscuc.milp.embed import FEAS_EPS_HZ, layout_of
@@ -139,6 +140,8 @@ class _Loop:
         status = "no_incumbent"
         source = "start" if incumbent is not None else None
         m = uc.model
+        if proven(incumbent, lb, cfg.mip_gap):  # the commitment-cost bound did it
+            return LoopOutcome("optimal", incumbent, lb, rounds, nodes, message, source)
         while True:
             left = ctx.deadline.left()
             if left < FLOORS_S["master"] and rounds:
@@ -240,9 +243,51 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     info.base_bound = starts.base_bound
     lp = root_lp(ctx, uc.model)
     lb0 = max((b for b in (lp, starts.base_bound) if b is not None), default=None)
+    cb = _commit_cost_bound(ctx, table, uc, shed_cap_mw, incumbent, secure)
+    if cb is not None:
+        if cb[0] is not None:
+            lb0 = max(lb0 if lb0 is not None else -np.inf, cb[0])
+        if cb[1] is not None:
+            incumbent = cb[1]
     out = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
                 repaired).run(incumbent, lb0)
     return _finish(ctx, out, table, uc, lp)
+
+
+def _commit_cost_bound(ctx: UCSolve, table: CopyTable, uc: UCModel, shed_cap_mw,
+                       incumbent, secure) -> tuple | None:
+    """:func:`fscuc.milp.commit_costs.bound_solve` for its share of the time left: ``(bound
+    or None, a better incumbent or None)``; None where it does not apply.  The bound MILP's
+    commitment is polished into a secure schedule (it often is the optimum's: the bound
+    relaxes only lines, ramps and reserve inside each hour's cost)."""
+    cfg, net = ctx.cfg, ctx.net
+    why = commit_costs.applicable(net, ctx.system.units.count) if cfg.commit_costs \
+        else "commit_costs = false"
+    if why is None and ctx.deadline.left() < commit_costs.MIN_LEFT_S:
+        why = f"{ctx.deadline.left():.1f} s left, under {commit_costs.MIN_LEFT_S:g} s"
+    if why is not None:
+        ctx.info.update({"commit_cost_skipped": why})
+        return None
+    end = time.perf_counter() + SHARES["commit_costs"] * max(0.0, ctx.deadline.left())
+    try:
+        res = commit_costs.bound_solve(ctx.system, ctx.day, net, cfg, ctx.bound_t,
+                                       layout_of(net, ctx.system), shed_cap_mw,
+                                       None if incumbent is None else incumbent[1], end)
+    except Exception as exc:  # a bound is an extra: the loop goes on without it
+        ctx.info.update({"commit_cost_error": f"{type(exc).__name__}: {exc}"})
+        return None
+    ctx.info.update(res.info)
+    better = None
+    if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
+        left = ctx.deadline.left()
+        cand = polish(uc, table, res.schedule, lambda mm: ctx.optimize(
+            mm, max(0.3, min(left, ctx.deadline.share_s("lazy_polish")))))
+        ctx.info.update({"commit_cost_polish": None if cand is None else cand[1]})
+        if cand is not None and secure(cand[0]) and \
+                (incumbent is None or cand[1] < incumbent[1] - 1e-9):
+            better = cand
+            ctx.info.update({"incumbent_from_commit_costs": True})
+    return res.bound, better
 
 
 def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel,

@@ -73,6 +73,24 @@ class SolveInfo:
     base_repair: float | None = None  # check-lazy: the repaired case (a) schedule's cost
     base_bound: float | None = None  # case (a)'s bound from the start: a floor of every bound
     incumbent_from_base_repair: bool | None = None
+    # check-lazy: the commitment-cost bound (fscuc.milp.commit_costs)
+    commit_cost_skipped: str | None = None  # why it did not run
+    commit_cost_error: str | None = None
+    commit_cost_columns: int | None = None  # (hour, commitment) columns
+    commit_cost_merit_secure: int | None = None  # ... whose merit-order dispatch is secure
+    commit_cost_table_s: float | None = None
+    commit_cost_build_s: float | None = None  # the bound model, its table and columns
+    commit_cost_lps: int | None = None  # one-hour secure dispatch LPs
+    commit_cost_fixed: int | None = None  # columns fixed to 0 by reduced cost
+    commit_cost_rounds: int | None = None
+    commit_cost_refine_s: float | None = None
+    commit_cost_lp_bounds: list | None = None
+    commit_cost_lp: float | None = None
+    commit_cost_milp_status: str | None = None
+    commit_cost_bound: float | None = None
+    commit_cost_total_s: float | None = None
+    commit_cost_polish: float | None = None  # the bound MILP's commitment, polished
+    incumbent_from_commit_costs: bool | None = None
     # -- the solver and the loops -----------------------------------------------------------
     solver_offset_s: float | None = None  # when the (first) MILP started
     solver_s: float | None = None

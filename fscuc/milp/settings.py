@@ -76,6 +76,9 @@ UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}
         range=(0, 100)),
     Key("stricter_start", "bool", True,
         "check, largest-unit, limits >= 100 s: start from the every-online-unit schedule"),
+    Key("commit_costs", "bool", True,
+        "check-lazy, <= 12 units, one-hidden-layer networks: bound the solve by each hour's "
+        "secure commitment costs (a HiGHS MILP beside the master; see docs/milp.md)"),
     Key("tie_mw", "num", 0.0,
         "largest-unit: also secure every online unit within this of the hour's largest "
         "output (near ties; check-lazy only so far)", range=(0.0, 1e4)),
@@ -98,6 +101,8 @@ def _written(out: dict[str, Any]) -> dict[str, Any]:
     """``out`` without the keys written only when set (existing solves keep their keys)."""
     if out["tie_mw"] == 0.0:
         del out["tie_mw"]
+    if out["commit_costs"]:  # the default: solves stored before it keep their keys
+        del out["commit_costs"]
     if not out["backoff_hz"]:
         del out["backoff_hz"]
     return out
@@ -132,6 +137,7 @@ class UCSettings:
     cut_rounds: int
     hull_rounds: int
     stricter_start: bool
+    commit_costs: bool = True
     tie_mw: float = 0.0
     backoff_hz: tuple[float, ...] = ()  # empty: no back-off (all zeros are read as empty)
 

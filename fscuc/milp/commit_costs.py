@@ -1,0 +1,428 @@
+"""Per-hour secure commitment costs: a bound that sees which commitments a network secures.
+
+The LP relaxation of the UC lets a fractional commitment buy predicted security with
+fractions of units, so the bound of a multi-input network's solve stayed at case (a)'s
+(quick day, headroom [16]: 4.3 % gap at 15 s and 4.3 % at 300 s, with the incumbent fixed).
+Here, for each hour ``t`` and every commitment ``c`` the hour allows (enumerated: at most
+:data:`MAX_UNITS` units), ``b_tc`` is the cheapest one-hour cost of ``c`` (no-load, energy,
+lost load, curtailment) over dispatches whose trips the network calls secure.  Lines, ramps
+and reserve are dropped, so ``b_tc`` is a lower bound on the hour's cost at ``c``.  The master
+gets continuous ``z_tc``::
+
+    sum_c z_tc = 1,   u_t = sum_c z_tc c,   hour cost_t >= sum_c b_tc z_tc
+
+At an integral ``u_t`` the only convex combination of distinct 0/1 vectors equal to it is
+``z = e_u`` (they are extreme points of the cube), so the rows are exact there and the master
+stays a relaxation; in the LP one ``z`` serves every unit of the hour at once.
+
+``b_tc``: the merit-order dispatch of ``c`` is the cheapest one; if the forward pass calls it
+secure, ``b_tc`` is its cost.  Otherwise one small LP per candidate largest unit ``k``
+(largest-unit: ``P_k >= P_j``; every-online-unit: one LP with every online unit's trip) with
+the network relaxed where it is not concave: neurons on the dispatch with a negative output
+weight are exact hypographs (``s >= z, s >= 0``), those with a positive weight their secant
+over the box (an upper bound), so every secure dispatch stays feasible.  A commitment whose
+merit-order cost plus the other hours' cheapest secure costs exceeds the incumbent cannot be
+in any better schedule and gets no column (the optimum's commitments always keep theirs).
+A commitment whose LPs were not reached in time keeps its merit-order cost: still a bound.
+
+Measured (quick day, headroom [16] MAE, largest-unit; prototype with every commitment's LPs):
+the master's root LP 1,389,778 (case (a)) -> 1,423,612; the master as a MILP 1,440,262 at
+optimality in 50 s, against the incumbent 1,451,881 (0.80 %).
+"""
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import mip
+import numpy as np
+
+from fscuc.milp import lp
+from fscuc.milp.uc import build_uc
+from fscuc.system.features import features, largest_unit, row_inputs
+from fscuc.types import TrainedModel
+
+#: Enumerated commitments per hour: 2^12 = 4,096 at most.
+MAX_UNITS = 12
+#: Relative slack on the incumbent when fixing columns (float64 safety).
+PRUNE_TOL = 1e-7
+#: Seconds the solve must have left for the bound to run.  On the quick day at a 15 s limit
+#: (7 s left after the start's repair) it settled one LP round, its MILP found nothing, and
+#: the master it took the time from would have proven more (1,370,875 against 1,385,572);
+#: at 40 s it proves 1,436,935 (gap 1.03 %, against 4.3 % without it).
+MIN_LEFT_S = 20.0
+#: Per hour and round, the unsettled commitments cheaper than the support's new cost that
+#: are settled along with it.
+NEAR_PER_ROUND = 8
+
+
+@dataclass
+class CostTable:
+    """Per hour: the commitments ([C, G] 0/1), their cost lower bounds ``b`` [C], which of
+    them are settled (the cheapest secure cost, not just the merit order's), the hour's
+    (load, wind), and once on a model the ``z`` columns and cost rows."""
+
+    rows: dict[int, np.ndarray]
+    cost: dict[int, np.ndarray]
+    exact: dict[int, np.ndarray]
+    hour: dict[int, tuple[float, float]]
+    info: dict
+    z: dict[int, list] = field(default_factory=dict)
+    cost_rows: dict[int, object] = field(default_factory=dict)
+    live: dict[int, np.ndarray] = field(default_factory=dict)  # columns not fixed to 0
+    rewrites: int = 0
+
+
+def applicable(net: TrainedModel | None, n_units: int) -> str | None:
+    """Why the table cannot be built for ``net`` (None: it can)."""
+    if net is None:
+        return "no network"
+    if n_units > MAX_UNITS:
+        return f"{n_units} units: the commitments are enumerated up to {MAX_UNITS}"
+    if len(net.layers) != 2:
+        return "the LPs relax one hidden layer only"
+    if net.output != "nadir_hz":
+        return "a score model"
+    return None
+
+
+class _Net:
+    """The network as an affine map of (P, W) at a fixed commitment and trip."""
+
+    def __init__(self, net: TrainedModel, layout, n_units: int):
+        self.w1 = np.asarray(net.layers[0].weight, float)
+        self.b1 = np.asarray(net.layers[0].bias, float)
+        self.w2 = np.asarray(net.layers[1].weight, float)[0]
+        self.b2 = float(net.layers[1].bias[0])
+        self.layout, self.G = layout, n_units
+
+    def affine(self, c: np.ndarray, on: np.ndarray, k: int, load: float):
+        """(z0 [N], zP [N, n_on], zW [N]) with the pre-activations ``z0 + zP P_on + zW W``."""
+        G, lay = self.G, self.layout
+        f = self.w1.shape[1]
+        base = np.zeros(f)
+        base[:G] = c
+        m = np.zeros((f, len(on)))
+        wcol = np.zeros(f)
+        m[G + k, int(np.flatnonzero(on == k)[0])] = 1.0
+        if lay.headroom_col is not None:
+            hc = lay.headroom_col
+            base[hc:hc + G] = np.asarray(lay.pmax_mw, float) * c
+            m[hc + on, np.arange(len(on))] = -1.0
+        if lay.load_col is not None:
+            base[lay.load_col] = load
+        if lay.wind_col is not None:
+            wcol[lay.wind_col] = 1.0
+        return self.b1 + self.w1 @ base, self.w1 @ m, self.w1 @ wcol
+
+
+def _merit_order(rows, pmin, pmax, mc, load, wind, curtail: bool, shedding: bool):
+    """Cheapest dispatch of each commitment (no lines, ramps or network): (P [C, G], W [C],
+    shed [C], feasible [C])."""
+    p = rows * pmin
+    rest = load - p.sum(axis=1)
+    w = np.minimum(wind, np.maximum(rest, 0.0)) if curtail else np.full(len(rows), wind)
+    rest = rest - w
+    ok = rest >= -1e-6
+    for g in np.argsort(mc, kind="stable"):
+        add = np.clip(rest, 0.0, (pmax[g] - pmin[g]) * rows[:, g])
+        p[:, g] += add
+        rest = rest - add
+    shed = np.maximum(rest, 0.0)
+    if not shedding:
+        ok &= shed <= 1e-6
+    return p, w, shed, ok
+
+
+def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, cfg):
+    """The cheapest secure one-hour dispatch cost of commitment ``c`` with the trips ``ks``
+    (largest-unit: one of them, ``ks = [k]``, is the largest), or inf."""
+    n_on = len(on)
+    blocks = []  # per trip: (A0, a [n_on], aw, hyp [(zP_row, zW, z0, w2)])
+    for k in ks:
+        z0, zp, zw = nw.affine(c, on, k, load)
+        wlo, whi = (0.0 if cfg.curtailment else wind), wind
+        lo = z0 + np.where(zp > 0, zp * pmin[on], zp * pmax[on]).sum(1) + np.minimum(zw * wlo, zw * whi)
+        hi = z0 + np.where(zp > 0, zp * pmax[on], zp * pmin[on]).sum(1) + np.maximum(zw * wlo, zw * whi)
+        a0, a, aw, hyp = nw.b2, np.zeros(n_on), 0.0, []
+        for n, w2 in enumerate(nw.w2):
+            if w2 == 0.0 or hi[n] <= 0.0:
+                continue
+            if lo[n] >= 0.0:  # active over the box: linear
+                a0, a, aw = a0 + w2 * z0[n], a + w2 * zp[n], aw + w2 * zw[n]
+            elif w2 < 0.0:  # exact hypograph
+                hyp.append((zp[n], zw[n], z0[n], w2))
+            else:  # secant over the box: above relu, so a relaxation
+                s = hi[n] / (hi[n] - lo[n])
+                a0, a, aw = a0 + w2 * s * (z0[n] - lo[n]), a + w2 * s * zp[n], aw + w2 * s * zw[n]
+        # the box's upper bound on the prediction: below the bound, no LP is needed
+        y_hi = a0 + np.maximum(a * pmin[on], a * pmax[on]).sum() + max(aw * wlo, aw * whi) \
+            + sum(w2 * max(lo[n], 0.0) for n, w2 in enumerate(nw.w2) if w2 < 0.0
+                  and lo[n] < 0.0 < hi[n])
+        if y_hi < bound:
+            return np.inf
+        blocks.append((a0, a, aw, hyp))
+    n_s = sum(len(b[3]) for b in blocks)
+    nv = n_on + 2 + n_s  # P_on, W, shed, s
+    rows, rhs = [], []
+    j = n_on + 2
+    for a0, a, aw, hyp in blocks:
+        r = np.zeros(nv)
+        r[:n_on], r[n_on] = -a, -aw
+        for i, (_, _, _, w2) in enumerate(hyp):
+            r[j + i] = -w2
+        rows.append(r)
+        rhs.append(a0 - bound)  # a0 + a.P + aw W + sum w2 s >= bound
+        for i, (zp_n, zw_n, z0_n, _) in enumerate(hyp):
+            r = np.zeros(nv)
+            r[:n_on], r[n_on], r[j + i] = zp_n, zw_n, -1.0
+            rows.append(r)
+            rhs.append(-z0_n)
+        j += len(hyp)
+    if criterion == "largest-unit":
+        ik = int(np.flatnonzero(on == ks[0])[0])
+        for i in range(n_on):
+            if i != ik:
+                r = np.zeros(nv)
+                r[i], r[ik] = 1.0, -1.0
+                rows.append(r)
+                rhs.append(0.0)
+    cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
+    cvec = np.r_[mc[on], -cc, cfg.voll_per_mwh if cfg.shedding else 0.0, np.zeros(n_s)]
+    aeq = np.zeros((1, nv))
+    aeq[0, :n_on + 2] = 1.0
+    lb = np.r_[pmin[on], 0.0 if cfg.curtailment else wind, 0.0, np.zeros(n_s)]
+    ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf)]
+    res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, [load], lb, ub)
+    return np.inf if res.status != 0 else float(res.fun) + cc * wind
+
+
+def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> CostTable:
+    """Every hour's commitments with their merit-order costs, settled (exact) where the
+    forward pass calls the merit-order dispatch secure."""
+    t0 = time.perf_counter()
+    system, day, cfg = uc.system, uc.day, uc.settings
+    un = system.units
+    G = un.count
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
+    allc = np.array(list(itertools.product((0.0, 1.0), repeat=G)))[1:]  # some unit on
+    cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
+    tab = CostTable({}, {}, {}, {}, {})
+    for t in range(uc.hours):
+        load, wind = float(day.load_mw[t]), float(np.sum(day.wind_mw[t]))
+        f = uc.forced[t]
+        keep = (allc[:, f == 1] == 1).all(axis=1) & (allc[:, f == -1] == 0).all(axis=1)
+        rows = allc[keep]
+        p, w, shed, ok = _merit_order(rows, pmin, pmax, mc, load, wind, cfg.curtailment,
+                                      cfg.shedding)
+        rows, p, w, shed = rows[ok], p[ok], w[ok], shed[ok]
+        ed = rows @ nl + p @ mc + (cfg.voll_per_mwh if cfg.shedding else 0.0) * shed \
+            + cc * (wind - w)
+        tab.rows[t], tab.cost[t], tab.hour[t] = rows, ed, (load, wind)
+        tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t]) \
+            if len(rows) else np.zeros(0, dtype=bool)
+    tab.info.update(commit_cost_columns=int(sum(len(r) for r in tab.rows.values())),
+                    commit_cost_merit_secure=int(sum(e.sum() for e in tab.exact.values())),
+                    commit_cost_lps=0,
+                    commit_cost_table_s=round(time.perf_counter() - t0, 3))
+    return tab
+
+
+def add_rows(uc, table: CostTable) -> int:
+    """The ``z`` columns and rows of the module doc on ``uc``'s model; returns the columns
+    added."""
+    m, G = uc.model, uc.system.units.count
+    added = 0
+    for t, rows in table.rows.items():
+        if not len(rows):
+            continue
+        z = [m.add_var(f"zc_{t}_{i}", lb=0.0, ub=1.0) for i in range(len(rows))]
+        table.z[t] = z
+        table.live[t] = np.ones(len(z), dtype=bool)
+        m.add_constr(mip.xsum(z) == 1.0, name=f"zc_one_{t}")
+        for g in range(G):
+            m.add_constr(uc.u[t][g] == mip.xsum(z[i] for i in np.flatnonzero(rows[:, g] > 0.5)),
+                         name=f"zc_u_{t}_{g}")
+        _cost_row(uc, table, t)
+        added += len(z)
+    return added
+
+
+def _cost_row(uc, table: CostTable, t: int) -> None:
+    """(Re)write hour t's ``cost_t >= sum_c b_tc z_tc``."""
+    m, un, cfg = uc.model, uc.system.units, uc.settings
+    old = table.cost_rows.get(t)
+    if old is not None:
+        m.remove(old)
+    cost = mip.xsum(float(un.cost_noload_per_h[g]) * uc.u[t][g]
+                    + float(un.cost_per_mwh[g]) * uc.p[t][g] for g in range(un.count))
+    if uc.shed[t] is not None:
+        cost = cost + float(cfg.voll_per_mwh) * uc.shed[t]
+    if cfg.curtailment and cfg.curtail_cost_per_mwh > 0:
+        cost = cost + cfg.curtail_cost_per_mwh * (table.hour[t][1] - mip.xsum(uc.wind[t]))
+    z, b, live = table.z[t], table.cost[t], table.live[t]
+    for i in np.flatnonzero(live & ~np.isfinite(b)):  # no secure dispatch at this commitment
+        z[i].ub = 0.0
+    live &= np.isfinite(b)
+    table.cost_rows[t] = m.add_constr(
+        cost >= mip.xsum(float(b[i]) * z[i] for i in np.flatnonzero(live)),
+        name=f"zc_cost_{t}_{table.rewrites}")
+    table.rewrites += 1
+
+
+def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
+           bound_t: np.ndarray, incumbent_obj: float | None, relax, end_s: float) -> list:
+    """Settle the costs the bound rests on: solve the LP (``relax(model, limit_s)`` -> python-mip
+    status), run the LPs of every unsettled commitment in its support, rewrite those hours'
+    rows, until the support is settled (then raising any other cost cannot move the LP
+    optimum) or ``end_s``.  With an incumbent, columns whose reduced cost puts them above it
+    are fixed to 0 (no better schedule uses them).  Returns the LP bound of each round."""
+    un = uc.system.units
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
+    nw = _Net(net, layout, un.count)
+    stats = {"lps": 0}
+    bounds, fixed = [], 0
+    t0 = time.perf_counter()
+    while time.perf_counter() < end_s:
+        st = relax(uc.model, max(0.5, end_s - time.perf_counter()))
+        if st != mip.OptimizationStatus.OPTIMAL:
+            break
+        lp_obj = float(uc.model.objective_value)
+        bounds.append(lp_obj)
+        todo: dict[int, list] = {}
+        for t, z in table.z.items():
+            live = np.flatnonzero(table.live[t])
+            x = np.zeros(len(z))
+            x[live] = [z[i].x for i in live]
+            if incumbent_obj is not None:
+                rc = np.array([z[i].rc for i in live])
+                out = live[(lp_obj + rc > incumbent_obj * (1.0 + PRUNE_TOL) + 1e-6)
+                           & (x[live] < 1e-9)]
+                for i in out:
+                    z[i].ub = 0.0
+                table.live[t][out] = False
+                fixed += len(out)
+            sup = np.flatnonzero((x > 1e-9) & ~table.exact[t])
+            if len(sup):
+                todo[t] = list(sup)
+        if not todo:
+            break
+        for t, sup in todo.items():
+            load, wind = table.hour[t]
+
+            def settle(i):
+                table.cost[t][i] = _hour_lp(nw, table.rows[t][i], load, wind, criterion,
+                                            bound_t[t], mc, nl, pmin, pmax, uc.settings, stats)
+                table.exact[t][i] = True
+            for i in sup:
+                if time.perf_counter() < end_s:
+                    settle(i)
+            # the commitments that could undercut what the support now costs: settled now,
+            # not one LP round each (cheapest first)
+            top = max((table.cost[t][i] for i in sup if np.isfinite(table.cost[t][i])),
+                      default=-np.inf)
+            near = np.flatnonzero(table.live[t] & ~table.exact[t] & (table.cost[t] < top))
+            for i in near[np.argsort(table.cost[t][near], kind="stable")][:NEAR_PER_ROUND]:
+                if time.perf_counter() < end_s:
+                    settle(i)
+            _cost_row(uc, table, t)
+    table.info.update(commit_cost_lps=table.info["commit_cost_lps"] + stats["lps"],
+                      commit_cost_fixed=fixed, commit_cost_rounds=len(bounds),
+                      commit_cost_refine_s=round(time.perf_counter() - t0, 3),
+                      commit_cost_lp_bounds=[round(b, 2) for b in bounds])
+    return bounds
+
+
+def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats) -> float:
+    """``b`` of commitment ``c`` in an hour by its LPs (inf: no secure dispatch)."""
+    on = np.flatnonzero(c > 0.5)
+    if criterion == "largest-unit":
+        best = np.inf
+        for k in on:
+            if pmax[k] < pmin[on].max() - 1e-9:
+                continue  # k can never be the largest
+            best = min(best, _lp_cost(nw, c, on, [k], criterion, load, wind, bound,
+                                      mc, pmin, pmax, cfg))
+            stats["lps"] += 1
+    else:
+        best = _lp_cost(nw, c, on, list(on), criterion, load, wind, bound, mc, pmin,
+                        pmax, cfg)
+        stats["lps"] += 1
+    return best + float(nl @ c) if np.isfinite(best) else np.inf
+
+
+def _secure(net, system, rows, p, load, wind, criterion, bound) -> np.ndarray:
+    """Which merit-order dispatches of the hour the forward pass calls secure."""
+    n, G = rows.shape
+    kw = row_inputs(net.feature_set, np.full(n, load), np.full((n, 1), wind))
+    pm = np.asarray(system.units.pmax_mw, float)
+    fs = net.feature_set
+    if criterion == "largest-unit":
+        x = features(rows, p, largest_unit(rows, p), feature_set=fs, pmax_mw=pm, **kw)
+        return net.forward(x) >= bound
+    ok = np.ones(n, dtype=bool)
+    for g in range(G):
+        on = rows[:, g] > 0.5
+        if not on.any():
+            continue
+        x = features(rows[on], p[on], np.full(int(on.sum()), g), feature_set=fs, pmax_mw=pm,
+                     **{k: v[on] for k, v in kw.items()})
+        ok[np.flatnonzero(on)] &= net.forward(x) >= bound
+    return ok
+
+
+@dataclass
+class Bound:
+    """What :func:`bound_solve` proved: a lower bound on the constrained UC (or on any
+    schedule cheaper than the incumbent), and the bound MILP's own schedule, a candidate."""
+
+    bound: float | None
+    schedule: dict | None  # the bound MILP's schedule (UCModel.schedule), not checked
+    info: dict
+
+
+def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout,
+                shed_cap_mw: float | None, incumbent_obj: float | None, end_s: float,
+                refine_share: float = 0.5) -> Bound:
+    """The UC with the commitment-cost rows and no network, a relaxation of the constrained
+    UC, solved as a MILP by HiGHS until ``end_s`` (its costs settled first, for
+    ``refine_share`` of the time).  HiGHS whatever the study's backend: the refinement solves
+    the LP ten-odd times, which CBC took 5x longer for (20.6 s against 4.0 s on the quick
+    day), as :mod:`fscuc.milp.lp` does for its small LPs."""
+    t0 = time.perf_counter()
+    m = mip.Model(solver_name="HIGHS")
+    m.verbose = 0
+    m.threads = int(cfg.threads)
+    uc = build_uc(m, system, day, cfg)
+    if shed_cap_mw is not None and cfg.shedding:
+        m.add_constr(mip.xsum(s for s in uc.shed if s is not None) <= float(shed_cap_mw))
+    table = merit_table(uc, net, cfg.criterion, bound_t)
+    add_rows(uc, table)
+    table.info["commit_cost_build_s"] = round(time.perf_counter() - t0, 3)
+    refine_end = t0 + refine_share * max(0.0, end_s - t0)
+
+    def relax(model, limit_s):
+        return model.optimize(relax=True, max_seconds=float(limit_s))
+
+    lps = refine(uc, table, net, layout, cfg.criterion, bound_t, incumbent_obj, relax,
+                 refine_end)
+    info = dict(table.info)
+    info["commit_cost_lp"] = lps[-1] if lps else None
+    bound, schedule = (lps[-1] if lps else None), None
+    left = end_s - time.perf_counter()
+    if left > 0.5:
+        m.max_mip_gap = float(cfg.mip_gap)
+        st = m.optimize(max_seconds=left)
+        info["commit_cost_milp_status"] = st.name.lower()
+        if st in (mip.OptimizationStatus.OPTIMAL, mip.OptimizationStatus.FEASIBLE,
+                  mip.OptimizationStatus.NO_SOLUTION_FOUND) \
+                and np.isfinite(m.objective_bound):
+            bound = max(bound or -np.inf, float(m.objective_bound))
+        if m.num_solutions:
+            schedule = uc.schedule()
+    info["commit_cost_bound"] = bound
+    info["commit_cost_total_s"] = round(time.perf_counter() - t0, 3)
+    return Bound(bound, schedule, info)

@@ -1,0 +1,148 @@
+"""The commitment-cost bound (``fscuc.milp.commit_costs``): every cost is a lower bound on the
+hour's secure dispatches, the bound MILP never passes the proven optimum, and check-lazy
+keeps it."""
+from __future__ import annotations
+
+import time
+
+import mip
+import numpy as np
+import pytest
+
+from fscuc.milp import commit_costs as cc
+from fscuc.milp.backoff import hour_bounds
+from fscuc.milp.embed import layout_of
+from fscuc.milp.settings import UCSettings
+from fscuc.milp.solve import solve_uc
+from fscuc.milp.uc import build_uc
+from fscuc.system.features import features, largest_unit
+from fscuc_mip.plugin import CbcBackend
+from test_headroom import headroom_net, physical_concave_net
+from test_milp_exact import small_day, small_system
+
+
+def _binding(net, system, day, criterion):
+    """The net's bound set where case (a)'s schedule is insecure in some hours."""
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "criterion": criterion},
+                    CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.quantile(net.forward(x), 0.6))
+    return free
+
+
+def _table(system, day, net, criterion):
+    cfg = UCSettings.of({"criterion": criterion})
+    uc = build_uc(mip.Model(solver_name="HIGHS"), system, day, cfg)
+    bt = hour_bounds(net, (), day.hours)
+    tab = cc.merit_table(uc, net, criterion, bt)
+    nw = cc._Net(net, layout_of(net, system), system.units.count)
+    un = system.units
+    args = (np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float),
+            np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float), cfg, {"lps": 0})
+    for t in tab.rows:  # settle every commitment
+        for i, c in enumerate(tab.rows[t]):
+            if not tab.exact[t][i]:
+                load, wind = tab.hour[t]
+                tab.cost[t][i] = cc._hour_lp(nw, c, load, wind, criterion, bt[t], *args)
+    return tab, cfg, bt
+
+
+def _secure(net, system, load, u, p, criterion, bound):
+    n = len(u)
+    pm = system.units.pmax_mw
+    if criterion == "largest-unit":
+        x = features(u, p, largest_unit(u, p), feature_set="headroom",
+                     load_mw=np.full(n, load), pmax_mw=pm)
+        return net.forward(x) >= bound
+    ok = np.ones(n, dtype=bool)
+    for g in range(u.shape[1]):
+        on = u[:, g] > 0
+        x = features(u[on], p[on], np.full(int(on.sum()), g), feature_set="headroom",
+                     load_mw=np.full(int(on.sum()), load), pmax_mw=pm)
+        ok[np.flatnonzero(on)] &= net.forward(x) >= bound
+    return ok
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+@pytest.mark.parametrize("shape", ["free", "concave"])
+def test_every_cost_is_a_lower_bound_on_the_hours_secure_dispatches(criterion, shape):
+    """Random balanced dispatches of every commitment: each one the forward pass calls
+    secure costs at least the table's b (free nets: the secant relaxation; concave: exact
+    hypographs), and a commitment with such a dispatch never gets b = inf."""
+    system, day = small_system(), small_day(4)
+    G = system.units.count
+    net = headroom_net(G, [6], 3) if shape == "free" else physical_concave_net(G)
+    _binding(net, system, day, criterion)
+    tab, cfg, bt = _table(system, day, net, criterion)
+    un = system.units
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    rng = np.random.default_rng(0)
+    checked = 0
+    for t, rows in tab.rows.items():
+        load, wind = tab.hour[t]
+        for i, c in enumerate(rows):
+            n = 400
+            p = rng.uniform(pmin, pmax, size=(n, G)) * c
+            w = rng.uniform(0.0, wind, size=n)
+            scale = (load - w) / np.maximum(p.sum(axis=1), 1e-9)  # balance, no shed
+            p = p * scale[:, None]
+            ok = ((p >= pmin * c - 1e-9) & (p <= pmax * c + 1e-9)).all(axis=1)
+            u = np.repeat(c[None, :], n, axis=0).astype(np.int8)
+            ok &= _secure(net, system, load, u, p, criterion, bt[t])
+            if not ok.any():
+                continue
+            cost = p[ok] @ un.cost_per_mwh + c @ un.cost_noload_per_h
+            assert np.isfinite(tab.cost[t][i])
+            assert cost.min() >= tab.cost[t][i] - 1e-6 * cost.min()
+            checked += 1
+    assert checked >= 10
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_bound_never_passes_the_proven_optimum(criterion):
+    system, day = small_system(), small_day(6)
+    net = physical_concave_net(system.units.count)
+    free = _binding(net, system, day, criterion)
+    tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                        "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
+    assert tight.status == "optimal", tight.message
+    assert tight.objective > free.objective + 1.0  # the constraint costs something
+    cfg = UCSettings.of({"criterion": criterion, "mip_gap": 0.0})
+    bt = hour_bounds(net, (), day.hours)
+    lay = layout_of(net, system)
+    for inc in (None, tight.objective):  # reduced-cost fixing keeps the optimum
+        res = cc.bound_solve(system, day, net, cfg, bt, lay, None, inc,
+                             time.perf_counter() + 30.0)
+        assert res.bound is not None
+        assert free.objective - 1e-6 <= res.bound <= tight.objective * (1 + 1e-7) + 1e-6
+    assert res.info["commit_cost_lps"] > 0
+
+
+def test_check_lazy_takes_the_bound_and_reaches_the_optimum():
+    system, day = small_system(), small_day(6)
+    net = physical_concave_net(system.units.count)
+    _binding(net, system, day, "largest-unit")
+    base = {"time_limit_s": 60, "criterion": "largest-unit", "mip_gap": 0.0}
+    tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+    lazy = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
+    assert lazy.info["formulation"] == "check-lazy"
+    assert lazy.status == "optimal" and lazy.objective == pytest.approx(tight.objective,
+                                                                        rel=1e-6)
+    b = lazy.info["commit_cost_bound"]
+    assert b is not None and b <= tight.objective + 1e-6 and lazy.best_bound >= b - 1e-6
+    off = solve_uc(system, day, net, {**base, "formulation": "check", "commit_costs": False},
+                   CbcBackend())
+    assert off.info["commit_cost_skipped"] == "commit_costs = false"
+    assert off.objective == pytest.approx(tight.objective, rel=1e-6)
+    short = solve_uc(system, day, net, {**base, "formulation": "check", "time_limit_s": 10},
+                     CbcBackend())
+    assert "left, under" in short.info["commit_cost_skipped"]
+
+
+def test_not_applicable_beyond_the_enumeration_and_for_deep_nets():
+    net = physical_concave_net(4)
+    assert cc.applicable(net, 4) is None
+    assert "12" in cc.applicable(net, 13)
+    deep = headroom_net(4, [6, 4], 3)
+    assert "one hidden layer" in cc.applicable(deep, 4)
