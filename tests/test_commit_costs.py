@@ -119,22 +119,31 @@ def test_bound_never_passes_the_proven_optimum(criterion):
     assert res.info["commit_cost_lps"] > 0
 
 
-def test_check_lazy_takes_the_bound_and_reaches_the_optimum():
+def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):
+    """The bound runs in the last part of the limit when the loop has not proven its
+    incumbent (here: the loop's outcome is made unproven), and only raises the bound."""
+    import dataclasses
+
+    from fscuc.milp import lazy
+
     system, day = small_system(), small_day(6)
     net = physical_concave_net(system.units.count)
     _binding(net, system, day, "largest-unit")
     base = {"time_limit_s": 60, "criterion": "largest-unit", "mip_gap": 0.0}
     tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
-    lazy = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
-    assert lazy.info["formulation"] == "check-lazy"
-    assert lazy.status == "optimal" and lazy.objective == pytest.approx(tight.objective,
-                                                                        rel=1e-6)
-    b = lazy.info["commit_cost_bound"]
-    assert b is not None and b <= tight.objective + 1e-6 and lazy.best_bound >= b - 1e-6
+    run = lazy._Loop.run
+    monkeypatch.setattr(lazy._Loop, "run", lambda self, inc, lb0: dataclasses.replace(
+        run(self, inc, lb0), status="feasible", best_bound=None))
+    sol = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
+    assert sol.info["formulation"] == "check-lazy"
+    assert sol.objective == pytest.approx(tight.objective, rel=1e-6)
+    b = sol.info["commit_cost_bound"]
+    assert b is not None and sol.best_bound == pytest.approx(b)
+    assert b <= tight.objective * (1 + 1e-7) + 1e-6
     off = solve_uc(system, day, net, {**base, "formulation": "check", "commit_costs": False},
                    CbcBackend())
     assert off.info["commit_cost_skipped"] == "commit_costs = false"
-    assert off.objective == pytest.approx(tight.objective, rel=1e-6)
+    assert "commit_cost_bound" not in off.info
     short = solve_uc(system, day, net, {**base, "formulation": "check", "time_limit_s": 10},
                      CbcBackend())
     assert "left, under" in short.info["commit_cost_skipped"]

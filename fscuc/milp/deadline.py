@@ -34,9 +34,11 @@ SHARES: dict[str, float] = {
     "repair_reserve": 0.1,
     # tight with multi-input features: the lazy repair of the start's case (a) schedule
     "repair_start": 1.0 / 3.0,
-    # check-lazy: the commitment-cost bound (fscuc.milp.commit_costs), of the time left
-    # after the start's repair: the masters alone prove little beyond case (a)
-    "commit_costs": 0.7,
+    # check-lazy: the commitment-cost bound (fscuc.milp.commit_costs), the last part of the
+    # time left after the start's repair (the loop before it finds the schedules)
+    "commit_costs": 0.5,
+    # ... and of what is left when it starts, the polish of its commitment at the end
+    "commit_cost_polish": 0.15,
     # check-lazy: a round's polish at most
     "lazy_polish": 0.25,
     # check-lazy: one repair, as a share of the time *left* (at short limits the repair is

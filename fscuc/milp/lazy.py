@@ -31,13 +31,14 @@ accepted schedule is checked by the forward pass.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
 from fscuc.milp import commit_costs
 from fscuc.milp.context import UCSolve
-from fscuc.milp.deadline import FLOORS_S, SHARES
+from fscuc.milp.deadline import FLOORS_S, SHARES, Deadline
 from fscuc.milp.embed import FEAS_EPS_HZ, layout_of
 from fscuc.milp.incumbent import Start
 from fscuc.milp.lazy_copies import CopyTable, commitment_key, near_tie_gates
@@ -243,51 +244,62 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     info.base_bound = starts.base_bound
     lp = root_lp(ctx, uc.model)
     lb0 = max((b for b in (lp, starts.base_bound) if b is not None), default=None)
-    cb = _commit_cost_bound(ctx, table, uc, shed_cap_mw, incumbent, secure)
-    if cb is not None:
-        if cb[0] is not None:
-            lb0 = max(lb0 if lb0 is not None else -np.inf, cb[0])
-        if cb[1] is not None:
-            incumbent = cb[1]
-    out = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
+    # the commitment-cost bound takes the last part of the limit, after the loop (whose
+    # masters and polishes find the schedules), with the loop's incumbent for its fixing
+    why = _commit_cost_skip(ctx)
+    loop_ctx = ctx
+    if why is None:
+        left = ctx.deadline.left()
+        loop_ctx = dataclasses.replace(ctx, deadline=Deadline(
+            ctx.t0, ctx.deadline.limit_s - SHARES["commit_costs"] * left))
+    else:
+        info.update({"commit_cost_skipped": why})
+    out = _Loop(loop_ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
                 repaired).run(incumbent, lb0)
+    if why is None and out.status not in ("optimal", "infeasible"):
+        out = _commit_cost_bound(ctx, out, shed_cap_mw, table, uc, secure)
     return _finish(ctx, out, table, uc, lp)
 
 
-def _commit_cost_bound(ctx: UCSolve, table: CopyTable, uc: UCModel, shed_cap_mw,
-                       incumbent, secure) -> tuple | None:
-    """:func:`fscuc.milp.commit_costs.bound_solve` for its share of the time left: ``(bound
-    or None, a better incumbent or None)``; None where it does not apply.  The bound MILP's
-    commitment is polished into a secure schedule (it often is the optimum's: the bound
-    relaxes only lines, ramps and reserve inside each hour's cost)."""
-    cfg, net = ctx.cfg, ctx.net
-    why = commit_costs.applicable(net, ctx.system.units.count) if cfg.commit_costs \
-        else "commit_costs = false"
+def _commit_cost_skip(ctx: UCSolve) -> str | None:
+    """Why the commitment-cost bound does not run for this solve (None: it does)."""
+    if not ctx.cfg.commit_costs:
+        return "commit_costs = false"
+    why = commit_costs.applicable(ctx.net, ctx.system.units.count)
     if why is None and ctx.deadline.left() < commit_costs.MIN_LEFT_S:
         why = f"{ctx.deadline.left():.1f} s left, under {commit_costs.MIN_LEFT_S:g} s"
-    if why is not None:
-        ctx.info.update({"commit_cost_skipped": why})
-        return None
-    end = time.perf_counter() + SHARES["commit_costs"] * max(0.0, ctx.deadline.left())
+    return why
+
+
+def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyTable,
+                       uc: UCModel, secure) -> LoopOutcome:
+    """:func:`fscuc.milp.commit_costs.bound_solve` until shortly before the deadline, then
+    the bound MILP's commitment polished with the exact network (a schedule when ramps and
+    lines let it be one): the loop's outcome with the better bound and incumbent, and
+    "optimal" if the bound proves the incumbent."""
+    inc = out.incumbent
+    end = ctx.deadline.end - SHARES["commit_cost_polish"] * max(0.0, ctx.deadline.left())
     try:
-        res = commit_costs.bound_solve(ctx.system, ctx.day, net, cfg, ctx.bound_t,
-                                       layout_of(net, ctx.system), shed_cap_mw,
-                                       None if incumbent is None else incumbent[1], end)
-    except Exception as exc:  # a bound is an extra: the loop goes on without it
+        res = commit_costs.bound_solve(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.bound_t,
+                                       layout_of(ctx.net, ctx.system), shed_cap_mw,
+                                       None if inc is None else inc[1], end)
+    except Exception as exc:  # a bound is an extra: the loop's outcome stands
         ctx.info.update({"commit_cost_error": f"{type(exc).__name__}: {exc}"})
-        return None
+        return out
     ctx.info.update(res.info)
-    better = None
+    source = out.source
     if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
-        left = ctx.deadline.left()
-        cand = polish(uc, table, res.schedule, lambda mm: ctx.optimize(
-            mm, max(0.3, min(left, ctx.deadline.share_s("lazy_polish")))))
+        cand = polish(uc, table, res.schedule,
+                      lambda mm: ctx.optimize(mm, max(0.3, ctx.deadline.left())))
         ctx.info.update({"commit_cost_polish": None if cand is None else cand[1]})
-        if cand is not None and secure(cand[0]) and \
-                (incumbent is None or cand[1] < incumbent[1] - 1e-9):
-            better = cand
-            ctx.info.update({"incumbent_from_commit_costs": True})
-    return res.bound, better
+        if cand is not None and secure(cand[0]) and (inc is None or cand[1] < inc[1] - 1e-9):
+            inc, source = cand, "commitment costs"
+    lb = out.best_bound
+    if res.bound is not None and (lb is None or res.bound > lb):
+        lb = res.bound
+    status = "optimal" if proven(inc, lb if lb is not None else -np.inf, ctx.cfg.mip_gap) \
+        else ("feasible" if inc is not None else out.status)
+    return dataclasses.replace(out, status=status, best_bound=lb, incumbent=inc, source=source)
 
 
 def _finish(ctx: UCSolve, out: LoopOutcome, table: CopyTable, uc: UCModel,

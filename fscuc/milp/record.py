@@ -90,7 +90,6 @@ class SolveInfo:
     commit_cost_bound: float | None = None
     commit_cost_total_s: float | None = None
     commit_cost_polish: float | None = None  # the bound MILP's commitment, polished
-    incumbent_from_commit_costs: bool | None = None
     # -- the solver and the loops -----------------------------------------------------------
     solver_offset_s: float | None = None  # when the (first) MILP started
     solver_s: float | None = None
@@ -99,7 +98,7 @@ class SolveInfo:
     lazy_rounds: list | None = None  # check-lazy: one entry per master
     lazy_copies: int | None = None
     lazy_binaries: int | None = None
-    incumbent_from: str | None = None  # "start", "round k" (the loops)
+    incumbent_from: str | None = None  # "start", "round k", "commitment costs" (the loops)
     solution_from_start: bool | None = None
     solver_message: str | None = None
     log: list | None = None  # tight/paper: (wall s, bound, incumbent) if the backend reports
