@@ -82,12 +82,15 @@ def test_every_cost_is_a_lower_bound_on_the_hours_secure_dispatches(criterion, s
     for t, rows in tab.rows.items():
         load, wind = tab.hour[t]
         for i, c in enumerate(rows):
+            if not c.any():  # all off: only lost load, no trip
+                continue
             n = 400
             p = rng.uniform(pmin, pmax, size=(n, G)) * c
             w = rng.uniform(0.0, wind, size=n)
             scale = (load - w) / np.maximum(p.sum(axis=1), 1e-9)  # balance, no shed
             p = p * scale[:, None]
-            ok = ((p >= pmin * c - 1e-9) & (p <= pmax * c + 1e-9)).all(axis=1)
+            ok = ((p >= pmin * c - 1e-9) & (p <= pmax * c + 1e-9)).all(axis=1) \
+                & (np.abs(p.sum(axis=1) + w - load) < 1e-6)
             u = np.repeat(c[None, :], n, axis=0).astype(np.int8)
             ok &= _secure(net, system, load, u, p, criterion, bt[t])
             if not ok.any():

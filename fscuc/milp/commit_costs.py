@@ -25,9 +25,9 @@ merit-order cost plus the other hours' cheapest secure costs exceeds the incumbe
 in any better schedule and gets no column (the optimum's commitments always keep theirs).
 A commitment whose LPs were not reached in time keeps its merit-order cost: still a bound.
 
-Measured (quick day, headroom [16] MAE, largest-unit; prototype with every commitment's LPs):
-the master's root LP 1,389,778 (case (a)) -> 1,423,612; the master as a MILP 1,440,262 at
-optimality in 50 s, against the incumbent 1,451,881 (0.80 %).
+Measured (quick day, headroom [16] MAE, largest-unit; every commitment's LPs): the LP bound
+1,389,778 (case (a)) -> 1,423,612; as a MILP 1,440,262, proven in 50 s, against the incumbent
+1,451,881 (0.80 %).  docs/milp.md has the rest.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ PRUNE_TOL = 1e-7
 #: Seconds the solve must have left for the bound to run.  On the quick day at a 15 s limit
 #: (7 s left after the start's repair) it settled one LP round, its MILP found nothing, and
 #: the master it took the time from would have proven more (1,370,875 against 1,385,572);
-#: at 40 s it proves 1,436,935 (gap 1.03 %, against 4.3 % without it).
+#: at 40 s it proves 1,434,453 (gap 1.20 %, against 4.3 % without it).
 MIN_LEFT_S = 20.0
 #: Per hour and round, the unsettled commitments cheaper than the support's new cost that
 #: are settled along with it.
@@ -207,7 +207,7 @@ def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> C
     G = un.count
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
-    allc = np.array(list(itertools.product((0.0, 1.0), repeat=G)))[1:]  # some unit on
+    allc = np.array(list(itertools.product((0.0, 1.0), repeat=G)))  # all off: no trip
     cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
     tab = CostTable({}, {}, {}, {}, {})
     for t in range(uc.hours):
@@ -221,8 +221,7 @@ def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> C
         ed = rows @ nl + p @ mc + (cfg.voll_per_mwh if cfg.shedding else 0.0) * shed \
             + cc * (wind - w)
         tab.rows[t], tab.cost[t], tab.hour[t] = rows, ed, (load, wind)
-        tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t]) \
-            if len(rows) else np.zeros(0, dtype=bool)
+        tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t])
     tab.info.update(commit_cost_columns=int(sum(len(r) for r in tab.rows.values())),
                     commit_cost_merit_secure=int(sum(e.sum() for e in tab.exact.values())),
                     commit_cost_lps=0,
@@ -357,12 +356,14 @@ def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats
 def _secure(net, system, rows, p, load, wind, criterion, bound) -> np.ndarray:
     """Which merit-order dispatches of the hour the forward pass calls secure."""
     n, G = rows.shape
+    if not n:
+        return np.zeros(0, dtype=bool)
     kw = row_inputs(net.feature_set, np.full(n, load), np.full((n, 1), wind))
     pm = np.asarray(system.units.pmax_mw, float)
     fs = net.feature_set
-    if criterion == "largest-unit":
+    if criterion == "largest-unit":  # nothing online: nothing to trip, b = ed is a bound
         x = features(rows, p, largest_unit(rows, p), feature_set=fs, pmax_mw=pm, **kw)
-        return net.forward(x) >= bound
+        return (net.forward(x) >= bound) | (rows.sum(axis=1) == 0)
     ok = np.ones(n, dtype=bool)
     for g in range(G):
         on = rows[:, g] > 0.5
