@@ -141,7 +141,7 @@ class _Loop:
         status = "no_incumbent"
         source = "start" if incumbent is not None else None
         m = uc.model
-        if proven(incumbent, lb, cfg.mip_gap):  # the commitment-cost bound did it
+        if proven(incumbent, lb, cfg.mip_gap):  # the start and its bound already did it
             return LoopOutcome("optimal", incumbent, lb, rounds, nodes, message, source)
         while True:
             left = ctx.deadline.left()
