@@ -158,3 +158,13 @@ def test_not_applicable_beyond_the_enumeration_and_for_deep_nets():
     assert "12" in cc.applicable(net, 13)
     deep = headroom_net(4, [6, 4], 3)
     assert "one hidden layer" in cc.applicable(deep, 4)
+
+
+def test_lp_tells_infeasible_from_other_failures():
+    """A commitment's cost is inf only when its LP is proven infeasible (lp.linprog's flag);
+    any other failure keeps the merit-order cost."""
+    from fscuc.milp import lp
+    bad = lp.linprog(np.array([1.0]), np.array([[1.0]]), [-1.0])  # x <= -1, x >= 0
+    assert bad.status == 1 and bad.infeasible
+    ok = lp.linprog(np.array([1.0]), np.array([[-1.0]]), [-2.0])  # x >= 2
+    assert ok.status == 0 and not ok.infeasible and ok.fun == pytest.approx(2.0)

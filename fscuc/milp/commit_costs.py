@@ -6,24 +6,25 @@ fractions of units, so the bound of a multi-input network's solve stayed at case
 Here, for each hour ``t`` and every commitment ``c`` the hour allows (enumerated: at most
 :data:`MAX_UNITS` units), ``b_tc`` is the cheapest one-hour cost of ``c`` (no-load, energy,
 lost load, curtailment) over dispatches whose trips the network calls secure.  Lines, ramps
-and reserve are dropped, so ``b_tc`` is a lower bound on the hour's cost at ``c``.  The master
-gets continuous ``z_tc``::
+and reserve are dropped, so ``b_tc`` is a lower bound on the hour's cost at ``c``.  A copy
+of the UC without the network (on HiGHS: :func:`bound_solve`) gets continuous ``z_tc``::
 
     sum_c z_tc = 1,   u_t = sum_c z_tc c,   hour cost_t >= sum_c b_tc z_tc
 
 At an integral ``u_t`` the only convex combination of distinct 0/1 vectors equal to it is
-``z = e_u`` (they are extreme points of the cube), so the rows are exact there and the master
-stays a relaxation; in the LP one ``z`` serves every unit of the hour at once.
+``z = e_u`` (they are extreme points of the cube), so the rows are exact there and the model
+is a relaxation of the constrained UC; in the LP one ``z`` serves every unit of the hour at
+once.  Its MILP bound is the solve's bound.
 
 ``b_tc``: the merit-order dispatch of ``c`` is the cheapest one; if the forward pass calls it
 secure, ``b_tc`` is its cost.  Otherwise one small LP per candidate largest unit ``k``
 (largest-unit: ``P_k >= P_j``; every-online-unit: one LP with every online unit's trip) with
 the network relaxed where it is not concave: neurons on the dispatch with a negative output
 weight are exact hypographs (``s >= z, s >= 0``), those with a positive weight their secant
-over the box (an upper bound), so every secure dispatch stays feasible.  A commitment whose
-merit-order cost plus the other hours' cheapest secure costs exceeds the incumbent cannot be
-in any better schedule and gets no column (the optimum's commitments always keep theirs).
-A commitment whose LPs were not reached in time keeps its merit-order cost: still a bound.
+over the box (an upper bound), so every secure dispatch stays feasible.  Only the costs the
+LP rests on are settled (:func:`refine`): a column not settled keeps its merit-order cost,
+still a bound; with an incumbent, a column whose reduced cost puts it above the incumbent is
+fixed to 0 (no better schedule uses it; the optimum's columns always stay).
 
 Measured (quick day, headroom [16] MAE, largest-unit; every commitment's LPs): the LP bound
 1,389,778 (case (a)) -> 1,423,612; as a MILP 1,440,262, proven in 50 s, against the incumbent
@@ -195,7 +196,9 @@ def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, 
     lb = np.r_[pmin[on], 0.0 if cfg.curtailment else wind, 0.0, np.zeros(n_s)]
     ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf)]
     res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, [load], lb, ub)
-    return np.inf if res.status != 0 else float(res.fun) + cc * wind
+    if res.status != 0:  # infeasible: no secure dispatch; any other failure: unknown
+        return np.inf if res.infeasible else np.nan
+    return float(res.fun) + cc * wind
 
 
 def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> CostTable:
@@ -313,9 +316,13 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
             load, wind = table.hour[t]
 
             def settle(i):
-                table.cost[t][i] = _hour_lp(nw, table.rows[t][i], load, wind, criterion,
-                                            bound_t[t], mc, nl, pmin, pmax, uc.settings, stats)
-                table.exact[t][i] = True
+                b = _hour_lp(nw, table.rows[t][i], load, wind, criterion, bound_t[t], mc, nl,
+                             pmin, pmax, uc.settings, stats)
+                if np.isnan(b):  # an LP failed: the merit-order cost stays, still a bound
+                    stats["failed"] = stats.get("failed", 0) + 1
+                else:
+                    table.cost[t][i] = b
+                table.exact[t][i] = True  # not tried again
             for i in sup:
                 if time.perf_counter() < end_s:
                     settle(i)
@@ -329,6 +336,7 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
                     settle(i)
             _cost_row(uc, table, t)
     table.info.update(commit_cost_lps=table.info["commit_cost_lps"] + stats["lps"],
+                      commit_cost_lp_failures=stats.get("failed", 0),
                       commit_cost_fixed=fixed, commit_cost_rounds=len(bounds),
                       commit_cost_refine_s=round(time.perf_counter() - t0, 3),
                       commit_cost_lp_bounds=[round(b, 2) for b in bounds])
@@ -336,20 +344,25 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
 
 
 def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats) -> float:
-    """``b`` of commitment ``c`` in an hour by its LPs (inf: no secure dispatch)."""
+    """``b`` of commitment ``c`` in an hour by its LPs (inf: no secure dispatch; nan: an LP
+    failed, so the caller keeps the merit-order cost)."""
     on = np.flatnonzero(c > 0.5)
     if criterion == "largest-unit":
         best = np.inf
         for k in on:
             if pmax[k] < pmin[on].max() - 1e-9:
                 continue  # k can never be the largest
-            best = min(best, _lp_cost(nw, c, on, [k], criterion, load, wind, bound,
-                                      mc, pmin, pmax, cfg))
+            v = _lp_cost(nw, c, on, [k], criterion, load, wind, bound, mc, pmin, pmax, cfg)
             stats["lps"] += 1
+            if np.isnan(v):
+                return np.nan  # the minimum over k is unknown
+            best = min(best, v)
     else:
         best = _lp_cost(nw, c, on, list(on), criterion, load, wind, bound, mc, pmin,
                         pmax, cfg)
         stats["lps"] += 1
+    if np.isnan(best):
+        return np.nan
     return best + float(nl @ c) if np.isfinite(best) else np.inf
 
 

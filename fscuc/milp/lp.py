@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _MODEL_OPTIMAL = 7  # HighsModelStatus kOptimal
+_MODEL_INFEASIBLE = 8  # kInfeasible
 
 
 @dataclass
@@ -22,6 +23,7 @@ class LPResult:
     fun: float | None
     eq_duals: np.ndarray | None  # d fun / d b_eq
     ub_duals: np.ndarray | None  # d fun / d b_ub (<= 0)
+    infeasible: bool = False  # proven infeasible (status 1 for that reason, not another)
 
 
 def _highs():
@@ -87,7 +89,8 @@ def linprog(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, lb=None, ub=None) -> 
                           ptr(row_dual, d), ptr(col_basis, i), ptr(row_basis, i),
                           ptr(status, i))
     if rc < 0 or int(status[0]) != _MODEL_OPTIMAL:
-        return LPResult(1, None, None, None, None)
+        return LPResult(1, None, None, None, None,
+                        infeasible=rc >= 0 and int(status[0]) == _MODEL_INFEASIBLE)
     return LPResult(0, x, float(c @ x), row_dual[n_ub:].copy(), row_dual[:n_ub].copy())
 
 
@@ -97,7 +100,7 @@ def _scipy(c, A_ub, b_ub, A_eq, b_eq, lb, ub) -> LPResult:
              bounds=list(zip(np.where(np.isinf(lb), None, lb), np.where(np.isinf(ub), None, ub))),
              method="highs")
     if res.status != 0:
-        return LPResult(1, None, None, None, None)
+        return LPResult(1, None, None, None, None, infeasible=res.status == 2)
     eq = res.eqlin.marginals if A_eq is not None else np.zeros(0)
     ineq = res.ineqlin.marginals if A_ub is not None else np.zeros(0)
     return LPResult(0, res.x, float(res.fun), np.asarray(eq), np.asarray(ineq))

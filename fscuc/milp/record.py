@@ -81,6 +81,7 @@ class SolveInfo:
     commit_cost_table_s: float | None = None
     commit_cost_build_s: float | None = None  # the bound model, its table and columns
     commit_cost_lps: int | None = None  # one-hour secure dispatch LPs
+    commit_cost_lp_failures: int | None = None  # LPs that failed (merit-order cost kept)
     commit_cost_fixed: int | None = None  # columns fixed to 0 by reduced cost
     commit_cost_rounds: int | None = None
     commit_cost_refine_s: float | None = None
