@@ -289,8 +289,10 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
     ctx.info.update(res.info)
     source = out.source
     if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
-        cand = polish(uc, table, res.schedule,
-                      lambda mm: ctx.optimize(mm, max(0.3, ctx.deadline.left())))
+        # at most a round's polish: with a free network it is a MILP, which once ran 19 s
+        # past a 300 s limit when it had the whole rest
+        cand = polish(uc, table, res.schedule, lambda mm: ctx.optimize(mm, max(0.3, min(
+            ctx.deadline.left(), ctx.deadline.share_s("lazy_polish")))))
         ctx.info.update({"commit_cost_polish": None if cand is None else cand[1]})
         if cand is not None and secure(cand[0]) and (inc is None or cand[1] < inc[1] - 1e-9):
             inc, source = cand, "commitment costs"
