@@ -40,7 +40,7 @@ import mip
 import numpy as np
 
 from fscuc.milp import lp
-from fscuc.milp.uc import build_uc
+from fscuc.milp.uc import build_uc, hour_cost
 from fscuc.system.features import features, largest_unit, row_inputs
 from fscuc.types import TrainedModel
 
@@ -214,7 +214,7 @@ def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> C
     cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
     tab = CostTable({}, {}, {}, {}, {})
     for t in range(uc.hours):
-        load, wind = float(day.load_mw[t]), float(np.sum(day.wind_mw[t]))
+        load, wind = float(day.load_mw[t]), float(np.sum(uc.info["wind_avail_mw"][t]))
         f = uc.forced[t]
         keep = (allc[:, f == 1] == 1).all(axis=1) & (allc[:, f == -1] == 0).all(axis=1)
         rows = allc[keep]
@@ -254,16 +254,11 @@ def add_rows(uc, table: CostTable) -> int:
 
 def _cost_row(uc, table: CostTable, t: int) -> None:
     """(Re)write hour t's ``cost_t >= sum_c b_tc z_tc``."""
-    m, un, cfg = uc.model, uc.system.units, uc.settings
+    m = uc.model
     old = table.cost_rows.get(t)
     if old is not None:
         m.remove(old)
-    cost = mip.xsum(float(un.cost_noload_per_h[g]) * uc.u[t][g]
-                    + float(un.cost_per_mwh[g]) * uc.p[t][g] for g in range(un.count))
-    if uc.shed[t] is not None:
-        cost = cost + float(cfg.voll_per_mwh) * uc.shed[t]
-    if cfg.curtailment and cfg.curtail_cost_per_mwh > 0:
-        cost = cost + cfg.curtail_cost_per_mwh * (table.hour[t][1] - mip.xsum(uc.wind[t]))
+    cost = hour_cost(uc, t, uc.info["wind_avail_mw"])
     z, b, live = table.z[t], table.cost[t], table.live[t]
     for i in np.flatnonzero(live & ~np.isfinite(b)):  # no secure dispatch at this commitment
         z[i].ub = 0.0

@@ -291,15 +291,23 @@ def _add_lines(uc: UCModel) -> int:
     return n_lines
 
 
-def _set_cost(uc: UCModel, avail: np.ndarray) -> None:
-    """Eq. (1): no-load, energy and start-up costs, plus lost load and curtailment."""
-    un, cfg, u, p, v, wind = uc.system.units, uc.settings, uc.u, uc.p, uc.v, uc.wind
-    T, G, W = uc.hours, un.count, avail.shape[1]
-    cost = mip.xsum(float(un.cost_noload_per_h[g]) * u[t][g] + float(un.cost_per_mwh[g]) * p[t][g]
-                    + float(un.cost_startup[g]) * v[t][g] for t in range(T) for g in range(G))
-    if cfg.shedding:
-        cost = cost + cfg.voll_per_mwh * mip.xsum(uc.shed)
+def hour_cost(uc: UCModel, t: int, avail: np.ndarray) -> mip.LinExpr:
+    """Hour t's part of eq. (1) without start-ups: no-load, energy, lost load and
+    curtailment (``avail``: [T, W] the wind each farm can inject)."""
+    un, cfg = uc.system.units, uc.settings
+    cost = mip.xsum(float(un.cost_noload_per_h[g]) * uc.u[t][g]
+                    + float(un.cost_per_mwh[g]) * uc.p[t][g] for g in range(un.count))
+    if uc.shed[t] is not None:
+        cost = cost + cfg.voll_per_mwh * uc.shed[t]
     if cfg.curtailment and cfg.curtail_cost_per_mwh > 0:
         cost = cost + cfg.curtail_cost_per_mwh * mip.xsum(
-            float(avail[t, k]) - wind[t][k] for t in range(T) for k in range(W))
+            float(avail[t, k]) - w for k, w in enumerate(uc.wind[t]))
+    return cost
+
+
+def _set_cost(uc: UCModel, avail: np.ndarray) -> None:
+    """Eq. (1): every hour's cost plus the start-ups."""
+    un = uc.system.units
+    cost = mip.xsum(hour_cost(uc, t, avail) for t in range(uc.hours)) + mip.xsum(
+        float(un.cost_startup[g]) * uc.v[t][g] for t in range(uc.hours) for g in range(un.count))
     uc.model.objective = mip.minimize(cost)
