@@ -152,6 +152,36 @@ def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):
     assert "left, under" in short.info["commit_cost_skipped"]
 
 
+def test_loop_repairs_stay_within_the_loops_share(monkeypatch):
+    """A repair inside the loop is capped by the loop's clock, which ends where the bound's
+    time begins (it once took the whole limit's share: 28 s of 45, leaving the bound 3 s)."""
+    from fscuc.milp import lazy
+
+    system, day = small_system(), small_day(6)
+    net = physical_concave_net(system.units.count)
+    _binding(net, system, day, "largest-unit")
+    seen = {"loop_end": None, "caps": []}
+    run, repair = lazy._Loop.run, lazy.repair
+
+    def spy_run(self, inc, lb0):
+        seen["loop_end"] = self.ctx.deadline.end
+        return run(self, inc, lb0)
+
+    def spy_repair(*args):
+        seen["caps"].append((seen["loop_end"], args[7]))
+        return repair(*args)
+
+    monkeypatch.setattr(lazy._Loop, "run", spy_run)
+    monkeypatch.setattr(lazy, "repair", spy_repair)
+    monkeypatch.setattr(lazy, "polish", lambda *a, **k: None)  # every insecure master repairs
+    sol = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": "largest-unit",
+                                      "mip_gap": 0.0, "formulation": "check"}, CbcBackend())
+    assert sol.info["formulation"] == "check-lazy" and "commit_cost_skipped" not in sol.info
+    in_loop = [(end, cap) for end, cap in seen["caps"] if end is not None]
+    assert in_loop, "the loop repaired nothing: the test does not reach its point"
+    assert all(cap <= end + 1e-6 for end, cap in in_loop)
+
+
 def test_not_applicable_beyond_the_enumeration_and_for_deep_nets():
     net = physical_concave_net(4)
     assert cc.applicable(net, 4) is None

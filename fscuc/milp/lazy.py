@@ -125,7 +125,7 @@ class _Loop:
         key = commitment_key(sched["commitment"])
         if (cand is None or not self.secure(cand[0])) and key not in self.repaired:
             self.repaired.add(key)
-            rep = self.repair_fn(sched)
+            rep = self.repair_fn(sched, self.ctx.deadline)
             entry["repair"] = None if rep is None else rep[1]
             if rep is not None and self.secure(rep[0]):
                 cand = rep
@@ -226,14 +226,16 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     info.build_s = ms.build_s + time.perf_counter() - tb
     info.solver_offset_s = ctx.deadline.elapsed()
 
-    def repair_fn(sched):
-        cap = time.perf_counter() + SHARES["lazy_repair"] * max(0.0, ctx.deadline.left())
+    def repair_fn(sched, deadline: Deadline):
+        # a share of what the caller's clock has left: the loop's clock ends where the
+        # commitment-cost bound's time begins, which a repair once took (28 s of 45)
+        cap = time.perf_counter() + SHARES["lazy_repair"] * max(0.0, deadline.left())
         return repair(system, day, net, cfg, ctx.backend, sched, shed_cap_mw, cap, uc.forced)
 
     repaired: set = set()
     if base is not None:  # the repair first: the first master (case a again) takes longer
         repaired.add(commitment_key(base["commitment"]))
-        rep = repair_fn(base)
+        rep = repair_fn(base, ctx.deadline)
         info.base_repair = None if rep is None else rep[1]
         if rep is not None and secure(rep[0]) and (incumbent is None
                                                    or rep[1] < incumbent[1] - 1e-9):
