@@ -8,6 +8,7 @@ import pytest
 
 from fscuc.milp import embed as em
 from fscuc.milp import embed_tight
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.shared_neurons import shared_neurons
 from fscuc.milp.solve import solve_uc
 from fscuc.milp.trips import insecure
@@ -347,6 +348,45 @@ def test_repair_turns_an_insecure_commitment_into_a_secure_schedule(criterion):
     assert not insecure(net, system, day, fixed, criterion)
     assert (fixed["commitment"] >= free.commitment).all()  # units only added
     assert objective >= free.objective - 1e-6 and fixed["shed_mw"].sum() == 0.0
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_repair_sheds_where_no_unit_can_be_added(criterion):
+    """A back-off in the peak hour that no dispatch of every unit meets (a network whose
+    dispatch neurons are active at the peak): the repair secures the hour by shedding, more
+    for a larger back-off, and without shedding it has no schedule."""
+    import time
+
+    from fscuc.milp.repair import repair
+    from fscuc.milp.settings import check_uc_settings
+    from fscuc.milp.uc import forced_status
+
+    system, day = small_system(), small_day(6)
+    G, T = system.units.count, day.hours
+    net = physical_concave_net(G)
+    net.layers[0].bias[2:] += 1.5  # the trip and headroom neurons active at the peak
+    forced = forced_status(system, T, True)
+    peak = int(np.argmax(day.load_mw))
+    all_on = np.where(forced < 0, 0, 1).astype(np.int8)
+    sched = {"commitment": all_on, "dispatch_mw": np.zeros((T, G)),
+             "wind_used_mw": np.zeros(T), "shed_mw": np.zeros(T)}
+    shed_at_peak = []
+    for back in (0.2, 0.4):
+        bo = [0.0] * T
+        bo[peak] = back
+        cfg = check_uc_settings({"time_limit_s": 30, "criterion": criterion, "backoff_hz": bo})
+        rep = repair(system, day, net, cfg, CbcBackend(), sched, None,
+                     time.perf_counter() + 30, forced)
+        assert rep is not None
+        fixed, _ = rep
+        assert not insecure(net, system, day, fixed, criterion, 0.0,
+                            hour_bounds(net, bo, T))
+        shed = np.asarray(fixed["shed_mw"]).reshape(T, -1).sum(axis=1)
+        shed_at_peak.append(shed[peak])
+        no_shed = check_uc_settings({**cfg, "shedding": False})
+        assert repair(system, day, net, no_shed, CbcBackend(), sched, None,
+                      time.perf_counter() + 30, forced) is None
+    assert 1e-6 < shed_at_peak[0] < shed_at_peak[1]
 
 
 def test_near_ties_are_secured_with_tie_mw():

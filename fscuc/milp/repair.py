@@ -61,25 +61,27 @@ def cheapest_off(system, u_t: np.ndarray, forced_t: np.ndarray) -> int | None:
 
 
 def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limit_s: float,
-                 lu_hours: frozenset = frozenset()):
+                 lu_hours: frozenset = frozenset(), shed_hours: frozenset = frozenset()):
     """The cheapest dispatch at commitment ``u`` with every online unit's trip secured up to
     a priced shortfall per hour (stricter than largest-unit, so good for both criteria, and
     without mu binaries: an LP for concave-dispatch networks); in ``lu_hours`` only the
-    largest unit's trip (the eq. 3 mu tie rule).  Returns (schedule, fuel objective,
-    shortfall [T]) or None."""
+    largest unit's trip (the eq. 3 mu tie rule).  In ``shed_hours`` the trips are secured
+    without a shortfall, shedding load at its price where nothing else can.  Returns
+    (schedule, fuel objective, shortfall [T]) or None."""
     cfg = UCSettings.of(cfg)
     ms = build_master(system, day, cfg.replace(criterion="every-online-unit"), backend,
                       shed_cap_mw)
     uc, m = ms.uc, ms.uc.model
-    for var in uc.shed:  # security bought by shedding is not a repair
-        if var is not None:
+    for t, var in enumerate(uc.shed):  # security bought by shedding: only where asked
+        if var is not None and t not in shed_hours:
             var.ub = 0.0
     for t in lu_hours:
         em.mu_tie_rule(uc, ms.emb, t, ms.polys[t])
     gates = ms.emb.mu or None
     if gates and cfg.tie_mw > 0:
         gates = near_tie_gates(uc, gates, cfg.tie_mw, hours=sorted(lu_hours))
-    slack = {t: m.add_var(f"short_{t}", lb=0.0) for t in range(uc.hours)}
+    slack = {t: m.add_var(f"short_{t}", lb=0.0, ub=0.0 if t in shed_hours else mip.INF)
+             for t in range(uc.hours)}
     table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack,
                       bound_t=hour_bounds(net, cfg.backoff_hz, uc.hours))
     for t in range(uc.hours):
@@ -99,19 +101,22 @@ def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limi
 def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: float,
            forced: np.ndarray, max_rounds: int = 12) -> tuple[dict, float] | None:
     """From ``sched``'s commitment: re-dispatch with every trip secured, and where an hour
-    cannot be, start its cheapest offline unit (min up/down kept), until every hour is;
-    ``deadline``: a ``perf_counter`` time."""
+    cannot be, start its cheapest offline unit (min up/down kept), until every hour is.  An
+    hour no unit can be added to (all on, or largest-unit with only its largest trip left)
+    is secured by shedding the least load that does it (the study's VOLL; within the shed
+    cap), if the study allows shedding.  ``deadline``: a ``perf_counter`` time."""
     cfg = UCSettings.of(cfg)
     u = np.rint(sched["commitment"]).astype(np.int8)
     bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
     lu_hours: set = set()  # largest-unit hours that no unit can be added to
+    shed_hours: set = set()  # ... and that still are insecure: secured by shedding
     for _ in range(max_rounds):
         left = deadline - time.perf_counter()
         if left < 0.5:
             return None
         u = fill_min_up_down(u, system, forced)
         out = soft_polish(system, day, net, cfg, backend, u, shed_cap_mw, left,
-                           frozenset(lu_hours))
+                           frozenset(lu_hours), frozenset(shed_hours))
         if out is None:
             return None
         polished, objective, _ = out
@@ -128,6 +133,13 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
                 progress = True
             elif cfg.criterion == "largest-unit" and t not in lu_hours:
                 lu_hours.add(t)  # all units on: secure only the largest unit's trip there
+                progress = True
+            elif cfg.shedding and t not in shed_hours:
+                # a back-off or a stricter criterion can ask more than any dispatch of
+                # every unit gives (quick day, hour 18: the network's best with the line
+                # limits is 49.205 Hz); without this the incumbent stayed the start's,
+                # which sheds in every hour it cannot secure (6.2 M against a 1.44 M bound)
+                shed_hours.add(t)
                 progress = True
         if not progress:
             return None
