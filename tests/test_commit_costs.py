@@ -3,6 +3,8 @@ hour's secure dispatches, the bound MILP never passes the proven optimum, and ch
 keeps it."""
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import time
 
 import mip
@@ -100,6 +102,85 @@ def test_every_cost_is_a_lower_bound_on_the_hours_secure_dispatches(criterion, s
             assert cost.min() >= tab.cost[t][i] - 1e-6 * cost.min()
             checked += 1
     assert checked >= 10
+
+
+def _ieee39_peak(hours: slice):
+    from fscuc.system.case import load_system
+    from fscuc.system.day import make_day
+    from fscuc.types import Day
+
+    system = load_system({"case": "ieee39-wind"})
+    day = make_day(system, {"hours": 24, "load_min_mw": 3000, "load_max_mw": 7000})
+    return system, Day(day.load_mw[hours], day.wind_mw[hours], "peak")
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_line_sides_only_raise_the_costs(criterion):
+    """ieee39-wind's evening peak, where lines bind: with the line sides (wind per farm) no
+    cost falls below the one without them, and some rise."""
+    system, day = _ieee39_peak(slice(0, 24))
+    G, un = system.units.count, system.units
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
+    net = physical_concave_net(G)
+    nw = cc._Net(net, layout_of(net, system), G)
+    cfg = UCSettings.of({"criterion": criterion})
+    uc = build_uc(mip.Model(solver_name="HIGHS"), system, day, cfg)
+    t = int(np.argmax(day.load_mw))
+    load, wind = float(day.load_mw[t]), float(np.sum(uc.info["wind_avail_mw"][t]))
+    grid = cc.hour_grid(uc, t)
+    allon = np.ones((1, G))
+    p0, _, _, _ = cc._merit_order(allon, pmin, pmax, mc, load, wind, True, True)
+    assert not grid.ok(p0, grid.farms_mw[None, :], np.zeros(1))  # it overloads a line
+    x = features(allon, p0, largest_unit(allon, p0), feature_set="headroom",
+                 load_mw=np.array([load]), pmax_mw=pmax)
+    bound = float(net.forward(x)[0]) - 0.2  # reachable near the merit order only
+    raised = finite = 0
+    for c in itertools.product((0.0, 1.0), repeat=G):
+        if sum(c) < G - 2:
+            continue
+        args = (nw, np.array(c), load, wind, criterion, bound, mc, nl, pmin, pmax, cfg,
+                {"lps": 0})
+        b_free, b_lines = cc._hour_lp(*args), cc._hour_lp(*args, grid)
+        if np.isfinite(b_free):
+            finite += 1
+            assert b_lines >= b_free - 1e-6 * abs(b_free)
+            raised += b_lines > b_free + 1.0
+    assert finite >= 5 and raised >= 1
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_bound_with_line_sides_never_passes_the_proven_optimum(criterion, monkeypatch):
+    """Three peak hours of ieee39-wind: the bound with the line sides stays below the
+    `tight` optimum and above the bound without them."""
+    system, day = _ieee39_peak(slice(16, 19))
+    net = physical_concave_net(system.units.count)
+    # no initial state: the day's hour 0 is not the case's
+    base = {"time_limit_s": 120, "criterion": criterion, "mip_gap": 0.0,
+            "initial_state": False}
+    free = solve_uc(system, day, None, base, CbcBackend())
+    x = features(free.commitment, free.dispatch_mw, feature_set="headroom",
+                 load_mw=day.load_mw, pmax_mw=system.units.pmax_mw)
+    net.bound = float(np.min(net.forward(x))) + 0.05  # above case (a)'s in every hour
+    tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+    assert tight.status == "optimal", tight.message
+    cfg = UCSettings.of(base)
+    bt = hour_bounds(net, (), day.hours)
+    lay = layout_of(net, system)
+
+    def bound():
+        res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
+                             time.perf_counter() + 60)
+        assert res.info["commit_cost_milp_status"] == "optimal"
+        return res.bound
+
+    with_lines = bound()
+    empty = cc.hour_grid
+    monkeypatch.setattr(cc, "hour_grid", lambda uc, t: dataclasses.replace(
+        empty(uc, t), a_p=np.zeros((0, system.units.count)), a_w=np.zeros((0, 4)),
+        a_s=np.zeros(0), rhs=np.zeros(0)))
+    without = bound()
+    assert without - 1e-6 <= with_lines <= tight.objective * (1 + 1e-7) + 1e-6
 
 
 @pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])

@@ -5,8 +5,9 @@ fractions of units, so the bound of a multi-input network's solve stayed at case
 (quick day, headroom [16]: 4.3 % gap at 15 s and 4.3 % at 300 s, with the incumbent fixed).
 Here, for each hour ``t`` and every commitment ``c`` the hour allows (enumerated: at most
 :data:`MAX_UNITS` units), ``b_tc`` is the cheapest one-hour cost of ``c`` (no-load, energy,
-lost load, curtailment) over dispatches whose trips the network calls secure.  Lines, ramps
-and reserve are dropped, so ``b_tc`` is a lower bound on the hour's cost at ``c``.  A copy
+lost load, curtailment) over dispatches whose trips the network calls secure and that keep
+the DC line limits (the sides the UC's line screen keeps, with the wind per farm).  Ramps and
+reserve are dropped, so ``b_tc`` is a lower bound on the hour's cost at ``c``.  A copy
 of the UC without the network (on HiGHS: :func:`bound_solve`) gets continuous ``z_tc``::
 
     sum_c z_tc = 1,   u_t = sum_c z_tc c,   hour cost_t >= sum_c b_tc z_tc
@@ -28,7 +29,9 @@ fixed to 0 (no better schedule uses it; the optimum's columns always stay).
 
 Measured (quick day, headroom [16] MAE, largest-unit; every commitment's LPs): the LP bound
 1,389,778 (case (a)) -> 1,423,612; as a MILP 1,440,262, proven in 50 s, against the incumbent
-1,451,881 (0.80 %).  docs/milp.md has the rest.
+1,451,881 (0.80 %).  With the line sides (session 13; the evening peak's lines keep G10 high,
+which the network's best prediction there depends on): LP 1,446,517, MILP 1,447,940 (0.27 %),
+all in 19 s.  docs/milp.md has the rest.
 """
 from __future__ import annotations
 
@@ -72,7 +75,62 @@ class CostTable:
     z: dict[int, list] = field(default_factory=dict)
     cost_rows: dict[int, object] = field(default_factory=dict)
     live: dict[int, np.ndarray] = field(default_factory=dict)  # columns not fixed to 0
+    grid: dict[int, "HourGrid"] = field(default_factory=dict)
     rewrites: int = 0
+
+
+@dataclass
+class HourGrid:
+    """One hour's wind per farm and the DC line-flow sides that can bind (screened as the
+    UC's own rows are), as rows ``a_p . P + a_w . w + a_s shed <= rhs`` over all units."""
+
+    farms_mw: np.ndarray  # [W] available
+    a_p: np.ndarray  # [S, G]
+    a_w: np.ndarray  # [S, W]
+    a_s: np.ndarray  # [S]
+    rhs: np.ndarray  # [S]
+
+    def ok(self, p: np.ndarray, w: np.ndarray, shed: np.ndarray) -> np.ndarray:
+        """Which dispatches [C, G] (wind [C, W], shed [C]) keep every side."""
+        if not len(self.rhs):
+            return np.ones(len(p), dtype=bool)
+        flow = p @ self.a_p.T + w @ self.a_w.T + shed[:, None] * self.a_s[None, :]
+        return (flow <= self.rhs[None, :] + 1e-6).all(axis=1)
+
+
+def hour_grid(uc, t: int) -> HourGrid:
+    """:class:`HourGrid` of hour ``t`` of ``uc`` (no sides without line limits)."""
+    from fscuc.milp.line_screen import binding_sides
+    from fscuc.milp.uc import flow_factors
+
+    system, day, cfg = uc.system, uc.day, uc.settings
+    un, G = system.units, system.units.count
+    farms = np.asarray(uc.info["wind_avail_mw"][t], float).reshape(-1)
+    W = len(farms)
+    rating = np.asarray(system.network.branch_rating_mw, float)
+    empty = HourGrid(farms, np.zeros((0, G)), np.zeros((0, W)), np.zeros(0), np.zeros(0))
+    if not (cfg.line_limits and len(rating) and np.any(rating > 0)):
+        return empty
+    sf_g, sf_w, load_sf = flow_factors(system)
+    lines = np.flatnonzero(rating > 0)
+    load = float(day.load_mw[t])
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    f = uc.forced[t]
+    up, dn = binding_sides(sf_g[lines], sf_w[lines], load_sf[lines], rating[lines], load,
+                           np.where(f > 0, pmin, 0.0), np.where(f < 0, 0.0, pmax),
+                           np.zeros(W) if cfg.curtailment else farms, farms,
+                           load if cfg.shedding else 0.0)
+    rows_p, rows_w, rows_s, rhs = [], [], [], []
+    for i, ln in enumerate(lines):  # flow = sf_g P + sf_w w + ls shed - ls load
+        for side, keep in ((1.0, up[i]), (-1.0, dn[i])):
+            if keep:
+                rows_p.append(side * sf_g[ln])
+                rows_w.append(side * sf_w[ln])
+                rows_s.append(side * load_sf[ln])
+                rhs.append(rating[ln] + side * load_sf[ln] * load)
+    if not rhs:
+        return empty
+    return HourGrid(farms, np.array(rows_p), np.array(rows_w), np.array(rows_s), np.array(rhs))
 
 
 def applicable(net: TrainedModel | None, n_units: int) -> str | None:
@@ -136,9 +194,12 @@ def _merit_order(rows, pmin, pmax, mc, load, wind, curtail: bool, shedding: bool
     return p, w, shed, ok
 
 
-def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, cfg):
+def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, cfg,
+             grid: HourGrid | None = None):
     """The cheapest secure one-hour dispatch cost of commitment ``c`` with the trips ``ks``
-    (largest-unit: one of them, ``ks = [k]``, is the largest), or inf."""
+    (largest-unit: one of them, ``ks = [k]``, is the largest), or inf.  With ``grid`` the
+    wind is dispatched per farm and the line sides are kept (at the quick day's evening
+    peak they cut the headroom network's best prediction from 49.435 to 49.205 Hz)."""
     n_on = len(on)
     blocks = []  # per trip: (A0, a [n_on], aw, hyp [(zP_row, zW, z0, w2)])
     for k in ks:
@@ -165,7 +226,9 @@ def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, 
             return np.inf
         blocks.append((a0, a, aw, hyp))
     n_s = sum(len(b[3]) for b in blocks)
-    nv = n_on + 2 + n_s  # P_on, W, shed, s
+    sides = grid is not None and len(grid.rhs) > 0
+    n_f = len(grid.farms_mw) if sides else 0
+    nv = n_on + 2 + n_s + n_f  # P_on, W, shed, s, wind per farm (with line sides)
     rows, rhs = [], []
     j = n_on + 2
     for a0, a, aw, hyp in blocks:
@@ -189,13 +252,27 @@ def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, 
                 r[i], r[ik] = 1.0, -1.0
                 rows.append(r)
                 rhs.append(0.0)
+    fc = n_on + 2 + n_s
+    if sides:  # flow = a_p P + a_w w + a_s shed <= rhs, W = sum of the farms' w
+        for a_p, a_w, a_s, b in zip(grid.a_p, grid.a_w, grid.a_s, grid.rhs):
+            r = np.zeros(nv)
+            r[:n_on], r[n_on + 1], r[fc:] = a_p[on], a_s, a_w
+            rows.append(r)
+            rhs.append(b)
     cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
-    cvec = np.r_[mc[on], -cc, cfg.voll_per_mwh if cfg.shedding else 0.0, np.zeros(n_s)]
-    aeq = np.zeros((1, nv))
+    cvec = np.r_[mc[on], -cc, cfg.voll_per_mwh if cfg.shedding else 0.0, np.zeros(n_s),
+                 np.zeros(n_f)]
+    aeq = np.zeros((1 + bool(sides), nv))
     aeq[0, :n_on + 2] = 1.0
-    lb = np.r_[pmin[on], 0.0 if cfg.curtailment else wind, 0.0, np.zeros(n_s)]
-    ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf)]
-    res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, [load], lb, ub)
+    beq = [load]
+    if sides:
+        aeq[1, n_on], aeq[1, fc:] = 1.0, -1.0
+        beq.append(0.0)
+    farms = grid.farms_mw if sides else np.zeros(0)
+    lb = np.r_[pmin[on], 0.0 if cfg.curtailment else wind, 0.0, np.zeros(n_s),
+               np.zeros(n_f) if cfg.curtailment else farms]
+    ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf), farms]
+    res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, beq, lb, ub)
     if res.status != 0:  # infeasible: no secure dispatch; any other failure: unknown
         return np.inf if res.infeasible else np.nan
     return float(res.fun) + cc * wind
@@ -224,7 +301,12 @@ def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> C
         ed = rows @ nl + p @ mc + (cfg.voll_per_mwh if cfg.shedding else 0.0) * shed \
             + cc * (wind - w)
         tab.rows[t], tab.cost[t], tab.hour[t] = rows, ed, (load, wind)
-        tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t])
+        grid = tab.grid[t] = hour_grid(uc, t)
+        # the merit order is the cheapest dispatch; where it also keeps the lines (its wind
+        # split by availability) it is the cheapest one with them, so its cost is settled
+        share = grid.farms_mw / max(float(grid.farms_mw.sum()), 1e-9)
+        tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t]) \
+            & grid.ok(p, w[:, None] * share[None, :], shed)
     tab.info.update(commit_cost_columns=int(sum(len(r) for r in tab.rows.values())),
                     commit_cost_merit_secure=int(sum(e.sum() for e in tab.exact.values())),
                     commit_cost_lps=0,
@@ -312,7 +394,7 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
 
             def settle(i):
                 b = _hour_lp(nw, table.rows[t][i], load, wind, criterion, bound_t[t], mc, nl,
-                             pmin, pmax, uc.settings, stats)
+                             pmin, pmax, uc.settings, stats, table.grid.get(t))
                 if np.isnan(b):  # an LP failed: the merit-order cost stays, still a bound
                     stats["failed"] = stats.get("failed", 0) + 1
                 else:
@@ -338,7 +420,8 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
     return bounds
 
 
-def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats) -> float:
+def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats,
+             grid: HourGrid | None = None) -> float:
     """``b`` of commitment ``c`` in an hour by its LPs (inf: no secure dispatch; nan: an LP
     failed, so the caller keeps the merit-order cost)."""
     on = np.flatnonzero(c > 0.5)
@@ -347,14 +430,15 @@ def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats
         for k in on:
             if pmax[k] < pmin[on].max() - 1e-9:
                 continue  # k can never be the largest
-            v = _lp_cost(nw, c, on, [k], criterion, load, wind, bound, mc, pmin, pmax, cfg)
+            v = _lp_cost(nw, c, on, [k], criterion, load, wind, bound, mc, pmin, pmax, cfg,
+                         grid)
             stats["lps"] += 1
             if np.isnan(v):
                 return np.nan  # the minimum over k is unknown
             best = min(best, v)
     else:
         best = _lp_cost(nw, c, on, list(on), criterion, load, wind, bound, mc, pmin,
-                        pmax, cfg)
+                        pmax, cfg, grid)
         stats["lps"] += 1
     if np.isnan(best):
         return np.nan
