@@ -4,10 +4,14 @@ Branch-and-check fits hundreds of tiny LPs per solve (envelope fits, hull cuts: 
 columns).  ``scipy.optimize.linprog`` spends about as long checking its options as HiGHS
 spends solving them, so these go straight to ``Highs_lpCall`` through the HiGHS library that
 python-mip's HiGHS backend loads (``highsbox``); scipy is the fallback when that library is
-missing.  Same solver, same answers (a test compares them).
+missing.  Same solver, same answers (a test compares them).  Each thread keeps one HiGHS
+instance with presolve off (``Highs_passLp`` replaces its model, basis and solution): 0.37 ms
+per commitment-cost LP against 0.85 ms for ``Highs_lpCall``, which builds and presolves a new
+instance per call (400 recorded LPs of the quick day, identical optima).
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +40,17 @@ def _highs():
 
 
 _LIB = None
+_LOCAL = threading.local()  # one HiGHS instance per thread (an instance is not thread-safe)
+
+
+def _instance(ffi, lib):
+    h = getattr(_LOCAL, "highs", None)
+    if h is None:
+        h = lib.Highs_create()
+        lib.Highs_setBoolOptionValue(h, b"output_flag", 0)
+        lib.Highs_setStringOptionValue(h, b"presolve", b"off")  # tiny LPs: pure overhead
+        _LOCAL.highs = h
+    return h
 
 
 def linprog(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, lb=None, ub=None) -> LPResult:
@@ -76,18 +91,27 @@ def linprog(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, lb=None, ub=None) -> 
     lb, ub = np.ascontiguousarray(lb), np.ascontiguousarray(ub)
     x, col_dual = np.zeros(n), np.zeros(n)
     row_val, row_dual = np.zeros(m), np.zeros(m)
-    col_basis, row_basis = np.zeros(n, dtype=np.int32), np.zeros(m, dtype=np.int32)
     status = np.zeros(1, dtype=np.int32)
 
     def ptr(arr, kind):
         return ffi.cast(kind, ffi.from_buffer(arr)) if arr.size else ffi.NULL
 
     d, i = "double*", "HighsInt*"
-    rc = lib.Highs_lpCall(n, m, int(values.size), 1, 1, 0.0, ptr(c, d), ptr(lb, d), ptr(ub, d),
-                          ptr(row_lo, d), ptr(row_hi, d), ptr(start, i), ptr(index, i),
-                          ptr(values, d), ptr(x, d), ptr(col_dual, d), ptr(row_val, d),
-                          ptr(row_dual, d), ptr(col_basis, i), ptr(row_basis, i),
-                          ptr(status, i))
+    h = _instance(ffi, lib)
+    rc = lib.Highs_passLp(h, n, m, int(values.size), 1, 1, 0.0, ptr(c, d), ptr(lb, d),
+                          ptr(ub, d), ptr(row_lo, d), ptr(row_hi, d), ptr(start, i),
+                          ptr(index, i), ptr(values, d))
+    if rc >= 0:
+        rc = lib.Highs_run(h)
+        # the run started HiGHS's process-wide scheduler with this instance's thread count;
+        # a model asking another count (python-mip's, `[uc] threads`) would then fail to
+        # run, so it is released as Highs_lpCall's instance released it
+        lib.Highs_resetGlobalScheduler(1)
+    if rc >= 0:
+        status[0] = lib.Highs_getModelStatus(h)
+        if int(status[0]) == _MODEL_OPTIMAL:
+            lib.Highs_getSolution(h, ptr(x, d), ptr(col_dual, d), ptr(row_val, d),
+                                  ptr(row_dual, d))
     if rc < 0 or int(status[0]) != _MODEL_OPTIMAL:
         return LPResult(1, None, None, None, None,
                         infeasible=rc >= 0 and int(status[0]) == _MODEL_INFEASIBLE)
