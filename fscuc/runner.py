@@ -925,19 +925,33 @@ class Runner:
                 chains.pop(item.split("#")[0])
             for name in [n for n in chains if chains[n]["case"].rounds >= r]:
                 item, case = round_item(name, r), chains[name]["case"]
-                key = self.plan.keys[("solve", item)]
+                key, prev = self.plan.keys[("solve", item)], chains[name]["solve"]
                 chains[name]["solve"] = key
                 if not self._have("solves", key, "solve", item):
                     if case.closed_loop["backoff"]:  # the round's per-hour bounds
                         case = dataclasses.replace(case, uc={
                             **case.uc, "backoff_hz": [float(b) for b in
-                                                      chains[name]["backoff"]]})
+                                                      chains[name]["backoff"]],
+                            **self._floor(case, prev)})
                     solves_todo.append((item, case, key, self.plan.keys[("model", item)]))
             pts_of = {round_item(n, r): chains[n]["points"] for n in chains}
             for item in self._solve(solves_todo, pts_of):
                 chains.pop(item.split("#")[0])
             for name in [n for n in chains if chains[n]["case"].rounds >= r]:
                 self._validate(round_item(name, r), chains[name]["solve"], chains[name]["case"])
+
+    def _floor(self, case, prev_key: str) -> dict[str, float]:
+        """``{"bound_floor": b}``: the previous round's proven bound, when this round's UC
+        is a restriction of that one (the same model: no retraining; a back-off never
+        lowers an hour's bound), else ``{}``."""
+        if case.closed_loop["retrain"]:
+            return {}
+        with self.store.transaction() as con:
+            row = con.execute("SELECT best_bound, status FROM solves WHERE solve_key = ?",
+                              [prev_key]).fetchone()
+        if row is None or row[0] is None or row[1] not in ("optimal", "feasible"):
+            return {}
+        return {"bound_floor": float(row[0])}
 
     def _next_backoff(self, prev_hz: np.ndarray, row: dict[str, Any], cl: dict[str, Any]
                       ) -> np.ndarray:

@@ -38,6 +38,33 @@ def test_backoff_settings_are_checked_and_written_only_when_set():
         assert "[0, 10] Hz" in str(err.value)
 
 
+def test_a_bound_floor_raises_only_a_weaker_bound_and_may_close_the_gap():
+    from fscuc.milp.solve import with_floor
+    from fscuc.types import Solution
+
+    assert "bound_floor" not in check_uc_settings({})
+    assert check_uc_settings({"bound_floor": 100})["bound_floor"] == 100.0
+    with pytest.raises(ParamError, match="bound_floor"):
+        check_uc_settings({"bound_floor": "high"})
+
+    def sol(bound, status="feasible"):
+        return Solution(status, 100.0, bound, None if bound is None else (100.0 - bound) / 100,
+                        1.0, None, None, None, 0, 0, 0)
+
+    cfg = UCSettings.of({"bound_floor": 99.995, "mip_gap": 1e-4})
+    out = with_floor(sol(90.0), cfg)
+    assert out.best_bound == 99.995 and out.gap == pytest.approx(5e-5)
+    assert out.status == "optimal" and out.info["bound_from_floor"]
+    assert with_floor(sol(None), cfg).best_bound == 99.995
+    kept = with_floor(sol(99.999), cfg)  # a better bound of its own stays
+    assert kept.best_bound == 99.999 and "bound_from_floor" not in kept.info
+    over = with_floor(sol(90.0), UCSettings.of({"bound_floor": 120.0}))
+    assert over.best_bound == 100.0 and over.gap == 0.0  # never above the objective
+    assert with_floor(sol(90.0), UCSettings.of({})).best_bound == 90.0
+    none = Solution("infeasible", None, None, None, 1.0, None, None, None, 0, 0, 0)
+    assert with_floor(none, cfg).best_bound is None
+
+
 def test_a_backoff_that_does_not_fit_the_day_or_the_model_is_a_param_error():
     system, day = small_system(), small_day(4)
     G = system.units.count

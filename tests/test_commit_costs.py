@@ -228,9 +228,44 @@ def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):
                    CbcBackend())
     assert off.info["commit_cost_skipped"] == "commit_costs = false"
     assert "commit_cost_bound" not in off.info
-    short = solve_uc(system, day, net, {**base, "formulation": "check", "time_limit_s": 10},
+    short = solve_uc(system, day, net, {**base, "formulation": "check", "time_limit_s": 4},
                      CbcBackend())
     assert "left, under" in short.info["commit_cost_skipped"]
+
+
+def test_bound_runs_first_when_the_base_repair_gave_an_incumbent(monkeypatch):
+    """With an incumbent before the loop, the bound runs first (with it for the fixing) and
+    the loop starts from its bound; the solve keeps the better of the two bounds."""
+    from fscuc.milp import lazy
+
+    system, day = small_system(), small_day(6)
+    net = physical_concave_net(system.units.count)
+    _binding(net, system, day, "largest-unit")
+    base = {"time_limit_s": 60, "criterion": "largest-unit", "mip_gap": 0.0}
+    tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+    order, bound, run = [], lazy._commit_cost_bound, lazy._Loop.run
+
+    def spy_bound(ctx, out, *args):
+        order.append(("bound", out.incumbent is not None))
+        res = bound(ctx, out, *args)
+        order.append(("bound result", res.best_bound))
+        return res
+
+    def spy_run(self, inc, lb0):
+        order.append(("loop", lb0))
+        res = run(self, inc, lb0)
+        return dataclasses.replace(res, best_bound=None)  # the loop's own bound lost
+
+    monkeypatch.setattr(lazy, "_commit_cost_bound", spy_bound)
+    monkeypatch.setattr(lazy._Loop, "run", spy_run)
+    sol = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
+    assert sol.info["formulation"] == "check-lazy" and sol.info["incumbent_from_base_repair"]
+    assert [o[0] for o in order] == ["bound", "bound result", "loop"], order
+    assert order[0][1] and sol.info["commit_cost_first"]
+    assert order[2][1] == pytest.approx(order[1][1])  # the loop starts at the bound's bound
+    assert sol.best_bound == pytest.approx(order[1][1])
+    assert sol.best_bound <= tight.objective * (1 + 1e-7) + 1e-6
+    assert sol.objective == pytest.approx(tight.objective, rel=1e-6)
 
 
 def test_loop_repairs_stay_within_the_loops_share(monkeypatch):
@@ -250,6 +285,8 @@ def test_loop_repairs_stay_within_the_loops_share(monkeypatch):
 
     def spy_repair(*args):
         seen["caps"].append((seen["loop_end"], args[7]))
+        if seen["loop_end"] is None:
+            return None  # no base repair: the loop runs first, the bound after it
         return repair(*args)
 
     monkeypatch.setattr(lazy._Loop, "run", spy_run)
@@ -258,6 +295,7 @@ def test_loop_repairs_stay_within_the_loops_share(monkeypatch):
     sol = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": "largest-unit",
                                       "mip_gap": 0.0, "formulation": "check"}, CbcBackend())
     assert sol.info["formulation"] == "check-lazy" and "commit_cost_skipped" not in sol.info
+    assert "commit_cost_first" not in sol.info
     in_loop = [(end, cap) for end, cap in seen["caps"] if end is not None]
     assert in_loop, "the loop repaired nothing: the test does not reach its point"
     assert all(cap <= end + 1e-6 for end, cap in in_loop)

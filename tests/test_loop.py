@@ -268,12 +268,18 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
                                       "WHERE item LIKE 'opt%'")}
     assert len(models) == 1  # not retrained
     prev = np.zeros(6)
+    (prev_bound,) = _rows(db, "SELECT best_bound FROM current_solves WHERE item = 'opt'")[0]
     for r in range(1, last):
-        (settings,) = _rows(db, "SELECT settings FROM current_solves WHERE item = ?",
-                            [f"opt#{r}"])[0]
+        settings, bound = _rows(db, "SELECT settings, best_bound FROM current_solves "
+                                    "WHERE item = ?", [f"opt#{r}"])[0]
         backoff = np.array(json.loads(settings)["backoff_hz"])
         assert backoff.shape == (6,) and (backoff >= prev).all() and backoff.max() > 0
         prev = backoff
+        # the round only raised bounds: the round before's proven bound is its floor
+        assert prev_bound is not None
+        assert json.loads(settings)["bound_floor"] == pytest.approx(prev_bound, rel=1e-12)
+        assert bound >= prev_bound * (1 - 1e-12)
+        prev_bound = bound
     # the report's per-round table shows each round's back-off
     md = render_markdown(str(db), resolve_study(str(db), None))
     assert "back-off" in md and re.search(r"\| \d h, max \d\.\d{3} Hz \|", md)

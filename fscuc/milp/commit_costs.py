@@ -51,11 +51,11 @@ from fscuc.types import TrainedModel
 MAX_UNITS = 12
 #: Relative slack on the incumbent when fixing columns (float64 safety).
 PRUNE_TOL = 1e-7
-#: Seconds the solve must have left for the bound to run.  On the quick day at a 15 s limit
-#: (7 s left after the start's repair) it settled one LP round, its MILP found nothing, and
-#: the master it took the time from would have proven more (1,370,875 against 1,385,572);
-#: at 40 s it proves 1,434,453 (gap 1.20 %, against 4.3 % without it).
-MIN_LEFT_S = 20.0
+#: Seconds the solve must have left for the bound to run.  Quick day, headroom [16], the
+#: base repair's incumbent 1,451,881 (session 14, bound run alone for a budget): 5 s proves
+#: 1,370,875 (one LP round, the MILP found nothing: less than a master's 1,385,572), 8 s
+#: 1,407,154 (3.08 %), 12 s 1,440,585 (0.78 %), 20 s 1,442,558 (0.64 %).
+MIN_LEFT_S = 8.0
 #: Per hour and round, the unsettled commitments cheaper than the support's new cost that
 #: are settled along with it.
 NEAR_PER_ROUND = 8

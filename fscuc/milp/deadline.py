@@ -39,6 +39,9 @@ SHARES: dict[str, float] = {
     "commit_costs": 0.5,
     # ... and of what is left when it starts, the polish of its commitment at the end
     "commit_cost_polish": 0.15,
+    # ... or, when the base repair left an incumbent, the bound runs first and leaves this
+    # share of the time left to its polish and the loop after it
+    "commit_cost_loop": 0.1,
     # check-lazy: a round's polish at most
     "lazy_polish": 0.25,
     # check-lazy: one repair, as a share of the time *left* (at short limits the repair is

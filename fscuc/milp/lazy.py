@@ -245,21 +245,40 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     # stopped early by its time share reports a useless one (47,557 on the quick day)
     info.base_bound = starts.base_bound
     lp = root_lp(ctx, uc.model)
-    lb0 = max((b for b in (lp, starts.base_bound) if b is not None), default=None)
-    # the commitment-cost bound takes the last part of the limit, after the loop (whose
-    # masters and polishes find the schedules), with the loop's incumbent for its fixing
+    lb0 = max((b for b in (lp, starts.base_bound, ctx.cfg.bound_floor) if b is not None),
+              default=None)
     why = _commit_cost_skip(ctx)
-    loop_ctx = ctx
+    if why is not None:
+        info.update({"commit_cost_skipped": why})
+    loop = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
+                 repaired)
+    if why is None and incumbent is not None:
+        # an incumbent already (the base repair's, mostly): the bound first, with it for the
+        # fixing, then the loop with the rest.  The loop's masters rarely beat the repair
+        # (quick day, 20 s: one 12 s master returned case (a)'s commitment again and left
+        # the gap at 4.3 %; the bound in those 12 s proves 0.78 %)
+        info.update({"commit_cost_first": True})
+        pre = LoopOutcome("feasible", incumbent, lb0, [], 0, "", "start")
+        pre = _commit_cost_bound(ctx, pre, shed_cap_mw, table, uc, secure,
+                                 SHARES["commit_cost_loop"])
+        out = loop.run(pre.incumbent, pre.best_bound)
+        lb = max((b for b in (out.best_bound, pre.best_bound) if b is not None), default=None)
+        out = dataclasses.replace(out, best_bound=lb, source=pre.source
+                                  if out.source == "start" else out.source)
+        if out.status == "feasible" and lb is not None and proven(out.incumbent, lb,
+                                                                  ctx.cfg.mip_gap):
+            out = dataclasses.replace(out, status="optimal")
+        return _finish(ctx, out, table, uc, lp)
+    # no incumbent yet: the loop first (its masters and polishes find the schedules), the
+    # bound in the last part of the limit, with the loop's incumbent for its fixing
     if why is None:
         left = ctx.deadline.left()
-        loop_ctx = dataclasses.replace(ctx, deadline=Deadline(
+        loop.ctx = dataclasses.replace(ctx, deadline=Deadline(
             ctx.t0, ctx.deadline.limit_s - SHARES["commit_costs"] * left))
-    else:
-        info.update({"commit_cost_skipped": why})
-    out = _Loop(loop_ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
-                repaired).run(incumbent, lb0)
+    out = loop.run(incumbent, lb0)
     if why is None and out.status not in ("optimal", "infeasible"):
-        out = _commit_cost_bound(ctx, out, shed_cap_mw, table, uc, secure)
+        out = _commit_cost_bound(ctx, out, shed_cap_mw, table, uc, secure,
+                                 SHARES["commit_cost_polish"])
     return _finish(ctx, out, table, uc, lp)
 
 
@@ -274,13 +293,13 @@ def _commit_cost_skip(ctx: UCSolve) -> str | None:
 
 
 def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyTable,
-                       uc: UCModel, secure) -> LoopOutcome:
-    """:func:`fscuc.milp.commit_costs.bound_solve` until shortly before the deadline, then
-    the bound MILP's commitment polished with the exact network (a schedule when ramps and
-    lines let it be one): the loop's outcome with the better bound and incumbent, and
+                       uc: UCModel, secure, keep: float) -> LoopOutcome:
+    """:func:`fscuc.milp.commit_costs.bound_solve` until ``keep`` (a share) of the time left
+    remains, then the bound MILP's commitment polished with the exact network (a schedule
+    when ramps and lines let it be one): ``out`` with the better bound and incumbent, and
     "optimal" if the bound proves the incumbent."""
     inc = out.incumbent
-    end = ctx.deadline.end - SHARES["commit_cost_polish"] * max(0.0, ctx.deadline.left())
+    end = ctx.deadline.end - keep * max(0.0, ctx.deadline.left())
     try:
         res = commit_costs.bound_solve(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.bound_t,
                                        layout_of(ctx.net, ctx.system), shed_cap_mw,

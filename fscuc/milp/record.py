@@ -75,6 +75,7 @@ class SolveInfo:
     incumbent_from_base_repair: bool | None = None
     # check-lazy: the commitment-cost bound (fscuc.milp.commit_costs)
     commit_cost_skipped: str | None = None  # why it did not run
+    commit_cost_first: bool | None = None  # it ran before the loop (an incumbent was there)
     commit_cost_error: str | None = None
     commit_cost_columns: int | None = None  # (hour, commitment) columns
     commit_cost_merit_secure: int | None = None  # ... whose merit-order dispatch is secure

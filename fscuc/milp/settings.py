@@ -86,6 +86,12 @@ UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}
         "per-hour back-off of a nadir predictor's bound: hour t asks prediction >= bound + "
         "backoff_hz[t] (iterative back-off, Roald & Andersson 2018)", check=_backoff,
         values=_BACKOFF_VALUES),
+    # set by a back-off closed loop (fscuc.runner): a round's UC is a restriction of the one
+    # before it (the same model, no hour's bound lower), so that round's proven bound holds
+    Key("bound_floor", "num", None,
+        "a proven lower bound on this UC's objective (the solve's bound starts there): the "
+        "closed loop sets it to the previous round's bound when the round only raises "
+        "bounds", optional=True),
 ))
 
 
@@ -105,6 +111,8 @@ def _written(out: dict[str, Any]) -> dict[str, Any]:
         del out["commit_costs"]
     if not out["backoff_hz"]:
         del out["backoff_hz"]
+    if out.get("bound_floor", 0.0) is None:
+        del out["bound_floor"]
     return out
 
 
@@ -140,6 +148,7 @@ class UCSettings:
     commit_costs: bool = True
     tie_mw: float = 0.0
     backoff_hz: tuple[float, ...] = ()  # empty: no back-off (all zeros are read as empty)
+    bound_floor: float | None = None
 
     @classmethod
     def of(cls, params: "UCSettings | Mapping[str, Any] | None") -> "UCSettings":

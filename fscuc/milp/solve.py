@@ -49,11 +49,26 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings, bac
     ctx = UCSolve(system, day, model, cfg, backend, deadline, info, progress,
                   resolve=lambda sub: solve_uc(system, day, model, sub, backend))
     try:
-        return _solve(ctx)
+        return with_floor(_solve(ctx), cfg)
     except Exception as exc:  # a fault in building or solving is a status, not a crash
         return failed_solution("error",
                                f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}",
                                deadline.elapsed())
+
+
+def with_floor(sol: Solution, cfg: UCSettings) -> Solution:
+    """``sol`` with ``[uc] bound_floor`` as its best bound where that is higher (never above
+    its objective), the gap recomputed, and "optimal" when that closes it."""
+    floor = cfg.bound_floor
+    if floor is None or sol.objective is None or (sol.best_bound is not None
+                                                  and sol.best_bound >= floor):
+        return sol
+    sol.best_bound = min(float(floor), float(sol.objective))
+    sol.gap = max(0.0, (sol.objective - sol.best_bound) / max(abs(sol.objective), 1e-9))
+    sol.info["bound_from_floor"] = True
+    if sol.status == "feasible" and sol.gap <= cfg.mip_gap + 1e-12:
+        sol.status = "optimal"
+    return sol
 
 
 def _solve(ctx: UCSolve) -> Solution:
