@@ -292,6 +292,10 @@ def test_loop_repairs_stay_within_the_loops_share(monkeypatch):
     monkeypatch.setattr(lazy._Loop, "run", spy_run)
     monkeypatch.setattr(lazy, "repair", spy_repair)
     monkeypatch.setattr(lazy, "polish", lambda *a, **k: None)  # every insecure master repairs
+    # no incumbent before the loop (no start schedule, no base repair): the loop runs first
+    from fscuc.milp import solve as solve_mod
+    monkeypatch.setitem(solve_mod.STRATEGIES, "check-lazy", lambda ctx, st: lazy.solve(
+        ctx, dataclasses.replace(st, schedule=None)))
     sol = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": "largest-unit",
                                       "mip_gap": 0.0, "formulation": "check"}, CbcBackend())
     assert sol.info["formulation"] == "check-lazy" and "commit_cost_skipped" not in sol.info
