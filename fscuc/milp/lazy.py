@@ -252,13 +252,14 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
         info.update({"commit_cost_skipped": why})
     loop = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
                  repaired)
-    if why is None and incumbent is not None and float(incumbent[0]["shed_mw"].sum()) < 1e-6:
-        # an incumbent that sheds nothing already (the base repair's, mostly): the bound
-        # first, with it for the fixing, then the loop with the rest.  The loop's masters
-        # rarely beat such a repair (quick day, 20 s: one 12 s master returned case (a)'s
-        # commitment again and left the gap at 4.3 %; the bound in those 12 s proves 0.78 %).
-        # One that sheds is where the loop must find the schedules (every-online-unit [8]:
-        # the bound first left the start's shedding incumbent, gap 50.2 %, docs/milp.md)
+    if why is None and info.incumbent_from_base_repair and \
+            float(incumbent[0]["shed_mw"].sum()) < 1e-6:
+        # the base repair's incumbent, shedding nothing: the bound first, with it for the
+        # fixing, then the loop with the rest.  The loop's masters rarely beat that repair
+        # (quick day, 20 s: one 12 s master returned case (a)'s commitment again and left
+        # the gap at 4.3 %; the bound in those 12 s proves 0.78 %).  Otherwise the loop is
+        # where the schedules come from (every-online-unit [8]: the bound first left the
+        # start's shedding incumbent, gap 50.2 %, docs/milp.md)
         info.update({"commit_cost_first": True})
         pre = LoopOutcome("feasible", incumbent, lb0, [], 0, "", "start")
         pre = _commit_cost_bound(ctx, pre, shed_cap_mw, table, uc, secure,
