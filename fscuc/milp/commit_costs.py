@@ -467,6 +467,17 @@ def _secure(net, system, rows, p, load, wind, criterion, bound) -> np.ndarray:
     return ok
 
 
+def _no_heuristics(m) -> None:
+    """HiGHS without its primal heuristics: only the bound is wanted.  Quick day, 20 s for the
+    bound (session 14): with them its MILP stopped at 0.47-0.64 % after running 3-6 s past
+    its limit; without, it proved its optimum (1,447,905, 0.27 % below the incumbent) in
+    13.6 s.  python-mip has no public option setter; without it the defaults stay."""
+    try:
+        m.solver._set_double_option_value("mip_heuristic_effort", 0.0)
+    except Exception:  # another python-mip: its defaults
+        pass
+
+
 @dataclass
 class Bound:
     """What :func:`bound_solve` proved: a lower bound on the constrained UC (or on any
@@ -508,6 +519,7 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
     left = end_s - time.perf_counter()
     if left > 0.5:
         m.max_mip_gap = float(cfg.mip_gap)
+        _no_heuristics(m)
         st = m.optimize(max_seconds=left)
         info["commit_cost_milp_status"] = st.name.lower()
         if st in (mip.OptimizationStatus.OPTIMAL, mip.OptimizationStatus.FEASIBLE,
