@@ -6,6 +6,9 @@ docs/milp.md): in-process that kills the run, in a process pool it breaks the po
 child is started with ``spawn`` (a fresh interpreter: no torch or HiGHS threads inherited),
 its progress calls come back through a pipe, and its stderr goes to a file whose last lines
 explain a crash.  A child still alive well past its time limit is killed (a hung solver).
+CBC's own crash handler can hang after the abort (it calls ``malloc`` inside a ``free`` that
+failed: a deadlock, seen in session 14), so a child whose error output shows a crash
+handler's message is killed a few seconds later instead of at its time limit.
 """
 from __future__ import annotations
 
@@ -21,13 +24,22 @@ from typing import Any
 from fscuc.protocols import Progress, no_progress
 
 
-class ChildDied(RuntimeError):
-    """The child process ended without a result: killed by a signal, exited, or hung."""
+#: What a native crash handler writes before it may hang (CBC: "ERROR while running Cbc.
+#: Signal SIGABRT caught. Getting stack trace.").
+CRASH_MARKERS = ("Signal SIGABRT caught", "Signal SIGSEGV caught", "Signal SIGBUS caught",
+                 "Signal SIGFPE caught", "Signal SIGILL caught")
+#: Seconds a child that wrote a crash marker gets to end by itself before it is killed.
+CRASH_GRACE_S = 3.0
 
-    def __init__(self, how: str, stderr_tail: str):
+
+class ChildDied(RuntimeError):
+    """The child process ended without a result: killed by a signal, exited, or hung.
+    ``crashed``: it died of (or hung in) a native crash, not of its time limit."""
+
+    def __init__(self, how: str, stderr_tail: str, crashed: bool = True):
         text = how + (f" (its last error output: {stderr_tail})" if stderr_tail else "")
         super().__init__(text)
-        self.how, self.stderr_tail = how, stderr_tail
+        self.how, self.stderr_tail, self.crashed = how, stderr_tail, crashed
 
 
 def can_isolate() -> bool:
@@ -109,6 +121,7 @@ def call(fn: Callable[[Any, Progress], Any], arg: Any, *, progress: Progress = n
         proc.start()
         child.close()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        watch = _CrashWatch(err_path)
         while True:
             msg = None
             try:
@@ -132,11 +145,16 @@ def call(fn: Callable[[Any, Progress], Any], arg: Any, *, progress: Progress = n
             if not proc.is_alive() and not parent.poll(0):
                 proc.join()
                 raise ChildDied(f"{what} {_how(proc.exitcode)}", _tail(err_path))
+            if watch.hung():
+                proc.kill()
+                proc.join(5.0)
+                raise ChildDied(f"{what} crashed and hung in its crash handler, and was "
+                                "killed", _tail(err_path))
             if deadline is not None and time.monotonic() > deadline:
                 proc.kill()
                 proc.join(5.0)
                 raise ChildDied(f"{what} ran {timeout_s:.0f} s, past its time limit, and "
-                                "was killed", _tail(err_path))
+                                "was killed", _tail(err_path), crashed=False)
     finally:
         if proc.is_alive():
             proc.kill()
@@ -146,6 +164,35 @@ def call(fn: Callable[[Any, Progress], Any], arg: Any, *, progress: Progress = n
             os.unlink(err_path)
         except OSError:
             pass
+
+
+class _CrashWatch:
+    """Reads the child's error output when it grows (at most once a second) for a crash
+    marker; :meth:`hung` is true once one has been there for :data:`CRASH_GRACE_S`."""
+
+    def __init__(self, path: str):
+        self.path, self.size, self.next_s, self.seen_s = path, 0, 0.0, None
+
+    def hung(self) -> bool:
+        now = time.monotonic()
+        if self.seen_s is not None:
+            return now - self.seen_s > CRASH_GRACE_S
+        if now < self.next_s:
+            return False
+        self.next_s = now + 1.0
+        try:
+            size = os.path.getsize(self.path)
+            if size == self.size:
+                return False
+            with open(self.path, errors="replace") as fh:
+                fh.seek(max(0, self.size - 64))  # a marker may straddle two reads
+                text = fh.read()
+            self.size = size
+        except OSError:
+            return False
+        if any(m in text for m in CRASH_MARKERS):
+            self.seen_s = now
+        return False
 
 
 def _forward(err_path: str) -> None:

@@ -400,8 +400,9 @@ def _solve_here(task: dict, progress) -> Solution:
 
 def solve_task(task: dict):
     """One UC solve, in a child process when the backend can be loaded there (an entry-point
-    plugin or an importable in-process module): a native solver crash then becomes a stored
-    ``error`` status and the study goes on (see :mod:`fscuc.isolate`)."""
+    plugin or an importable in-process module): a native solver crash is then retried once in
+    a fresh process, and a second one becomes a stored ``error`` status while the study goes
+    on (see :mod:`fscuc.isolate`)."""
     from fscuc.milp.record import failed_solution
     from fscuc.milp.settings import check_uc_settings
 
@@ -413,13 +414,24 @@ def solve_task(task: dict):
     else:
         limit = check_uc_settings(task["uc"])["time_limit_s"]
         t0 = time.perf_counter()
-        try:
-            sol = isolate.call(_solve_here, {k: v for k, v in task.items() if k != "progress"},
-                               progress=progress, timeout_s=3.0 * limit + 300.0,
-                               what=f"the {name} solve process")
-        except isolate.ChildDied as exc:
-            sol = failed_solution("error", str(exc), time.perf_counter() - t0,
-                                  info={"isolated": True})
+        crash = None
+        for _ in range(2):  # a native crash is retried once in a fresh process
+            try:
+                sol = isolate.call(_solve_here,
+                                   {k: v for k, v in task.items() if k != "progress"},
+                                   progress=progress, timeout_s=3.0 * limit + 300.0,
+                                   what=f"the {name} solve process")
+            except isolate.ChildDied as exc:
+                sol = failed_solution("error", str(exc), time.perf_counter() - t0,
+                                      info={"isolated": True})
+                if exc.crashed and crash is None:
+                    crash = str(exc)
+                    continue
+            break
+        if crash is not None:
+            # the bundled CBC aborted twice in session 14 ("double free or corruption"),
+            # once in the README's main job; the rerun is the same solve from scratch
+            sol.info["retried_after_crash"] = crash
     return check_solution(sol, task["day"].hours, task["system"].units.count, name)
 
 

@@ -56,11 +56,24 @@ def test_a_native_abort_is_reported_with_its_error_output():
     assert "double free or corruption" in msg
 
 
+def _crash_handler_hangs(arg, progress):
+    os.write(2, b"ERROR while running Cbc. Signal SIGABRT caught. Getting stack trace.\n")
+    time.sleep(arg)  # CBC's handler deadlocked in malloc (session 14)
+
+
+def test_a_child_hung_in_its_crash_handler_is_killed_soon():
+    t0 = time.perf_counter()
+    with pytest.raises(isolate.ChildDied, match="hung in its crash handler") as info:
+        isolate.call(_crash_handler_hangs, 60, timeout_s=120.0)
+    assert time.perf_counter() - t0 < 20 and info.value.crashed
+    assert "Signal SIGABRT caught" in str(info.value)
+
+
 def test_a_hung_child_is_killed_at_its_timeout():
     t0 = time.perf_counter()
-    with pytest.raises(isolate.ChildDied, match="past its time limit"):
+    with pytest.raises(isolate.ChildDied, match="past its time limit") as info:
         isolate.call(_sleep, 60, timeout_s=1.0)
-    assert time.perf_counter() - t0 < 20
+    assert time.perf_counter() - t0 < 20 and not info.value.crashed
 
 
 class _AbortWhenLoaded:
@@ -83,6 +96,34 @@ def test_a_crashing_solve_becomes_an_error_status():
     assert sol.status == "error" and sol.commitment is None
     assert "cbc solve process was killed by SIGABRT" in sol.message
     assert sol.info["isolated"] is True
+    assert "killed by SIGABRT" in sol.info["retried_after_crash"]  # it crashed twice
+
+
+def _abort_the_first_time(flag: str):
+    """In the child: abort if ``flag`` does not exist yet (creating it), else no model."""
+    if not os.path.exists(flag):
+        open(flag, "w").close()
+        os.abort()
+    return None
+
+
+class _CrashOnce:
+    def __init__(self, flag):
+        self.flag = flag
+
+    def __reduce__(self):
+        return (_abort_the_first_time, (self.flag,))
+
+
+def test_a_solve_that_crashed_once_is_retried_in_a_fresh_process(tmp_path):
+    flag = str(tmp_path / "crashed")
+    sol = solve_task(_task(_CrashOnce(flag)))
+    assert os.path.exists(flag)  # the first child did crash
+    assert sol.status == "optimal" and sol.commitment is not None
+    assert "killed by SIGABRT" in sol.info["retried_after_crash"]
+    clean = solve_task(_task(None))
+    assert "retried_after_crash" not in clean.info
+    assert clean.objective == pytest.approx(sol.objective, rel=1e-9)
 
 
 def test_an_isolated_solve_equals_the_in_process_one():
