@@ -414,24 +414,23 @@ def solve_task(task: dict):
     else:
         limit = check_uc_settings(task["uc"])["time_limit_s"]
         t0 = time.perf_counter()
-        crash = None
-        for _ in range(2):  # a native crash is retried once in a fresh process
+
+        def attempt():
             try:
-                sol = isolate.call(_solve_here,
-                                   {k: v for k, v in task.items() if k != "progress"},
-                                   progress=progress, timeout_s=3.0 * limit + 300.0,
-                                   what=f"the {name} solve process")
+                return isolate.call(_solve_here,
+                                    {k: v for k, v in task.items() if k != "progress"},
+                                    progress=progress, timeout_s=3.0 * limit + 300.0,
+                                    what=f"the {name} solve process"), None
             except isolate.ChildDied as exc:
-                sol = failed_solution("error", str(exc), time.perf_counter() - t0,
-                                      info={"isolated": True})
-                if exc.crashed and crash is None:
-                    crash = str(exc)
-                    continue
-            break
-        if crash is not None:
+                return failed_solution("error", str(exc), time.perf_counter() - t0,
+                                       info={"isolated": True}), exc
+
+        sol, died = attempt()
+        if died is not None and died.crashed:
             # the bundled CBC aborted twice in session 14 ("double free or corruption"),
-            # once in the README's main job; the rerun is the same solve from scratch
-            sol.info["retried_after_crash"] = crash
+            # once in the README's main job: the same solve again, in a fresh process
+            sol, _ = attempt()
+            sol.info["retried_after_crash"] = str(died)
     return check_solution(sol, task["day"].hours, task["system"].units.count, name)
 
 
@@ -959,11 +958,8 @@ class Runner:
         if case.closed_loop["retrain"]:
             return {}
         with self.store.transaction() as con:
-            row = con.execute("SELECT best_bound, status FROM solves WHERE solve_key = ?",
-                              [prev_key]).fetchone()
-        if row is None or row[0] is None or row[1] not in ("optimal", "feasible"):
-            return {}
-        return {"bound_floor": float(row[0])}
+            bound = records.read_solve_bound(con, prev_key)
+        return {} if bound is None else {"bound_floor": bound}
 
     def _next_backoff(self, prev_hz: np.ndarray, row: dict[str, Any], cl: dict[str, Any]
                       ) -> np.ndarray:

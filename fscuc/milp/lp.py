@@ -2,10 +2,10 @@
 
 Branch-and-check fits hundreds of tiny LPs per solve (envelope fits, hull cuts: 10-300
 columns).  ``scipy.optimize.linprog`` spends about as long checking its options as HiGHS
-spends solving them, so these go straight to ``Highs_lpCall`` through the HiGHS library that
+spends solving them, so these go straight to HiGHS's C API through the library that
 python-mip's HiGHS backend loads (``highsbox``); scipy is the fallback when that library is
 missing.  Same solver, same answers (a test compares them).  Each thread keeps one HiGHS
-instance with presolve off (``Highs_passLp`` replaces its model, basis and solution): 0.37 ms
+instance with presolve off (``Highs_passLp`` replaces its model, basis and solution): 0.39 ms
 per commitment-cost LP against 0.85 ms for ``Highs_lpCall``, which builds and presolves a new
 instance per call (400 recorded LPs of the quick day, identical optima).
 """

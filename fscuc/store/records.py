@@ -413,6 +413,15 @@ def _solve_info(sol: Solution, meta: SolveMeta) -> dict[str, Any]:
     return {**(sol.info or {}), "isolated": False, "not_isolated": meta.not_isolated}
 
 
+def read_solve_bound(con: duckdb.DuckDBPyConnection, key: str) -> float | None:
+    """The proven lower bound of a solve that found a schedule (None without one)."""
+    row = con.execute("SELECT best_bound, status FROM solves WHERE solve_key = ?",
+                      [key]).fetchone()
+    if row is None or row[0] is None or row[1] not in ("optimal", "feasible"):
+        return None
+    return float(row[0])
+
+
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
     """(commitment [T,G], dispatch_mw [T,G], shed_mw [T], wind_used_mw) of a solve; the wind
     per farm [T,W] as dispatched, or per hour [T] for solves stored before it was kept."""
