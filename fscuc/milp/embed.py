@@ -199,8 +199,10 @@ def hypograph_neurons(net: TrainedModel) -> set[int]:
     constraint stays exact while ``y`` may sit below the forward pass (``exactness_err`` is
     then one-sided: how far ``y`` exceeds it).  A one-hidden-layer network whose neurons on
     the dispatch all have negative weights is concave in the dispatch for each commitment:
-    its only binaries are those of the commitment-only neurons."""
-    if net.info.get("shape") != "concave-dispatch" or len(net.layers) < 2:
+    its only binaries are those of the commitment-only neurons.  The repair's linearisation
+    of a free network (``shape = "dc-linearised"``, :mod:`fscuc.milp.dc_polish`) is one."""
+    if net.info.get("shape") not in ("concave-dispatch", "dc-linearised") \
+            or len(net.layers) < 2:
         return set()
     return {int(n) for n in np.flatnonzero(np.asarray(net.layers[-1].weight)[0] < 0)}
 

@@ -36,7 +36,7 @@ import time
 
 import numpy as np
 
-from fscuc.milp import commit_costs
+from fscuc.milp import commit_costs, dc_polish
 from fscuc.milp.context import UCSolve
 from fscuc.milp.deadline import FLOORS_S, SHARES, Deadline
 from fscuc.milp.embed import FEAS_EPS_HZ, layout_of
@@ -45,7 +45,7 @@ from fscuc.milp.lazy_copies import CopyTable, commitment_key, near_tie_gates
 from fscuc.milp.master import Master, build_master, proven, root_lp, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, failed_solution,
                                loop_solution, model_sizes, no_secure_message, shortfall_hz)
-from fscuc.milp.repair import repair
+from fscuc.milp.repair import repair, soft_polish
 from fscuc.milp.start import predicted
 from fscuc.milp.trips import LAZY_FEATURE_SETS, insecure, reads_dispatch, trips
 from fscuc.milp.uc import UCModel
@@ -100,12 +100,31 @@ def polish(uc: UCModel, table: CopyTable, sched: dict, optimize) -> tuple[dict, 
         _restore(saved)
 
 
+def linearised_polish(ctx: UCSolve, sched: dict, shed_cap_mw, limit_s: float):
+    """:func:`polish` for a free-shape network: :func:`fscuc.milp.repair.soft_polish`'s
+    linearised LPs at the commitment (its exact MILP has a binary per unstable neuron of
+    every copy: on the Fig. 5 day's [32] networks it did not finish in the polish's share),
+    every online unit's trip secured; for largest-unit, hours still short then secure only
+    their largest unit.  Returns (schedule, objective) when nothing falls short, else None."""
+    cfg, deadline = ctx.cfg, time.perf_counter() + limit_s
+    u = np.rint(sched["commitment"]).astype(np.int8)
+    args = (ctx.system, ctx.day, ctx.net, cfg, ctx.backend, u, shed_cap_mw)
+    out = soft_polish(*args, limit_s, point=sched)
+    if out is not None and cfg.criterion == "largest-unit" and out[2].max() > 0:
+        lu = frozenset(int(t) for t in np.flatnonzero(out[2] > 0))
+        out = soft_polish(*args, max(0.3, deadline - time.perf_counter()), lu_hours=lu,
+                          point=out[0])
+    if out is None or out[2].max() > 0:
+        return None
+    return out[0], out[1]
+
+
 class _Loop:
     """The rounds of the module doc: one master, its insecure trips, polish and repair."""
 
     def __init__(self, ctx: UCSolve, uc: UCModel, table: CopyTable, secure, start_values,
-                 repair_fn, repaired: set):
-        self.ctx, self.uc, self.table = ctx, uc, table
+                 repair_fn, repaired: set, shed_cap_mw):
+        self.ctx, self.uc, self.table, self.shed_cap_mw = ctx, uc, table, shed_cap_mw
         self.secure, self.start_values, self.repair_fn = secure, start_values, repair_fn
         self.repaired = repaired
 
@@ -119,8 +138,13 @@ class _Loop:
             return sched, float(res["objective"])
         uc, table, deadline = self.uc, self.table, self.ctx.deadline
         left = deadline.left()
-        cand = polish(uc, table, sched, lambda mm: self.optimize(mm, max(0.3, min(
-            left, deadline.share_s("lazy_polish"))))) if left > 0.3 else None
+        limit = max(0.3, min(left, deadline.share_s("lazy_polish")))
+        if left <= 0.3:
+            cand = None
+        elif dc_polish.applies(table.net):
+            cand = linearised_polish(self.ctx, sched, self.shed_cap_mw, limit)
+        else:
+            cand = polish(uc, table, sched, lambda mm: self.optimize(mm, limit))
         entry["polish"] = None if cand is None else cand[1]
         key = commitment_key(sched["commitment"])
         if (cand is None or not self.secure(cand[0])) and key not in self.repaired:
@@ -251,7 +275,7 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
     if why is not None:
         info.update({"commit_cost_skipped": why})
     loop = _Loop(ctx, uc, table, secure, _start_values(ms, system.units.count), repair_fn,
-                 repaired)
+                 repaired, shed_cap_mw)
     if why is None and info.incumbent_from_base_repair and \
             float(incumbent[0]["shed_mw"].sum()) < 1e-6:
         # the base repair's incumbent, shedding nothing: the bound first, with it for the
@@ -315,8 +339,11 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
     if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
         # at most a round's polish: with a free network it is a MILP, which once ran 19 s
         # past a 300 s limit when it had the whole rest
-        cand = polish(uc, table, res.schedule, lambda mm: ctx.optimize(mm, max(0.3, min(
-            ctx.deadline.left(), ctx.deadline.share_s("lazy_polish")))))
+        limit = max(0.3, min(ctx.deadline.left(), ctx.deadline.share_s("lazy_polish")))
+        if dc_polish.applies(ctx.net):
+            cand = linearised_polish(ctx, res.schedule, shed_cap_mw, limit)
+        else:
+            cand = polish(uc, table, res.schedule, lambda mm: ctx.optimize(mm, limit))
         ctx.info.update({"commit_cost_polish": None if cand is None else cand[1]})
         if cand is not None and secure(cand[0]) and (inc is None or cand[1] < inc[1] - 1e-9):
             inc, source = cand, "commitment costs"

@@ -40,9 +40,12 @@ class CopyTable:
         bound = self.net.bound if self.bound_t is None else float(self.bound_t[t])
         return bound + em.FEAS_EPS_HZ
 
-    def add(self, t: int, g: int, u_t: np.ndarray) -> bool:
+    def add(self, t: int, g: int, u_t: np.ndarray, net: TrainedModel | None = None) -> bool:
         """Add the copy for trip g at hour t with commitment ``u_t``; False if present.  A
-        commitment that can never be secure gets a no-good row on ``d`` instead."""
+        commitment that can never be secure gets a no-good row on ``d`` instead.  ``net``:
+        this copy's network instead of the table's (the repair's linearisation of a free
+        network at the copy's point, :mod:`fscuc.milp.dc_polish`)."""
+        net = self.net if net is None else net
         key = (t, g, commitment_key(u_t))
         if key in self.copies:
             return False
@@ -56,7 +59,7 @@ class CopyTable:
         d = mip.xsum((1 - uc.u[t][k]) if on[k] else uc.u[t][k] for k in range(G))
         if self.mu is not None and t in self.mu and on.any():  # nobody online: mu_none
             d = d + (1 - self.mu[t][g])
-        pre = self.bounds(poly, g if on.any() else None)
+        pre = self.bounds(poly, g if on.any() else None, net)
         soft = self.slack[t] if self.slack is not None else 0.0
         if pre is None or pre[-1][1][0] < self.need(t):  # never secure at this commitment
             if self.slack is None:
@@ -72,27 +75,28 @@ class CopyTable:
         x += em.extra_columns(self.layout, [float(v) for v in on], shadow["p"],
                               uc.day.load_mw[t], shadow["wind"])
         name = f"lz{t}_{g}_{len(self.copies)}"
-        y, neurons, folded = em.add_network(m, self.net, x, pre, fold=True, const_m=None,
+        y, neurons, folded = em.add_network(m, net, x, pre, fold=True, const_m=None,
                                             name=name)
         big = max(0.0, self.need(t) - float(pre[-1][0][0]))
         m.add_constr(y + soft >= self.need(t) - big * d, name=f"{name}_freq")
-        self.neurons += sum(self.net.hidden)
+        self.neurons += sum(net.hidden)
         self.folded += folded
         self.binaries += sum(1 for layer in neurons for kind, _, _ in layer if kind == "relu")
         self.copies.add(key)
         return True
 
-    def bounds(self, poly, g: int | None):
+    def bounds(self, poly, g: int | None, net: TrainedModel | None = None):
         """Every layer's bounds over ``poly`` with g tripped (None: nobody online, every
         slot 0); None if the region is empty."""
+        net = self.net if net is None else net
         G = self.uc.system.units.count
         un = self.uc.system.units
         lo, hi = bd.feature_box(poly, self.layout)
         lo[G:2 * G], hi[G:2 * G] = 0.0, 0.0
         if g is not None:
             lo[G + g], hi[G + g] = float(un.pmin_mw[g]), float(un.pmax_mw[g])
-        return bd.region_bounds(self.net.layers, poly, self.layout,
-                                bd.interval_forward(self.net.layers, lo, hi), trip=g)
+        return bd.region_bounds(net.layers, poly, self.layout,
+                                bd.interval_forward(net.layers, lo, hi), trip=g)
 
     def never_secure(self) -> dict:
         """Presolve from the bounds: per hour, trips that are never secure get their gate

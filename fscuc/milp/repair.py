@@ -15,12 +15,13 @@ import time
 import mip
 import numpy as np
 
-from fscuc.milp.backoff import hour_bounds
+from fscuc.milp import dc_polish
 from fscuc.milp import embed as em
+from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.lazy_copies import CopyTable, near_tie_gates
 from fscuc.milp.master import build_master
 from fscuc.milp.settings import UCSettings
-from fscuc.milp.trips import insecure
+from fscuc.milp.trips import insecure, trips
 
 
 #: The repair's price of a shortfall ($ per Hz and hour): 0.1 Hz costs as much as 10 MWh of
@@ -61,13 +62,43 @@ def cheapest_off(system, u_t: np.ndarray, forced_t: np.ndarray) -> int | None:
 
 
 def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limit_s: float,
-                 lu_hours: frozenset = frozenset(), shed_hours: frozenset = frozenset()):
+                 lu_hours: frozenset = frozenset(), shed_hours: frozenset = frozenset(),
+                 point: dict | None = None):
     """The cheapest dispatch at commitment ``u`` with every online unit's trip secured up to
     a priced shortfall per hour (stricter than largest-unit, so good for both criteria, and
     without mu binaries: an LP for concave-dispatch networks); in ``lu_hours`` only the
     largest unit's trip (the eq. 3 mu tie rule).  In ``shed_hours`` the trips are secured
-    without a shortfall, shedding load at its price where nothing else can.  Returns
+    without a shortfall, shedding load at its price where nothing else can.  A free-shape
+    one-hidden-layer network is linearised at ``point`` (a schedule's ``dispatch_mw`` and
+    ``wind_used_mw``; None: every online unit at Pmin) and re-linearised
+    (:mod:`fscuc.milp.dc_polish`) instead of a binary per unstable neuron.  Returns
     (schedule, fuel objective, shortfall [T]) or None."""
+    cfg = UCSettings.of(cfg)
+
+    def solve_at(nets, left_s):
+        return _dispatch_at(system, day, net, cfg, backend, u, shed_cap_mw, left_s,
+                            lu_hours, shed_hours, nets)
+
+    if not dc_polish.applies(net):
+        return solve_at(None, limit_s)
+    bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
+    if point is None:
+        point = {"dispatch_mw": np.zeros(u.shape), "wind_used_mw": np.zeros(
+            np.asarray(day.wind_mw).shape)}
+
+    def secured(sched):
+        out = [(t, g) for t, g in trips(sched, "every-online-unit") if t not in lu_hours]
+        return out + [(t, g) for t, g in trips(sched, "largest-unit", cfg.tie_mw)
+                      if t in lu_hours]
+
+    return dc_polish.polish(solve_at, secured, net, system, day, u, point, bound_t,
+                            SLACK_PRICE_PER_HZ, time.perf_counter() + limit_s)
+
+
+def _dispatch_at(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed_cap_mw,
+                 limit_s: float, lu_hours: frozenset, shed_hours: frozenset, nets):
+    """:func:`soft_polish`'s model, solved once; ``nets``: each copy's network (None: the
+    case's)."""
     cfg = UCSettings.of(cfg)
     ms = build_master(system, day, cfg.replace(criterion="every-online-unit"), backend,
                       shed_cap_mw)
@@ -88,7 +119,7 @@ def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limi
         for g in range(system.units.count):
             uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
             if u[t, g]:
-                table.add(t, g, u[t])
+                table.add(t, g, u[t], None if nets is None else nets[(t, g)])
     m.objective = m.objective + SLACK_PRICE_PER_HZ * mip.xsum(slack.values())
     res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,
                            threads=cfg.threads)
@@ -110,16 +141,18 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
     bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
     lu_hours: set = set()  # largest-unit hours that no unit can be added to
     shed_hours: set = set()  # ... and that still are insecure: secured by shedding
+    point = sched  # where a free network is linearised first: the schedule repaired
     for _ in range(max_rounds):
         left = deadline - time.perf_counter()
         if left < 0.5:
             return None
         u = fill_min_up_down(u, system, forced)
         out = soft_polish(system, day, net, cfg, backend, u, shed_cap_mw, left,
-                           frozenset(lu_hours), frozenset(shed_hours))
+                           frozenset(lu_hours), frozenset(shed_hours), point)
         if out is None:
             return None
         polished, objective, _ = out
+        point = polished
         # the study's criterion decides (the polish secured every online unit, if it could)
         bad = sorted({t for t, _ in insecure(net, system, day, polished, cfg.criterion,
                                              cfg.tie_mw, bound_t)})
