@@ -321,3 +321,63 @@ def test_lp_tells_infeasible_from_other_failures():
     assert bad.status == 1 and bad.infeasible
     ok = lp.linprog(np.array([1.0]), np.array([[-1.0]]), [-2.0])  # x >= 2
     assert ok.status == 0 and not ok.infeasible and ok.fun == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_exact_costs_lie_between_the_secant_and_every_secure_dispatch(criterion):
+    """A free network: each commitment's MILP cost (``_hour_exact``) is no less than its
+    secant LP's and no more than any sampled secure dispatch's, and above the LP's somewhere
+    (the secant is what made the free networks' bounds weak)."""
+    system, day = small_system(), small_day(4)
+    G, un = system.units.count, system.units
+    net = headroom_net(G, [6], 3)
+    _binding(net, system, day, criterion)
+    nw = cc._Net(net, layout_of(net, system), G)
+    assert nw.convex
+    cfg = UCSettings.of({"criterion": criterion})
+    bt = hour_bounds(net, (), day.hours)
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
+    rng = np.random.default_rng(1)
+    raised = checked = 0
+    for t in range(day.hours):
+        load, wind = float(day.load_mw[t]), float(np.sum(day.wind_mw[t]))
+        for c in itertools.product((0.0, 1.0), repeat=G):
+            c = np.array(c)
+            if not c.any():
+                continue
+            stats = {"lps": 0, "milps": 0}
+            args = (nw, c, load, wind, criterion, bt[t], mc, nl, pmin, pmax, cfg, stats)
+            relaxed, exact = cc._hour_lp(*args), cc._hour_exact(*args)
+            assert exact >= relaxed - 1e-6 * max(1.0, abs(relaxed)) or relaxed == exact
+            raised += bool(np.isfinite(relaxed) and exact > relaxed + 1e-3)
+            n = 400
+            p = rng.uniform(pmin, pmax, size=(n, G)) * c
+            w = rng.uniform(0.0, wind, size=n)
+            p = p * ((load - w) / np.maximum(p.sum(axis=1), 1e-9))[:, None]
+            ok = ((p >= pmin * c - 1e-9) & (p <= pmax * c + 1e-9)).all(axis=1)
+            u = np.repeat(c[None, :], n, axis=0).astype(np.int8)
+            ok &= _secure(net, system, load, u, p, criterion, bt[t])
+            if ok.any():
+                cost = p[ok] @ mc + c @ nl
+                assert cost.min() >= exact - 1e-6 * cost.min()
+                checked += 1
+    assert checked >= 10 and raised >= 1
+
+
+@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
+def test_a_free_networks_exact_bound_never_passes_the_proven_optimum(criterion):
+    from test_dc_polish import free_physical_net
+
+    system, day = small_system(), small_day(6)
+    net = free_physical_net(system.units.count)
+    free = _binding(net, system, day, criterion)
+    tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                        "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
+    assert tight.status == "optimal", tight.message
+    cfg = UCSettings.of({"criterion": criterion, "mip_gap": 0.0})
+    bt = hour_bounds(net, (), day.hours)
+    lay = layout_of(net, system)
+    res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None, time.perf_counter() + 30)
+    assert res.info["commit_cost_milps"] > 0
+    assert free.objective - 1e-6 <= res.bound <= tight.objective * (1 + 1e-7) + 1e-6

@@ -27,6 +27,14 @@ LP rests on are settled (:func:`refine`): a column not settled keeps its merit-o
 still a bound; with an incumbent, a column whose reduced cost puts it above the incumbent is
 fixed to 0 (no better schedule uses it; the optimum's columns always stay).
 
+A free network's secants are loose: on the Fig. 5 day ([32] MSE, headroom) the bound stayed at
+1,392,150, and the bound MILP's own commitment cost 2.69 M at its exact per-hour costs (three
+hours that the secant called secure need shedding).  So for networks with positive-weight
+neurons on the dispatch (``_Net.convex``), after the LP rounds the support is settled again
+by MILPs (:func:`_hour_exact`, a binary per such neuron that changes sign over the box; 90 ms
+each), until :data:`EXACT_SHARE` of the bound's time: the bound rose to 1,441,565 (999 MILPs,
+90 s), 0.23 % under the incumbent.
+
 Measured (quick day, headroom [16] MAE, largest-unit; every commitment's LPs): the LP bound
 1,389,778 (case (a)) -> 1,423,612; as a MILP 1,440,262, proven in 50 s, against the incumbent
 1,451,881 (0.80 %).  With the line sides (session 13; the evening peak's lines keep G10 high,
@@ -59,6 +67,9 @@ MIN_LEFT_S = 8.0
 #: Per hour and round, the unsettled commitments cheaper than the support's new cost that
 #: are settled along with it.
 NEAR_PER_ROUND = 8
+#: A free network's exact (MILP) settling of the support ends at this share of the bound's
+#: time; the bound MILP gets the rest.
+EXACT_SHARE = 0.75
 
 
 @dataclass
@@ -77,6 +88,8 @@ class CostTable:
     live: dict[int, np.ndarray] = field(default_factory=dict)  # columns not fixed to 0
     grid: dict[int, "HourGrid"] = field(default_factory=dict)
     rewrites: int = 0
+    #: settled exactly, not only with the secant of a free network's convex neurons
+    tight: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -155,6 +168,14 @@ class _Net:
         self.w2 = np.asarray(net.layers[1].weight, float)[0]
         self.b2 = float(net.layers[1].bias[0])
         self.layout, self.G = layout, n_units
+        # positive-weight neurons that read the dispatch: their secant makes the LP a
+        # relaxation (a concave-dispatch network has none: its LPs are exact)
+        cols = list(range(n_units, 2 * n_units))
+        if layout.headroom_col is not None:
+            cols += list(range(layout.headroom_col, layout.headroom_col + n_units))
+        if layout.wind_col is not None:
+            cols.append(layout.wind_col)
+        self.convex = bool(((self.w2 > 0) & (np.abs(self.w1[:, cols]).sum(axis=1) > 0)).any())
 
     def affine(self, c: np.ndarray, on: np.ndarray, k: int, load: float):
         """(z0 [N], zP [N, n_on], zW [N]) with the pre-activations ``z0 + zP P_on + zW W``."""
@@ -194,48 +215,66 @@ def _merit_order(rows, pmin, pmax, mc, load, wind, curtail: bool, shedding: bool
     return p, w, shed, ok
 
 
+def _trip_block(nw: _Net, c, on, k, load, wind, bound, pmin, pmax, cfg, exact: bool):
+    """Trip k's prediction at commitment ``c`` as rows over (P_on, W): ``(a0, a [n_on], aw,
+    hyp [(zP_row, zW, z0, w2)], conv [(zP_row, zW, z0, w2, lo, hi)])`` with
+    ``y = a0 + a.P + aw W + sum_hyp w2 s + sum_conv w2 s``, or None if even the box's upper
+    bound on it is below ``bound``."""
+    z0, zp, zw = nw.affine(c, on, k, load)
+    wlo, whi = (0.0 if cfg.curtailment else wind), wind
+    lo = z0 + np.where(zp > 0, zp * pmin[on], zp * pmax[on]).sum(1) + np.minimum(zw * wlo, zw * whi)
+    hi = z0 + np.where(zp > 0, zp * pmax[on], zp * pmin[on]).sum(1) + np.maximum(zw * wlo, zw * whi)
+    a0, a, aw, hyp, conv = nw.b2, np.zeros(len(on)), 0.0, [], []
+    for n, w2 in enumerate(nw.w2):
+        if w2 == 0.0 or hi[n] <= 0.0:
+            continue
+        if lo[n] >= 0.0:  # active over the box: linear
+            a0, a, aw = a0 + w2 * z0[n], a + w2 * zp[n], aw + w2 * zw[n]
+        elif w2 < 0.0:  # exact hypograph
+            hyp.append((zp[n], zw[n], z0[n], w2))
+        elif exact:
+            conv.append((zp[n], zw[n], z0[n], w2, lo[n], hi[n]))
+        else:  # secant over the box: above relu, so a relaxation
+            s = hi[n] / (hi[n] - lo[n])
+            a0, a, aw = a0 + w2 * s * (z0[n] - lo[n]), a + w2 * s * zp[n], aw + w2 * s * zw[n]
+    # the box's upper bound on the prediction: below the bound, no LP is needed
+    y_hi = a0 + np.maximum(a * pmin[on], a * pmax[on]).sum() + max(aw * wlo, aw * whi) \
+        + sum(w2 * max(lo[n], 0.0) for n, w2 in enumerate(nw.w2) if w2 < 0.0
+              and lo[n] < 0.0 < hi[n]) + sum(q[3] * q[5] for q in conv)
+    return None if y_hi < bound else (a0, a, aw, hyp, conv)
+
+
 def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, cfg,
-             grid: HourGrid | None = None):
+             grid: HourGrid | None = None, exact: bool = False):
     """The cheapest secure one-hour dispatch cost of commitment ``c`` with the trips ``ks``
     (largest-unit: one of them, ``ks = [k]``, is the largest), or inf.  With ``grid`` the
     wind is dispatched per farm and the line sides are kept (at the quick day's evening
-    peak they cut the headroom network's best prediction from 49.435 to 49.205 Hz)."""
+    peak they cut the headroom network's best prediction from 49.435 to 49.205 Hz).
+    ``exact``: a positive-weight neuron that changes sign over the box gets a binary
+    (``s <= z - lo (1 - a)``, ``s <= hi a``: ``s <= relu(z)``, all that ``y >= bound``
+    needs) instead of its secant: a small MILP, the exact cost."""
     n_on = len(on)
-    blocks = []  # per trip: (A0, a [n_on], aw, hyp [(zP_row, zW, z0, w2)])
+    blocks = []
     for k in ks:
-        z0, zp, zw = nw.affine(c, on, k, load)
-        wlo, whi = (0.0 if cfg.curtailment else wind), wind
-        lo = z0 + np.where(zp > 0, zp * pmin[on], zp * pmax[on]).sum(1) + np.minimum(zw * wlo, zw * whi)
-        hi = z0 + np.where(zp > 0, zp * pmax[on], zp * pmin[on]).sum(1) + np.maximum(zw * wlo, zw * whi)
-        a0, a, aw, hyp = nw.b2, np.zeros(n_on), 0.0, []
-        for n, w2 in enumerate(nw.w2):
-            if w2 == 0.0 or hi[n] <= 0.0:
-                continue
-            if lo[n] >= 0.0:  # active over the box: linear
-                a0, a, aw = a0 + w2 * z0[n], a + w2 * zp[n], aw + w2 * zw[n]
-            elif w2 < 0.0:  # exact hypograph
-                hyp.append((zp[n], zw[n], z0[n], w2))
-            else:  # secant over the box: above relu, so a relaxation
-                s = hi[n] / (hi[n] - lo[n])
-                a0, a, aw = a0 + w2 * s * (z0[n] - lo[n]), a + w2 * s * zp[n], aw + w2 * s * zw[n]
-        # the box's upper bound on the prediction: below the bound, no LP is needed
-        y_hi = a0 + np.maximum(a * pmin[on], a * pmax[on]).sum() + max(aw * wlo, aw * whi) \
-            + sum(w2 * max(lo[n], 0.0) for n, w2 in enumerate(nw.w2) if w2 < 0.0
-                  and lo[n] < 0.0 < hi[n])
-        if y_hi < bound:
+        block = _trip_block(nw, c, on, k, load, wind, bound, pmin, pmax, cfg, exact)
+        if block is None:
             return np.inf
-        blocks.append((a0, a, aw, hyp))
+        blocks.append(block)
     n_s = sum(len(b[3]) for b in blocks)
+    n_c = sum(len(b[4]) for b in blocks)
     sides = grid is not None and len(grid.rhs) > 0
     n_f = len(grid.farms_mw) if sides else 0
-    nv = n_on + 2 + n_s + n_f  # P_on, W, shed, s, wind per farm (with line sides)
+    # P_on, W, shed, s (hypograph), wind per farm (with line sides), s and a (exact neurons)
+    nv = n_on + 2 + n_s + n_f + 2 * n_c
     rows, rhs = [], []
-    j = n_on + 2
-    for a0, a, aw, hyp in blocks:
+    j, jc = n_on + 2, n_on + 2 + n_s + n_f
+    for a0, a, aw, hyp, conv in blocks:
         r = np.zeros(nv)
         r[:n_on], r[n_on] = -a, -aw
         for i, (_, _, _, w2) in enumerate(hyp):
             r[j + i] = -w2
+        for i, q in enumerate(conv):
+            r[jc + i] = -q[3]
         rows.append(r)
         rhs.append(a0 - bound)  # a0 + a.P + aw W + sum w2 s >= bound
         for i, (zp_n, zw_n, z0_n, _) in enumerate(hyp):
@@ -243,7 +282,19 @@ def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, 
             r[:n_on], r[n_on], r[j + i] = zp_n, zw_n, -1.0
             rows.append(r)
             rhs.append(-z0_n)
+        for i, (zp_n, zw_n, z0_n, _, lo_n, hi_n) in enumerate(conv):
+            s_i, a_i = jc + i, jc + n_c + i
+            r = np.zeros(nv)  # s - z - lo a <= -lo  (s <= z - lo (1 - a))
+            r[:n_on], r[n_on], r[s_i], r[a_i] = -zp_n, -zw_n, 1.0, -lo_n
+            rows.append(r)
+            rhs.append(z0_n - lo_n)
+            r = np.zeros(nv)  # s <= hi a
+            r[s_i], r[a_i] = 1.0, -hi_n
+            rows.append(r)
+            rhs.append(0.0)
         j += len(hyp)
+        jc += len(conv)
+    jc = n_on + 2 + n_s + n_f
     if criterion == "largest-unit":
         ik = int(np.flatnonzero(on == ks[0])[0])
         for i in range(n_on):
@@ -256,23 +307,29 @@ def _lp_cost(nw: _Net, c, on, ks, criterion, load, wind, bound, mc, pmin, pmax, 
     if sides:  # flow = a_p P + a_w w + a_s shed <= rhs, W = sum of the farms' w
         for a_p, a_w, a_s, b in zip(grid.a_p, grid.a_w, grid.a_s, grid.rhs):
             r = np.zeros(nv)
-            r[:n_on], r[n_on + 1], r[fc:] = a_p[on], a_s, a_w
+            r[:n_on], r[n_on + 1], r[fc:fc + n_f] = a_p[on], a_s, a_w
             rows.append(r)
             rhs.append(b)
     cc = cfg.curtail_cost_per_mwh if cfg.curtailment else 0.0
     cvec = np.r_[mc[on], -cc, cfg.voll_per_mwh if cfg.shedding else 0.0, np.zeros(n_s),
-                 np.zeros(n_f)]
+                 np.zeros(n_f), np.zeros(2 * n_c)]
     aeq = np.zeros((1 + bool(sides), nv))
     aeq[0, :n_on + 2] = 1.0
     beq = [load]
     if sides:
-        aeq[1, n_on], aeq[1, fc:] = 1.0, -1.0
+        aeq[1, n_on], aeq[1, fc:fc + n_f] = 1.0, -1.0
         beq.append(0.0)
     farms = grid.farms_mw if sides else np.zeros(0)
     lb = np.r_[pmin[on], 0.0 if cfg.curtailment else wind, 0.0, np.zeros(n_s),
-               np.zeros(n_f) if cfg.curtailment else farms]
-    ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf), farms]
-    res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, beq, lb, ub)
+               np.zeros(n_f) if cfg.curtailment else farms, np.zeros(2 * n_c)]
+    ub = np.r_[pmax[on], wind, load if cfg.shedding else 0.0, np.full(n_s, np.inf), farms,
+               np.full(n_c, np.inf), np.ones(n_c)]
+    if n_c:
+        integer = np.zeros(nv, dtype=bool)
+        integer[jc + n_c:] = True
+        res = lp.milp(cvec, np.array(rows), np.array(rhs), aeq, beq, lb, ub, integer)
+    else:
+        res = lp.linprog(cvec, np.array(rows), np.array(rhs), aeq, beq, lb, ub)
     if res.status != 0:  # infeasible: no secure dispatch; any other failure: unknown
         return np.inf if res.infeasible else np.nan
     return float(res.fun) + cc * wind
@@ -307,6 +364,7 @@ def merit_table(uc, net: TrainedModel, criterion: str, bound_t: np.ndarray) -> C
         share = grid.farms_mw / max(float(grid.farms_mw.sum()), 1e-9)
         tab.exact[t] = _secure(net, system, rows, p, load, wind, criterion, bound_t[t]) \
             & grid.ok(p, w[:, None] * share[None, :], shed)
+        tab.tight[t] = tab.exact[t].copy()
     tab.info.update(commit_cost_columns=int(sum(len(r) for r in tab.rows.values())),
                     commit_cost_merit_secure=int(sum(e.sum() for e in tab.exact.values())),
                     commit_cost_lps=0,
@@ -352,17 +410,21 @@ def _cost_row(uc, table: CostTable, t: int) -> None:
 
 
 def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
-           bound_t: np.ndarray, incumbent_obj: float | None, relax, end_s: float) -> list:
+           bound_t: np.ndarray, incumbent_obj: float | None, relax, end_s: float,
+           exact: bool = False) -> list:
     """Settle the costs the bound rests on: solve the LP (``relax(model, limit_s)`` -> python-mip
     status), run the LPs of every unsettled commitment in its support, rewrite those hours'
     rows, until the support is settled (then raising any other cost cannot move the LP
     optimum) or ``end_s``.  With an incumbent, columns whose reduced cost puts them above it
-    are fixed to 0 (no better schedule uses them).  Returns the LP bound of each round."""
+    are fixed to 0 (no better schedule uses them).  ``exact``: settle the support's costs
+    that rest on a free network's secants by their MILPs (:func:`_hour_exact`) instead.
+    Returns the LP bound of each round."""
     un = uc.system.units
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
     nw = _Net(net, layout, un.count)
-    stats = {"lps": 0}
+    stats = {"lps": 0, "milps": 0}
+    done = table.tight if exact else table.exact
     bounds, fixed = [], 0
     t0 = time.perf_counter()
     while time.perf_counter() < end_s:
@@ -384,7 +446,7 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
                     z[i].ub = 0.0
                 table.live[t][out] = False
                 fixed += len(out)
-            sup = np.flatnonzero((x > 1e-9) & ~table.exact[t])
+            sup = np.flatnonzero((x > 1e-9) & ~done[t])
             if len(sup):
                 todo[t] = list(sup)
         if not todo:
@@ -393,13 +455,15 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
             load, wind = table.hour[t]
 
             def settle(i):
-                b = _hour_lp(nw, table.rows[t][i], load, wind, criterion, bound_t[t], mc, nl,
-                             pmin, pmax, uc.settings, stats, table.grid.get(t))
+                cost_fn = _hour_exact if exact else _hour_lp
+                b = cost_fn(nw, table.rows[t][i], load, wind, criterion, bound_t[t], mc, nl,
+                            pmin, pmax, uc.settings, stats, table.grid.get(t))
                 if np.isnan(b):  # an LP failed: the merit-order cost stays, still a bound
                     stats["failed"] = stats.get("failed", 0) + 1
                 else:
-                    table.cost[t][i] = b
+                    table.cost[t][i] = max(table.cost[t][i], b)
                 table.exact[t][i] = True  # not tried again
+                table.tight[t][i] = exact or not nw.convex
             for i in sup:
                 if time.perf_counter() < end_s:
                     settle(i)
@@ -407,11 +471,16 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
             # not one LP round each (cheapest first)
             top = max((table.cost[t][i] for i in sup if np.isfinite(table.cost[t][i])),
                       default=-np.inf)
-            near = np.flatnonzero(table.live[t] & ~table.exact[t] & (table.cost[t] < top))
+            near = np.flatnonzero(table.live[t] & ~done[t] & (table.cost[t] < top))
             for i in near[np.argsort(table.cost[t][near], kind="stable")][:NEAR_PER_ROUND]:
                 if time.perf_counter() < end_s:
                     settle(i)
             _cost_row(uc, table, t)
+    if exact:
+        table.info.update(commit_cost_milps=stats["milps"],
+                          commit_cost_exact_s=round(time.perf_counter() - t0, 3),
+                          commit_cost_exact_bounds=[round(b, 2) for b in bounds])
+        return bounds
     table.info.update(commit_cost_lps=table.info["commit_cost_lps"] + stats["lps"],
                       commit_cost_lp_failures=stats.get("failed", 0),
                       commit_cost_fixed=fixed, commit_cost_rounds=len(bounds),
@@ -421,7 +490,7 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
 
 
 def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats,
-             grid: HourGrid | None = None) -> float:
+             grid: HourGrid | None = None, exact: bool = False) -> float:
     """``b`` of commitment ``c`` in an hour by its LPs (inf: no secure dispatch; nan: an LP
     failed, so the caller keeps the merit-order cost)."""
     on = np.flatnonzero(c > 0.5)
@@ -431,15 +500,49 @@ def _hour_lp(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats
             if pmax[k] < pmin[on].max() - 1e-9:
                 continue  # k can never be the largest
             v = _lp_cost(nw, c, on, [k], criterion, load, wind, bound, mc, pmin, pmax, cfg,
-                         grid)
+                         grid, exact)
             stats["lps"] += 1
             if np.isnan(v):
                 return np.nan  # the minimum over k is unknown
             best = min(best, v)
     else:
         best = _lp_cost(nw, c, on, list(on), criterion, load, wind, bound, mc, pmin,
-                        pmax, cfg, grid)
+                        pmax, cfg, grid, exact)
         stats["lps"] += 1
+    if np.isnan(best):
+        return np.nan
+    return best + float(nl @ c) if np.isfinite(best) else np.inf
+
+
+def _hour_exact(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, stats,
+                grid: HourGrid | None = None) -> float:
+    """:func:`_hour_lp` with the free network's convex neurons exact (MILPs).  Largest-unit
+    takes the candidates ``k`` in the order of their LP costs and stops once the next LP
+    cost (a lower bound on its MILP's) is no less than the best MILP cost found."""
+    on = np.flatnonzero(c > 0.5)
+    args = (load, wind, bound, mc, pmin, pmax, cfg, grid)
+    if criterion != "largest-unit":
+        stats["milps"] += 1
+        best = _lp_cost(nw, c, on, list(on), criterion, *args[:-1], grid, True)
+    else:
+        relaxed = []
+        for k in on:
+            if pmax[k] < pmin[on].max() - 1e-9:
+                continue  # k can never be the largest
+            v = _lp_cost(nw, c, on, [k], criterion, *args)
+            stats["lps"] += 1
+            if np.isnan(v):
+                return np.nan
+            relaxed.append((v, int(k)))
+        best = np.inf
+        for v, k in sorted(relaxed):
+            if v >= best or not np.isfinite(v):
+                break
+            e = _lp_cost(nw, c, on, [k], criterion, *args, True)
+            stats["milps"] += 1
+            if np.isnan(e):
+                return np.nan
+            best = min(best, e)
     if np.isnan(best):
         return np.nan
     return best + float(nl @ c) if np.isfinite(best) else np.inf
@@ -513,6 +616,10 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
 
     lps = refine(uc, table, net, layout, cfg.criterion, bound_t, incumbent_obj, relax,
                  refine_end)
+    if _Net(net, layout, system.units.count).convex:
+        exact_end = t0 + EXACT_SHARE * max(0.0, end_s - t0)
+        lps += refine(uc, table, net, layout, cfg.criterion, bound_t, incumbent_obj, relax,
+                      exact_end, exact=True)
     info = dict(table.info)
     info["commit_cost_lp"] = lps[-1] if lps else None
     bound, schedule = (lps[-1] if lps else None), None

@@ -128,3 +128,26 @@ def _scipy(c, A_ub, b_ub, A_eq, b_eq, lb, ub) -> LPResult:
     eq = res.eqlin.marginals if A_eq is not None else np.zeros(0)
     ineq = res.ineqlin.marginals if A_ub is not None else np.zeros(0)
     return LPResult(0, res.x, float(res.fun), np.asarray(eq), np.asarray(ineq))
+
+
+def milp(c, A_ub, b_ub, A_eq, b_eq, lb, ub, integer) -> LPResult:
+    """:func:`linprog` with the columns ``integer`` ([n] bool) integral: the commitment
+    costs' exact columns (a few binaries each), by scipy's HiGHS MILP; no duals."""
+    from scipy.optimize import LinearConstraint, Bounds
+    from scipy.optimize import milp as sp_milp
+
+    cons = []
+    if A_ub is not None and len(A_ub):
+        cons.append(LinearConstraint(np.asarray(A_ub, float), -np.inf, np.asarray(b_ub, float)))
+    if A_eq is not None and len(A_eq):
+        beq = np.asarray(b_eq, float)
+        cons.append(LinearConstraint(np.asarray(A_eq, float), beq, beq))
+    res = sp_milp(np.asarray(c, float), constraints=cons, bounds=Bounds(lb, ub),
+                  integrality=np.asarray(integer, dtype=np.int8),
+                  options={"mip_rel_gap": 1e-9})
+    if res.status != 0 or res.x is None:
+        return LPResult(1, None, None, None, None, infeasible=res.status == 2)
+    # the dual bound, not the incumbent: the caller wants a lower bound
+    low = getattr(res, "mip_dual_bound", None)
+    fun = float(res.fun) if low is None or not np.isfinite(low) else min(float(res.fun), float(low))
+    return LPResult(0, res.x, fun, None, None)

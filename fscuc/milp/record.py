@@ -87,6 +87,10 @@ class SolveInfo:
     commit_cost_rounds: int | None = None
     commit_cost_refine_s: float | None = None
     commit_cost_lp_bounds: list | None = None
+    # a free network's support settled by MILPs (its secant LPs only relax it)
+    commit_cost_milps: int | None = None
+    commit_cost_exact_s: float | None = None
+    commit_cost_exact_bounds: list | None = None
     commit_cost_lp: float | None = None
     commit_cost_milp_status: str | None = None
     commit_cost_bound: float | None = None
