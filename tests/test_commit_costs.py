@@ -184,9 +184,14 @@ def test_bound_with_line_sides_never_passes_the_proven_optimum(criterion, monkey
 
 
 @pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
-def test_bound_never_passes_the_proven_optimum(criterion):
+@pytest.mark.parametrize("shape", ["concave", "free"])
+def test_bound_never_passes_the_proven_optimum(criterion, shape):
+    """Free networks: their support's costs are settled by MILPs as well."""
+    from test_dc_polish import free_physical_net
+
     system, day = small_system(), small_day(6)
-    net = physical_concave_net(system.units.count)
+    net = (physical_concave_net if shape == "concave" else free_physical_net)(
+        system.units.count)
     free = _binding(net, system, day, criterion)
     tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
                                         "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
@@ -201,6 +206,7 @@ def test_bound_never_passes_the_proven_optimum(criterion):
         assert res.bound is not None
         assert free.objective - 1e-6 <= res.bound <= tight.objective * (1 + 1e-7) + 1e-6
     assert res.info["commit_cost_lps"] > 0
+    assert (res.info.get("commit_cost_milps", 0) > 0) == (shape == "free")
 
 
 def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):
@@ -363,21 +369,3 @@ def test_exact_costs_lie_between_the_secant_and_every_secure_dispatch(criterion)
                 assert cost.min() >= exact - 1e-6 * cost.min()
                 checked += 1
     assert checked >= 10 and raised >= 1
-
-
-@pytest.mark.parametrize("criterion", ["largest-unit", "every-online-unit"])
-def test_a_free_networks_exact_bound_never_passes_the_proven_optimum(criterion):
-    from test_dc_polish import free_physical_net
-
-    system, day = small_system(), small_day(6)
-    net = free_physical_net(system.units.count)
-    free = _binding(net, system, day, criterion)
-    tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
-                                        "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
-    assert tight.status == "optimal", tight.message
-    cfg = UCSettings.of({"criterion": criterion, "mip_gap": 0.0})
-    bt = hour_bounds(net, (), day.hours)
-    lay = layout_of(net, system)
-    res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None, time.perf_counter() + 30)
-    assert res.info["commit_cost_milps"] > 0
-    assert free.objective - 1e-6 <= res.bound <= tight.objective * (1 + 1e-7) + 1e-6
