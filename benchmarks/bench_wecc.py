@@ -1,6 +1,7 @@
 """The wecc179-wind case with both simulators (prints a table).
 
     python benchmarks/bench_wecc.py [--swing-points 10000] [--andes-points 200] [--processes 2]
+        [--load-voltage-exponent 0]
 
 Samples points with the sampler of ``studies/wecc179-wind.toml`` (seed 0) and reports: the
 ``swing`` time for ``--swing-points`` points (wall and CPU: on a shared machine the wall time
@@ -65,8 +66,8 @@ def bench_swing(system: System, n: int) -> list[tuple[str, str]]:
             (f"swing: share below {LIMIT_HZ} Hz", f"{np.mean(labels.nadir_hz < LIMIT_HZ):.3f}")]
 
 
-def bench_andes(system: System, want: int, max_tries: int, processes: int
-                ) -> list[tuple[str, str]]:
+def bench_andes(system: System, want: int, max_tries: int, processes: int,
+                load_exp: float | None = None) -> list[tuple[str, str]]:
     from fscuc_andes.plugin import AndesSimulator  # noqa: PLC0415 - needs ANDES
 
     points = sample_operating_points(system, 8 * max_tries, 0, sampler_params())
@@ -77,7 +78,8 @@ def bench_andes(system: System, want: int, max_tries: int, processes: int
     t0 = time.perf_counter()
     for start in range(0, len(cand), 4 * want):
         pts = subset(points, cand[start:start + 4 * want])
-        la = andes.simulate(system, pts, {"processes": processes})
+        extra = {} if load_exp is None else {"load_voltage_exponent": load_exp}
+        la = andes.simulate(system, pts, {"processes": processes, **extra})
         ls = swing.simulate(system, pts, {})
         good = la.converged & ls.converged
         tried += len(pts)
@@ -107,11 +109,14 @@ def main() -> None:
     ap.add_argument("--max-tries", type=int, default=1200)
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--no-andes", action="store_true")
+    ap.add_argument("--load-voltage-exponent", type=float, default=None,
+                    help="andes' load_voltage_exponent (default: the case's, 2 on wecc)")
     args = ap.parse_args()
     system = load_system({"case": "wecc179-wind"})
     rows = bench_swing(system, args.swing_points)
     if not args.no_andes:
-        rows += bench_andes(system, args.andes_points, args.max_tries, args.processes)
+        rows += bench_andes(system, args.andes_points, args.max_tries, args.processes,
+                            args.load_voltage_exponent)
     print(f"\nwecc179-wind (29 units, 131 buses), load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} CPUs")
     width = max(len(k) for k, _ in rows)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fscuc.errors import ParamError
 from fscuc.system.case import CASES_DIR, load_system
 from fscuc.system.sampler import sample_operating_points
 from fscuc.types import OperatingPoints
@@ -152,3 +153,25 @@ def test_large_quick_study_is_the_case_with_a_closed_loop():
     assert set(by_name) == {"a-no-constraint", "d-inertia-floor", "b-mlp16"}
     loop = by_name["b-mlp16"].closed_loop
     assert loop["rounds"] == 2 and loop["backoff"] and not loop["retrain"]
+
+
+@needs_andes
+def test_constant_power_loads_remove_most_of_the_gap_to_swing(system, points):
+    """``load_voltage_exponent``: the constant-impedance loads (the case's 2) shed load as
+    voltages sag after the trip, which swing does not model; with constant-power loads the
+    nadir falls, toward swing's (31 points, session 15: bias -0.160 Hz -> +0.028 Hz)."""
+    from fscuc_andes.model import simulate_point
+    from fscuc_andes.plugin import AndesSimulator
+
+    sim = AndesSimulator()
+    assert "load_voltage_exponent" not in sim.check_params({})  # the cache keys stand
+    with pytest.raises(ParamError, match="load_voltage_exponent"):
+        sim.check_params({"load_voltage_exponent": 3})
+    point = _point(points, ANDES_POINT)
+    z = simulate_point(system, point, sim.check_params({}))
+    p = simulate_point(system, point, sim.check_params({"load_voltage_exponent": 0}))
+    assert z["converged"] and p["converged"], (z["reason"], p["reason"])
+    one = OperatingPoints(*(getattr(points, k)[ANDES_POINT:ANDES_POINT + 1] for k in FIELDS))
+    swing = float(SwingSimulator().simulate(system, one, {}).nadir_hz[0])
+    assert p["nadir_hz"] < z["nadir_hz"] - 0.02
+    assert abs(p["nadir_hz"] - swing) < abs(z["nadir_hz"] - swing)

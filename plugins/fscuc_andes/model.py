@@ -36,6 +36,8 @@ units:
 """
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 import math
 import sys
@@ -158,6 +160,8 @@ def build_case(system: System, point: Mapping[str, Any], params: Mapping[str, An
     :raises CaseMismatch: when the System cannot be mapped onto the ANDES case.
     """
     base = _base(system)
+    if params.get("load_voltage_exponent") is not None:
+        base = dataclasses.replace(base, load_ap=float(params["load_voltage_exponent"]))
     ss = _fresh_system(base.file)
     units = system.units
     f0 = float(system.f_nominal_hz)

@@ -40,6 +40,9 @@ DEFAULTS: dict[str, Any] = {
     "qss": "equilibrium",  # settled frequency of the model's static balance, or "end" of run
     "diverged_hz": 10.0,  # a COI deviation beyond this is divergence, not a label
     "out_of_step_deg": 180.0,  # angle spread of the remaining machines: loss of synchronism
+    # voltage exponent of the active load, 0 constant power .. 2 constant impedance; None:
+    # the case's (ieee39 0, wecc 2: wecc_full's power flow needs it, see fscuc_andes.bases)
+    "load_voltage_exponent": None,
 }
 
 
@@ -129,6 +132,11 @@ class AndesSimulator:
                                     hi=50.0)
         out["out_of_step_deg"] = number(p, "out_of_step_deg", DEFAULTS["out_of_step_deg"],
                                         lo=30.0, hi=3600.0)
+        if p.get("load_voltage_exponent") is not None:  # only when set: cache keys stand
+            # wecc179-wind, 31 points (session 15): swing - andes bias -0.160 Hz at 2
+            # (voltage sag sheds constant-impedance load), -0.049 at 1, +0.028 at 0
+            out["load_voltage_exponent"] = number(p, "load_voltage_exponent", 0.0, lo=0.0,
+                                                  hi=2.0)
         return out
 
     def simulate(
