@@ -143,11 +143,18 @@ def test_lazy_branch_and_check_reaches_the_embedded_optimum(criterion, seed):
     net.bound = float(np.quantile(net.forward(x), 0.6))
     tight = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
                                         "formulation": "tight", "mip_gap": 0.0}, CbcBackend())
+    # the loop's own work: without the commitment-cost bound (which, with exact costs for
+    # these free nets, can prove the repair's schedule before any master)
     lazy = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
-                                       "formulation": "check", "mip_gap": 0.0}, CbcBackend())
+                                       "formulation": "check", "mip_gap": 0.0,
+                                       "commit_costs": False}, CbcBackend())
     assert tight.status == lazy.status == "optimal", (tight.message, lazy.message)
     assert lazy.info["formulation"] == "check-lazy" and len(lazy.info["lazy_rounds"]) > 1
     assert lazy.objective == pytest.approx(tight.objective, rel=1e-6)
+    full = solve_uc(system, day, net, {"time_limit_s": 60, "criterion": criterion,
+                                       "formulation": "check", "mip_gap": 0.0}, CbcBackend())
+    assert full.status == "optimal" and full.objective == pytest.approx(tight.objective,
+                                                                        rel=1e-6)
     assert lazy.exactness_err == 0.0
     # the bound starts at case (a)'s (the heuristic start solved it): valid, and kept
     base = lazy.info["base_bound"]
