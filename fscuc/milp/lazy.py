@@ -337,8 +337,8 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
     ctx.info.update(res.info)
     source = out.source
     if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
-        # at most a round's polish: with a free network it is a MILP, which once ran 19 s
-        # past a 300 s limit when it had the whole rest
+        # at most a round's polish: the exact one of a deeper free network is a MILP, which
+        # once ran 19 s past a 300 s limit when it had the whole rest
         limit = max(0.3, min(ctx.deadline.left(), ctx.deadline.share_s("lazy_polish")))
         if dc_polish.applies(ctx.net):
             cand = linearised_polish(ctx, res.schedule, shed_cap_mw, limit)

@@ -130,6 +130,11 @@ def _scipy(c, A_ub, b_ub, A_eq, b_eq, lb, ub) -> LPResult:
     return LPResult(0, res.x, float(res.fun), np.asarray(eq), np.asarray(ineq))
 
 
+#: A commitment-cost MILP that has not finished in this long fails (its caller keeps the LP
+#: cost, still a bound); the Fig. 5 day's take 90 ms on average.
+MILP_LIMIT_S = 5.0
+
+
 def milp(c, A_ub, b_ub, A_eq, b_eq, lb, ub, integer) -> LPResult:
     """:func:`linprog` with the columns ``integer`` ([n] bool) integral: the commitment
     costs' exact columns (a few binaries each), by scipy's HiGHS MILP; no duals."""
@@ -144,7 +149,7 @@ def milp(c, A_ub, b_ub, A_eq, b_eq, lb, ub, integer) -> LPResult:
         cons.append(LinearConstraint(np.asarray(A_eq, float), beq, beq))
     res = sp_milp(np.asarray(c, float), constraints=cons, bounds=Bounds(lb, ub),
                   integrality=np.asarray(integer, dtype=np.int8),
-                  options={"mip_rel_gap": 1e-9})
+                  options={"mip_rel_gap": 1e-9, "time_limit": MILP_LIMIT_S})
     if res.status != 0 or res.x is None:
         return LPResult(1, None, None, None, None, infeasible=res.status == 2)
     # the dual bound, not the incumbent: the caller wants a lower bound
