@@ -523,7 +523,7 @@ def _hour_exact(nw, c, load, wind, criterion, bound, mc, nl, pmin, pmax, cfg, st
     args = (load, wind, bound, mc, pmin, pmax, cfg, grid)
     if criterion != "largest-unit":
         stats["milps"] += 1
-        best = _lp_cost(nw, c, on, list(on), criterion, *args[:-1], grid, True)
+        best = _lp_cost(nw, c, on, list(on), criterion, *args, True)
     else:
         relaxed = []
         for k in on:

@@ -27,8 +27,7 @@ import time
 import numpy as np
 
 from fscuc.milp import bounds as bd
-from fscuc.milp.trips import trip_outputs
-from fscuc.system.features import features, row_inputs
+from fscuc.milp.trips import trip_features, trip_outputs
 from fscuc.types import Layer, TrainedModel
 
 #: The ``info["shape"]`` of a linearisation: its negative-weight neurons get hypograph rows.
@@ -88,13 +87,11 @@ def pre_activations(net: TrainedModel, system, day, u: np.ndarray, p: np.ndarray
     just started)."""
     if not pairs:
         return np.zeros((0, net.layers[0].weight.shape[0]))
-    t = np.array([a for a, _ in pairs])
-    g = np.array([b for _, b in pairs])
     pmin = np.asarray(system.units.pmin_mw, float)
-    uu = np.asarray(u, float)[t]
-    pp = np.where(uu > 0.5, np.maximum(np.asarray(p, float)[t], pmin), 0.0)
-    ctx = row_inputs(net.feature_set, np.asarray(day.load_mw)[t], np.asarray(wind)[t])
-    x = features(uu, pp, g, feature_set=net.feature_set, pmax_mw=system.units.pmax_mw, **ctx)
+    on = np.asarray(u, float) > 0.5
+    point = {"commitment": on.astype(float), "wind_used_mw": wind,
+             "dispatch_mw": np.where(on, np.maximum(np.asarray(p, float), pmin), 0.0)}
+    x = trip_features(net, system, day, point, pairs)
     return x @ np.asarray(net.layers[0].weight, float).T + np.asarray(net.layers[0].bias, float)
 
 

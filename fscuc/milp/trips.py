@@ -36,17 +36,22 @@ def trips(sched: dict, criterion: str, tie_mw: float = 0.0) -> list[tuple[int, i
     return sorted(out)
 
 
+def trip_features(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarray:
+    """``features()`` [len(pairs), F] of each (hour, tripped unit) of ``pairs`` (non-empty)."""
+    t = np.array([a for a, _ in pairs])
+    g = np.array([b for _, b in pairs])
+    u, p = np.asarray(sched["commitment"])[t], np.asarray(sched["dispatch_mw"])[t]
+    ctx = row_inputs(net.feature_set, np.asarray(day.load_mw)[t],
+                     np.asarray(sched["wind_used_mw"])[t])
+    return features(u, p, g, feature_set=net.feature_set, pmax_mw=system.units.pmax_mw,
+                    **ctx)
+
+
 def trip_outputs(net: TrainedModel, system, day, sched: dict, pairs) -> np.ndarray:
     """The forward pass of ``features()`` for each (hour, tripped unit) of ``pairs``."""
     if not pairs:
         return np.zeros(0)
-    t = np.array([a for a, _ in pairs])
-    g = np.array([b for _, b in pairs])
-    u, p = sched["commitment"][t], sched["dispatch_mw"][t]
-    ctx = row_inputs(net.feature_set, np.asarray(day.load_mw)[t],
-                     np.asarray(sched["wind_used_mw"])[t])
-    return net.forward(features(u, p, g, feature_set=net.feature_set,
-                                pmax_mw=system.units.pmax_mw, **ctx))
+    return net.forward(trip_features(net, system, day, sched, pairs))
 
 
 def insecure(net, system, day, sched, criterion, tie_mw: float = 0.0,
