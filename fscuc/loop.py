@@ -19,13 +19,14 @@ A round's points, from the previous round's schedule:
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from fscuc.closedloop import schedule_points, secured_trips
-from fscuc.config import Derived, Key, Ref, Section, Table
+from fscuc.config import Derived, Key, Many, Ref, Section, Table
 from fscuc.margins import MARGIN, check_margin_params
 from fscuc.types import Day, Labels, OperatingPoints, System
 
@@ -69,8 +70,18 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
     Key("simulator", Ref("simulator"), Derived("the dataset's simulator",
                                                lambda v: v["simulator"]),
         "labels the added points (read only when there are rounds)"),
+    # a schedule the loop calls secure by swing alone had 3 ANDES violation hours (49.182 Hz
+    # at the worst) in the quick study (session 15): the loop labels with the fast simulator
+    # the model was trained on and stops only when the full-order one agrees
+    Key("check_simulators", Many(Ref("simulator")), None,
+        "re-simulate every round's schedule besides the loop's `simulator` (e.g. "
+        "`[\"andes\"]`): a trip violates when any of them finds it below the target or did "
+        "not converge, and the back-off takes the largest shortfall; the added points keep "
+        "the loop simulator's labels", optional=True),
 ))
 KEYS = LOOP.names
+#: Keys the study loader resolves (component references, defaults from other sections).
+RESOLVED = ("simulator", "check_simulators")
 
 #: Point kinds stored in ``loop_points.kind``.
 KINDS = ("schedule", "redispatch", "commitment")
@@ -78,7 +89,7 @@ KINDS = ("schedule", "redispatch", "commitment")
 
 def check_loop_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
     """Normalise a ``[closed_loop]`` table (``simulator`` is resolved by the study loader)."""
-    return LOOP.read(params, only=[k for k in KEYS if k != "simulator"])
+    return LOOP.read(params, only=[k for k in KEYS if k not in RESOLVED])
 
 
 def _shift(p: np.ndarray, on: np.ndarray, pmin: np.ndarray, pmax: np.ndarray, delta: float
@@ -176,6 +187,22 @@ def next_backoff(prev_hz: np.ndarray, hour: np.ndarray, nadir_hz: np.ndarray,
         elif not ok[mine].all():
             out[t] += step_hz
     return out
+
+
+def worst_labels(parts: list[Labels]) -> Labels:
+    """The check of the same points by several simulators, trip by trip: the lowest nadir of
+    those that converged, converged only when every one did (a trip one simulator cannot
+    settle is not called secure by the others).  Fields other than the nadir and
+    ``converged`` are the first simulator's."""
+    first = parts[0]
+    if len(parts) == 1:
+        return first
+    nad = np.vstack([np.where(p.converged & np.isfinite(p.nadir_hz), p.nadir_hz, np.inf)
+                     for p in parts]).min(axis=0)
+    conv = np.logical_and.reduce([np.asarray(p.converged, dtype=bool) &
+                                  np.isfinite(p.nadir_hz) for p in parts])
+    return dataclasses.replace(first, nadir_hz=np.where(np.isfinite(nad), nad, np.nan),
+                               converged=conv)
 
 
 def hours_of_interest(hour: np.ndarray, labels: Labels, limit_hz: float, band_hz: float,

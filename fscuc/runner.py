@@ -27,7 +27,7 @@ from fscuc.plugins import Registry
 from fscuc.protocols import Progress
 from fscuc.store import Store
 from fscuc.store import records
-from fscuc.study import ComponentRef, Study, content_hash
+from fscuc.study import ComponentRef, Study, content_hash, unique_labels
 from fscuc.system.features import features, largest_unit
 from fscuc.types import Day, Labels, OperatingPoints, Solution, System, TrainedModel
 
@@ -103,6 +103,9 @@ def loop_key(registry: Registry, case, parent_solve_key: str, round_: int, crite
         params["backoff_step_hz"] = cl["backoff_step_hz"]
     if cl.get("target_margin_hz"):
         params["target_margin_hz"] = cl["target_margin_hz"]
+    if cl.get("check_simulators"):  # only when some: loops checked by their own keep keys
+        params["check_simulators"] = [_ref(registry, "simulator", ComponentRef(**c))
+                                      for c in cl["check_simulators"]]
     return content_hash({"stage": "loop", "solve": parent_solve_key, "round": round_,
                          "params": params,
                          "simulator": _ref(registry, "simulator", sim), "criterion": criterion,
@@ -981,7 +984,8 @@ class Runner:
         slots = self.plan.closure([first])
         with self.store.transaction() as con:
             records.mark_unneeded(con, self.study.hash, slots, self.summary.run_id,
-                                  f"round {r - 1} had no violation ({row['simulator']})")
+                                  f"round {r - 1} had no violation "
+                                  f"({', '.join(row.get('check_simulators') or [row['simulator']])})")
 
     def _loop_round(self, ds_key: str, case, r: int, parent_solve: str):
         """Round ``r``'s check of the previous schedule and its added points, computed or
@@ -996,6 +1000,19 @@ class Runner:
             row, pts, y, conv = records.read_loop_round(con, key)
         ok = np.flatnonzero(conv & np.isfinite(y))
         return row, _take(pts, ok), y[ok]
+
+    def _check_schedule(self, sims: list[ComponentRef], points: OperatingPoints, item: str,
+                        running: list[str]) -> list[Labels]:
+        """A round's schedule trips simulated by the loop's simulator and each check
+        simulator; ``running`` gets the name of each as it starts (a failure names it)."""
+        out = []
+        for i, sim in enumerate(sims):
+            running.append(sim.name)
+            what = "re-simulating" if i == 0 else "checking"
+            out.append(self._simulate(sim, points, "loop", f"closed loop {item}: {what} the "
+                                                           f"schedule ({sim.name})"))
+        running.append(sims[0].name)
+        return out
 
     def _compute_loop_round(self, case, r: int, item: str, key: str, parent_solve: str
                             ) -> bool:
@@ -1013,23 +1030,27 @@ class Runner:
             return False
         cl = case.closed_loop
         sim = ComponentRef(**cl["simulator"])
+        others = [ComponentRef(**c) for c in cl.get("check_simulators", [])]
         crit = case.uc.get("criterion", "largest-unit")
         day = self.day
         t0 = time.perf_counter()
+        running = [sim.name]  # the plugin a failure is reported against
+        labels_of_checks = unique_labels([sim] + others)
         try:
             hour, points, base = loop.schedule_base(s.system, day, sched, crit, s.tie_mw)
-            labels = self._simulate(sim, points, "loop", f"closed loop {item}: re-simulating "
-                                                         f"the schedule ({sim.name})")
-            ok = labels.converged & np.isfinite(labels.nadir_hz)
+            labels, *checks = self._check_schedule([sim] + others, points, item, running)
+            worst = loop.worst_labels([labels] + checks)
+            checks = list(zip(others, checks))
+            ok = worst.converged & np.isfinite(worst.nadir_hz)
             n_checks = len(points)  # the schedule's trips (the neighbours come after)
             target_hz = s.limit_hz + cl["target_margin_hz"]  # the limit, unless a margin
-            viol = np.unique(hour[ok & (labels.nadir_hz < target_hz)])
+            viol = np.unique(hour[ok & (worst.nadir_hz < target_hz)])
             unchecked = np.unique(hour[~ok])
             converged = len(viol) == 0 and len(unchecked) == 0
             kind = np.zeros(len(points), dtype=np.int64)
             hours = np.zeros(0, np.int64)
             if not converged:
-                hours = loop.hours_of_interest(hour, labels, s.limit_hz, cl["band_hz"],
+                hours = loop.hours_of_interest(hour, worst, s.limit_hz, cl["band_hz"],
                                                day.hours)
                 rng = np.random.default_rng(derive_seed(key))
                 near, n_hour, n_kind = loop.neighbour_points(
@@ -1049,7 +1070,7 @@ class Runner:
             if isinstance(exc, FscucError) and \
                     not isinstance(exc, (PluginOutputError, PluginError)):
                 raise
-            self._fail("loop", item, key, sim.name, exc)
+            self._fail("loop", item, key, running[-1], exc)
             return False
         prev_model = self.plan.keys[("model", case.predictor if r == 1
                                      else round_item(case.name, r - 1))]
@@ -1070,16 +1091,22 @@ class Runner:
             keep = np.zeros(0, dtype=np.int64)
             points, labels, hour, kind = _take(points, keep), _take_labels(labels, keep), \
                 hour[keep], kind[keep]
+            checks = []
         meta = records.LoopRoundMeta(
             run_id=self.summary.run_id, case_name=case.name, round=r,
             parent_solve_key=parent_solve, prev_model_key=prev_model, simulator=sim.name,
             simulator_version=reg.entry("simulator", sim.name).version,
+            check_simulators=labels_of_checks,
             params={k: v for k, v in cl.items() if k != "simulator"}, n_checks=int(n_checks),
             violation_hours=int(len(viol)), unchecked_hours=int(len(unchecked)),
             converged=bool(converged), n_hours_of_interest=int(len(hours)), prev_mae_hz=mae,
             prev_bias_hz=bias, wall_s=time.perf_counter() - t0, seed=s.seed)
         records.write_loop_round(self.store, key=key, meta=meta, hour=hour, kind=kind,
                                  points=points, labels=labels, prev_predicted=prev_pred,
+                                 checks=[(label, reg.entry("simulator", c.name).version,
+                                          _take_labels(lab, np.arange(n_checks)))
+                                         for label, (c, lab) in zip(labels_of_checks[1:],
+                                                                    checks)],
                                  study_hash=s.hash, item=item,
                                  replace=self._replace("loop", item))
         self.summary.computed.append(f"loop:{item}")

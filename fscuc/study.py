@@ -120,16 +120,21 @@ class Study:
     @property
     def validation_labels(self) -> list[str]:
         """Item labels of the validation simulators, unique even when a name repeats."""
-        out = []
-        for ref in self.validation_simulators:
-            label, i = ref.name, 2
-            while label in out:
-                label, i = f"{ref.name}#{i}", i + 1
-            out.append(label)
-        return out
+        return unique_labels(self.validation_simulators)
 
     def predictor(self, name: str) -> PredictorSpec:
         return next(p for p in self.predictors if p.name == name)
+
+
+def unique_labels(refs: list[ComponentRef]) -> list[str]:
+    """The components' names, ``NAME#2``, ``NAME#3``… where a name repeats."""
+    out: list[str] = []
+    for ref in refs:
+        label, i = ref.name, 2
+        while label in out:
+            label, i = f"{ref.name}#{i}", i + 1
+        out.append(label)
+    return out
 
 
 def canonical(obj: Any) -> str:
@@ -629,7 +634,14 @@ def _closed_loop(r: _Reader, case: dict, at: str, study_loop: dict[str, Any], pr
     if not out["rounds"]:
         return {}  # no loop: the case's key (and so its stored results) is as before
     sim = r.layered(lambda t: LOOP.key("simulator").read(t, r.scope), layers)
-    return {**out, "simulator": {"name": sim.name, "params": sim.params}}
+    given = r.layered(lambda t: LOOP.key("check_simulators").read(t, r.scope), layers)
+    checks = given or []
+    others = []  # besides the loop's simulator, each once
+    for ref in checks:
+        if ref != sim and ref not in others:
+            others.append(ref)
+    return {**out, "simulator": {"name": sim.name, "params": sim.params},
+            "check_simulators": [{"name": c.name, "params": c.params} for c in others]}
 
 
 def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | None = None

@@ -41,10 +41,31 @@ class Optimistic:
                             feature_set="paper", params={}, info={})
 
 
+class Pessimist:
+    """swing, with every nadir ``offset_hz`` (0.05) lower: a stricter second simulator."""
+    name, version = "pessimist", "1.0"
+
+    def check_params(self, params):
+        return {"offset_hz": float(params.get("offset_hz", 0.05))}
+
+    def simulate(self, system, points, params, progress=None):
+        import dataclasses
+
+        from fscuc_swing.plugin import SwingSimulator
+
+        labels = SwingSimulator().simulate(system, points, {})
+        return dataclasses.replace(labels, nadir_hz=labels.nadir_hz -
+                                   self.check_params(params)["offset_hz"])
+
+
 class _Plugin:
     @fscuc.hookimpl
     def fscuc_register_predictors(self, register):
         register(Optimistic())
+
+    @fscuc.hookimpl
+    def fscuc_register_simulators(self, register):
+        register(Pessimist())
 
 
 def _registry():
@@ -295,3 +316,90 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
     (viol,) = _rows(db, "SELECT violation_hours FROM current_loop_rounds WHERE item = 'opt#1' "
                         "AND study_hash = ?", [resolve_study(str(db), None)])[0]
     assert viol == sum(w < 49.2 + 0.15 for w in worst.values()) > _violation_hours(db, "opt")
+
+
+def test_worst_labels_take_the_lowest_nadir_and_converge_only_together():
+    from fscuc.types import Labels
+
+    def lab(nadir, conv):
+        n = len(nadir)
+        return Labels(np.array(nadir, float), *(np.zeros(n) for _ in range(4)),
+                      np.zeros(n, np.int64), np.array(conv), np.zeros(n), simulator="s")
+
+    a = lab([49.3, 49.1, np.nan, 49.4], [True, True, False, True])
+    b = lab([49.25, 49.2, 49.3, np.nan], [True, True, True, False])
+    w = loop.worst_labels([a, b])
+    assert list(w.converged) == [True, True, False, False]
+    assert w.nadir_hz[:2] == pytest.approx([49.25, 49.1])
+    assert loop.worst_labels([a]) is a
+
+
+def test_check_simulators_besides_the_loops_own_keep_its_keys_when_the_same(tmp_path):
+    """``check_simulators`` naming only the loop's simulator changes no key; another one
+    changes the loop's keys (and so its rounds' solves), not round 0's."""
+    from fscuc.runner import plan
+
+    reg = _registry()
+    base = _study(tmp_path, rounds=2, margin=False)
+    text = base.read_text()
+    keys = {}
+    for name, extra in (("none", ""), ("own", ', check_simulators = ["swing"]'),
+                        ("other", ', check_simulators = ["pessimist", "swing"]')):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text.replace("neighbours = 6", "neighbours = 6" + extra))
+        study = load_study(path, reg)
+        keys[name] = plan(study, reg).keys
+        if name == "other":
+            assert [c["name"] for c in study.cases[-1].closed_loop["check_simulators"]] == \
+                ["pessimist"]
+    assert keys["own"] == keys["none"]
+    assert keys["other"][("solve", "opt")] == keys["none"][("solve", "opt")]
+    assert keys["other"][("loop", "opt#1")] != keys["none"][("loop", "opt#1")]
+
+
+STRICT = '{ name = "pessimist", offset_hz = 0.01 }'
+
+
+def test_a_loop_checked_by_a_stricter_simulator_backs_off_what_either_finds(tmp_path):
+    """``check_simulators``: a round's check of the schedule counts a trip violated when
+    either simulator finds it below the limit (the other's results stored in
+    ``loop_checks``, read back trip by trip as the worse of the two), and the back-off
+    raises an hour only the stricter one found short."""
+    reg = _registry()
+    path = _study(tmp_path, rounds=1, margin=False)
+    path.write_text(path.read_text().replace(
+        "neighbours = 6", 'neighbours = 0, backoff = true, retrain = false, '
+                          f'check_simulators = [{STRICT}]')
+        + f'\n[validation]\nsimulators = ["swing", {STRICT}]\n')
+    db = tmp_path / "cs.duckdb"
+    summary = run_study(load_study(path, reg), reg, db)
+    assert not summary.failed
+    [(key, converged, viol, n_checks, checkers)] = _rows(
+        db, "SELECT loop_key, converged, violation_hours, n_checks, check_simulators FROM "
+            "current_loop_rounds WHERE item = 'opt#1'")
+    assert checkers == ["swing", "pessimist"] and not converged
+
+    def worst(*sims):
+        return dict(_rows(db, "SELECT c.hour, min(c.nadir_hz) FROM validation_checks c JOIN "
+                              "current_validations v USING (validation_key) WHERE v.item IN "
+                              f"({', '.join('?' * len(sims))}) GROUP BY c.hour",
+                          [f"opt@{s}" for s in sims]))
+
+    both, swing = worst("swing", "pessimist"), worst("swing")
+    assert viol == sum(w < 49.2 for w in both.values())
+    only_strict = [t for t in both if both[t] < 49.2 <= swing[t]]
+    assert only_strict  # the round-0 schedule passes swing in an hour the check fails
+    (n,) = _rows(db, "SELECT count(*) FROM loop_checks WHERE loop_key = ? AND "
+                     "simulator = 'pessimist'", [key])[0]
+    assert n == n_checks
+    from fscuc.store import records
+
+    with Store(db).reader() as con:
+        hour, nadir, conv, _ = records.read_loop_checks(con, key)
+    assert conv.all()
+    assert {t: nadir[hour == t].min() for t in np.unique(hour)} == pytest.approx(both, abs=1e-9)
+    (settings,) = _rows(db, "SELECT settings FROM current_solves WHERE item = 'opt#1'")[0]
+    backoff = np.array(json.loads(settings)["backoff_hz"])
+    for t, w in both.items():  # at least each hour's worse shortfall plus the step
+        assert backoff[t] >= (49.2 - w + 0.01 - 1e-9 if w < 49.2 else 0.0)
+    assert all(backoff[t] > 0 for t in only_strict)

@@ -153,8 +153,8 @@ def loop_summary(c: dict[str, Any]) -> str:
         check = c["loop_check"]
         what = "no violation" if not check.get("target_margin_hz") else \
             f"no trip below the limit + {check['target_margin_hz']:g} Hz"
-        return (f"converged: round {k}'s schedule has {what} by {check['simulator']} "
-                f"({plural(k)}, {spent})")
+        by = " and ".join(check.get("check_simulators") or [check["simulator"]])
+        return f"converged: round {k}'s schedule has {what} by {by} ({plural(k)}, {spent})"
     after = plural(k) if k == planned else f"{k} of {planned} rounds"
     vals = c["validations"]
     if c["objective"] is None:

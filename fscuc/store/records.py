@@ -24,7 +24,8 @@ KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve
 #: The rows stored under an item's key besides its own row (same key column).
 CHILD_TABLES = {"datasets": ("samples",), "models": ("model_layers", "metrics"),
                 "solves": ("schedules", "solve_hours"), "validations": ("validation_checks",),
-                "fidelity": ("fidelity_points",), "loop_rounds": ("loop_points",)}
+                "fidelity": ("fidelity_points",),
+                "loop_rounds": ("loop_points", "loop_checks")}
 #: The ``study_items`` stage of each runner stage (``failures`` uses the runner's names).
 SLOT_STAGE = {"dataset": "dataset", "train": "model", "solve": "solve", "validate": "validation",
               "fidelity": "fidelity", "loop": "loop"}
@@ -140,6 +141,8 @@ class LoopRoundMeta:
     prev_bias_hz: float | None
     wall_s: float
     seed: int
+    #: every simulator that checked the schedule, the loop's own first
+    check_simulators: Sequence[str] = ()
 
 
 #: The record each item table is written from.
@@ -547,8 +550,11 @@ def write_fidelity(store: Store, *, key: str, meta: FidelityMeta, sample_idx: np
 def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.ndarray,
                      kind: np.ndarray, points: OperatingPoints, labels: Labels,
                      prev_predicted: np.ndarray | None, study_hash: str, item: str,
+                     checks: Sequence[tuple[str, str, Labels]] = (),
                      replace: bool = False) -> None:
-    """A round's check of the previous schedule and its added points (none when converged)."""
+    """A round's check of the previous schedule and its added points (none when converged).
+    ``checks``: ``(simulator, version, labels)`` of the other check simulators on the
+    schedule's trips (the first ``meta.n_checks`` points)."""
     from fscuc.loop import KINDS
 
     n = len(points)
@@ -560,17 +566,25 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
             "INSERT INTO loop_rounds (loop_key, study_hash, run_id, case_name, round, "
             "parent_solve_key, prev_model_key, simulator, simulator_version, params, n_checks,"
             " violation_hours, unchecked_hours, converged, n_hours_of_interest, n_points, "
-            "prev_mae_hz, prev_bias_hz, wall_s, seed) VALUES "
-            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            "prev_mae_hz, prev_bias_hz, wall_s, seed, check_simulators) VALUES "
+            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
             [key, study_hash, meta.run_id, meta.case_name, meta.round,
              meta.parent_solve_key, meta.prev_model_key,
              labels.simulator or meta.simulator,
              labels.simulator_version or meta.simulator_version, _json(meta.params),
              meta.n_checks, meta.violation_hours, meta.unchecked_hours,
              meta.converged, meta.n_hours_of_interest, n, meta.prev_mae_hz,
-             meta.prev_bias_hz, meta.wall_s, meta.seed])
+             meta.prev_bias_hz, meta.wall_s, meta.seed,
+             list(meta.check_simulators) or None])
         if n == 0:
             return
+        for name, version, lab in checks:
+            m = len(lab.nadir_hz)
+            insert_columns(con, "loop_checks", {
+                "loop_key": key, "simulator": name, "simulator_version": version,
+                "sample_idx": np.arange(m, dtype=np.int64), "hour": hour[:m].astype(np.int64),
+                "tripped": points.tripped[:m].astype(np.int64), "nadir_hz": lab.nadir_hz,
+                "converged": np.asarray(lab.converged, dtype=bool)})
         insert_columns(con, "loop_points", {
             "loop_key": key, "sample_idx": np.arange(n, dtype=np.int64),
             "hour": hour.astype(np.int64),
@@ -587,13 +601,24 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
 def read_loop_checks(con: duckdb.DuckDBPyConnection, key: str
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(hour, nadir_hz, converged, prev_predicted_hz)`` of a stored round's check of its
-    schedule (its ``schedule`` points, every trip the criterion secures, unconverged kept)."""
+    schedule (its ``schedule`` points, every trip the criterion secures, unconverged kept),
+    trip by trip the worst of its check simulators (:func:`fscuc.loop.worst_labels`)."""
     r = con.execute("SELECT hour, nadir_hz, converged, prev_predicted_hz FROM loop_points "
                     "WHERE loop_key = ? AND kind = 'schedule' ORDER BY sample_idx",
                     [key]).fetchnumpy()
-    return (np.asarray(r["hour"], dtype=np.int64), np.asarray(r["nadir_hz"], dtype=float),
-            np.asarray(r["converged"], dtype=bool),
-            np.asarray(r["prev_predicted_hz"], dtype=float))
+    nadir = np.asarray(r["nadir_hz"], dtype=float)
+    conv = np.asarray(r["converged"], dtype=bool) & np.isfinite(nadir)
+    nadir = np.where(conv, nadir, np.inf)
+    others = con.execute("SELECT simulator, sample_idx, nadir_hz, converged FROM loop_checks "
+                         "WHERE loop_key = ? ORDER BY simulator, sample_idx",
+                         [key]).fetchnumpy()
+    for idx, nad, ok in zip(others["sample_idx"], others["nadir_hz"], others["converged"]):
+        ok = bool(ok) and np.isfinite(nad)
+        conv[idx] &= ok
+        if ok:
+            nadir[idx] = min(nadir[idx], float(nad))
+    return (np.asarray(r["hour"], dtype=np.int64), np.where(np.isinf(nadir), np.nan, nadir),
+            conv, np.asarray(r["prev_predicted_hz"], dtype=float))
 
 
 def read_loop_round(con: duckdb.DuckDBPyConnection, key: str

@@ -149,6 +149,18 @@ MIGRATIONS: list[tuple[str, str]] = [
         WHERE solve_key IN (SELECT solve_key FROM solves WHERE model_key IS NULL);
     UPDATE solves SET seed = NULL WHERE model_key IS NULL;
     """),
+    ("0007_loop_checks", """
+    -- A closed-loop round's schedule re-simulated by its check simulators other than the
+    -- loop's own (whose results are the round's 'schedule' loop_points, same sample_idx): a
+    -- trip violates when any of them finds it below the target.  Stored with the added
+    -- points, so only for rounds that did not converge.  loop_rounds.check_simulators: the
+    -- loop's simulator first (NULL: rounds stored before, checked by it alone).
+    CREATE TABLE loop_checks (
+        loop_key VARCHAR, simulator VARCHAR, simulator_version VARCHAR, sample_idx INTEGER,
+        hour INTEGER, tripped INTEGER, nadir_hz DOUBLE, converged BOOLEAN,
+        PRIMARY KEY (loop_key, simulator, sample_idx));
+    ALTER TABLE loop_rounds ADD COLUMN check_simulators VARCHAR[];
+    """),
 ]
 
 LATEST = len(MIGRATIONS)
