@@ -209,6 +209,43 @@ def test_bound_never_passes_the_proven_optimum(criterion, shape):
     assert (res.info.get("commit_cost_milps", 0) > 0) == (shape == "free")
 
 
+@pytest.mark.parametrize("shape", ["concave", "free"])
+def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape):
+    """Every-online-unit: after the bound MILP, its commitment is settled by the exact
+    dispatch MILP and cut off, in turn.  The bound never passes the proven optimum, and the
+    rounds (no incumbent, no gap) end with it proven: the settled schedules' best is the
+    optimum and the bound equals it."""
+    from test_dc_polish import free_physical_net
+
+    from fscuc.milp.repair import exact_dispatch
+
+    system, day = small_system(), small_day(6)
+    net = (physical_concave_net if shape == "concave" else free_physical_net)(
+        system.units.count)
+    _binding(net, system, day, "every-online-unit")
+    base = {"time_limit_s": 60, "criterion": "every-online-unit", "mip_gap": 0.0}
+    tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+    assert tight.status == "optimal", tight.message
+    cfg = UCSettings.of(base)
+    bt, lay = hour_bounds(net, (), day.hours), layout_of(net, system)
+    plain = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
+                           time.perf_counter() + 30.0).bound
+    settled = []
+
+    def settle(u, cutoff, limit_s):
+        settled.append(u.copy())
+        return exact_dispatch(system, day, net, cfg, CbcBackend(), u, None, limit_s, cutoff)
+
+    res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
+                         time.perf_counter() + 60.0, settle=settle)
+    assert res.info["commit_cost_nogood_rounds"] == len(settled) >= 1
+    assert len({u.tobytes() for u in settled}) == len(settled)  # each cut off once
+    assert plain - 1e-6 <= res.bound <= tight.objective * (1 + 1e-9) + 1e-6
+    best = min(c[1] for c in res.candidates)
+    assert best == pytest.approx(tight.objective, rel=1e-7)
+    assert res.bound == pytest.approx(tight.objective, rel=1e-7)
+
+
 def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):
     """The bound runs in the last part of the limit when the loop has not proven its
     incumbent (here: the loop's outcome is made unproven), and only raises the bound."""

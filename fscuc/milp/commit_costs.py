@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mip
@@ -589,16 +590,78 @@ class Bound:
     bound: float | None
     schedule: dict | None  # the bound MILP's schedule (UCModel.schedule), not checked
     info: dict
+    #: ``(schedule, objective)`` found by ``settle`` in the no-good rounds, not checked
+    candidates: list = field(default_factory=list)
+
+
+#: ``settle(u, cutoff, limit_s) -> (lb, candidate)``: at the day's commitment ``u`` [T, G], a
+#: lower bound on every secure schedule cheaper than ``cutoff`` (``cutoff`` itself when there
+#: is none; -inf when nothing was proven) and the cheapest one found, ``(schedule,
+#: objective)`` or None.
+Settle = Callable[[np.ndarray, "float | None", float], "tuple[float, tuple | None]"]
+#: A no-good round needs this much time left (a bound MILP and one settled commitment took
+#: 5-20 s each on every-online-unit [8], session 16).
+NOGOOD_MIN_LEFT_S = 3.0
+
+
+def proven_gap(objective: float, bound: float, mip_gap: float) -> bool:
+    """The bound proves the objective within ``mip_gap`` (relative)."""
+    return objective - bound <= mip_gap * max(abs(objective), 1e-9)
+
+
+def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | None,
+                   end_s: float, mip_gap: float, info: dict) -> tuple[float, list]:
+    """After the bound MILP proved ``bound`` at its commitment ``u``: settle ``u`` exactly,
+    cut it off (a no-good row over every unit-hour) and solve again, until the bound proves
+    the incumbent or ``end_s``.  Valid at every step: any schedule is at a settled
+    commitment (its settled bound covers it) or at one the MILP still allows (its bound
+    does), so ``min(settled, MILP)`` bounds them all.  The per-hour costs drop the ramp
+    coupling of the secure dispatches; settling the commitments the bound rests on puts it
+    back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds)."""
+    settled, cands, rounds, t0 = np.inf, [], 0, time.perf_counter()
+    inc, best = incumbent_obj, bound
+    G = uc.system.units.count
+    while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
+        if inc is not None and proven_gap(inc, best, mip_gap):
+            break
+        u = np.rint(uc.schedule()["commitment"]).astype(np.int8)
+        cutoff = None if inc is None else inc - mip_gap * abs(inc)
+        lb, cand = settle(u, cutoff, 0.5 * (end_s - time.perf_counter()))
+        rounds += 1
+        if cand is not None:
+            cands.append(cand)
+            inc = cand[1] if inc is None else min(inc, cand[1])
+        settled = min(settled, lb)
+        if settled <= best:  # this commitment holds the bound where it is
+            break
+        on = [(t, g) for t in range(uc.hours) for g in range(G) if u[t, g]]
+        off = [(t, g) for t in range(uc.hours) for g in range(G) if not u[t, g]]
+        m.add_constr(mip.xsum(1 - uc.u[t][g] for t, g in on)
+                     + mip.xsum(uc.u[t][g] for t, g in off) >= 1, name=f"nogood_{rounds}")
+        st = m.optimize(max_seconds=max(0.5, end_s - time.perf_counter()))
+        if st == mip.OptimizationStatus.INFEASIBLE:
+            rest = np.inf
+        elif np.isfinite(m.objective_bound):
+            rest = float(m.objective_bound)
+        else:
+            break
+        best = max(best, min(settled, rest))
+        if st != mip.OptimizationStatus.OPTIMAL:
+            break
+    info.update(commit_cost_nogood_rounds=rounds,
+                commit_cost_nogood_s=round(time.perf_counter() - t0, 3))
+    return best, cands
 
 
 def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout,
                 shed_cap_mw: float | None, incumbent_obj: float | None, end_s: float,
-                refine_share: float = 0.5) -> Bound:
+                refine_share: float = 0.5, settle: Settle | None = None) -> Bound:
     """The UC with the commitment-cost rows and no network, a relaxation of the constrained
     UC, solved as a MILP by HiGHS until ``end_s`` (its costs settled first, for
     ``refine_share`` of the time).  HiGHS whatever the study's backend: the refinement solves
     the LP ten-odd times, which CBC took 5x longer for (20.6 s against 4.0 s on the quick
-    day), as :mod:`fscuc.milp.lp` does for its small LPs."""
+    day), as :mod:`fscuc.milp.lp` does for its small LPs.  With ``settle``, the time left
+    after the MILP goes to no-good rounds (:func:`_nogood_rounds`)."""
     t0 = time.perf_counter()
     m = mip.Model(solver_name="HIGHS")
     m.verbose = 0
@@ -622,7 +685,7 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
                       exact_end, exact=True)
     info = dict(table.info)
     info["commit_cost_lp"] = lps[-1] if lps else None
-    bound, schedule = (lps[-1] if lps else None), None
+    bound, schedule, cands = (lps[-1] if lps else None), None, []
     left = end_s - time.perf_counter()
     if left > 0.5:
         m.max_mip_gap = float(cfg.mip_gap)
@@ -635,6 +698,9 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
             bound = max(bound or -np.inf, float(m.objective_bound))
         if m.num_solutions:
             schedule = uc.schedule()
+        if settle is not None and st == mip.OptimizationStatus.OPTIMAL and bound is not None:
+            bound, cands = _nogood_rounds(m, uc, settle, bound, incumbent_obj, end_s,
+                                          float(cfg.mip_gap), info)
     info["commit_cost_bound"] = bound
     info["commit_cost_total_s"] = round(time.perf_counter() - t0, 3)
-    return Bound(bound, schedule, info)
+    return Bound(bound, schedule, info, cands)

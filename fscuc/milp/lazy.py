@@ -45,7 +45,7 @@ from fscuc.milp.lazy_copies import CopyTable, commitment_key, near_tie_gates
 from fscuc.milp.master import Master, build_master, proven, root_lp, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, failed_solution,
                                loop_solution, model_sizes, no_secure_message, shortfall_hz)
-from fscuc.milp.repair import repair, soft_polish
+from fscuc.milp.repair import exact_dispatch, repair, soft_polish
 from fscuc.milp.start import predicted
 from fscuc.milp.trips import LAZY_FEATURE_SETS, insecure, reads_dispatch, trips
 from fscuc.milp.uc import UCModel
@@ -327,16 +327,25 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
     "optimal" if the bound proves the incumbent."""
     inc = out.incumbent
     end = ctx.deadline.end - keep * max(0.0, ctx.deadline.left())
+    settle = None
+    if ctx.cfg.criterion == "every-online-unit":  # its exact dispatch is the criterion's
+        def settle(u, cutoff, limit_s):
+            return exact_dispatch(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, u,
+                                  shed_cap_mw, limit_s, cutoff)
     try:
         res = commit_costs.bound_solve(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.bound_t,
                                        layout_of(ctx.net, ctx.system), shed_cap_mw,
-                                       None if inc is None else inc[1], end)
+                                       None if inc is None else inc[1], end, settle=settle)
     except Exception as exc:  # a bound is an extra: the loop's outcome stands
         ctx.info.update({"commit_cost_error": f"{type(exc).__name__}: {exc}"})
         return out
     ctx.info.update(res.info)
     source = out.source
-    if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"]:
+    for cand in res.candidates:  # the no-good rounds' exact dispatches
+        if secure(cand[0]) and (inc is None or cand[1] < inc[1] - 1e-9):
+            inc, source = cand, "commitment costs"
+    if res.schedule is not None and ctx.deadline.left() > FLOORS_S["master"] and \
+            not res.info.get("commit_cost_nogood_rounds"):  # else settled exactly already
         # at most a round's polish: the exact one of a deeper free network is a MILP, which
         # once ran 19 s past a 300 s limit when it had the whole rest
         limit = max(0.3, min(ctx.deadline.left(), ctx.deadline.share_s("lazy_polish")))

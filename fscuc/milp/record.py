@@ -96,6 +96,9 @@ class SolveInfo:
     commit_cost_bound: float | None = None
     commit_cost_total_s: float | None = None
     commit_cost_polish: float | None = None  # the bound MILP's commitment, polished
+    # every-online-unit: the bound MILP's commitments settled exactly and cut off in turn
+    commit_cost_nogood_rounds: int | None = None
+    commit_cost_nogood_s: float | None = None
     # -- the solver and the loops -----------------------------------------------------------
     solver_offset_s: float | None = None  # when the (first) MILP started
     solver_s: float | None = None

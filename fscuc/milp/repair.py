@@ -129,6 +129,37 @@ def _dispatch_at(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed
     return uc.schedule(), float(res["objective"] - SLACK_PRICE_PER_HZ * short.sum()), short
 
 
+def exact_dispatch(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw,
+                   limit_s: float, cutoff: float | None = None):
+    """The cheapest dispatch at commitment ``u`` with every online unit's trip secured by the
+    network embedded exactly (a binary per unstable neuron; load shed where the study
+    allows, within ``shed_cap_mw``), for a bound (:data:`fscuc.milp.commit_costs.Settle`):
+    ``(lb, (schedule, objective) or None)``, ``lb`` bounding every such dispatch cheaper than
+    ``cutoff`` (the solver's cutoff: ``cutoff`` itself when it proves there is none)."""
+    cfg = UCSettings.of(cfg).replace(criterion="every-online-unit")
+    ms = build_master(system, day, cfg, backend, shed_cap_mw)
+    uc, m = ms.uc, ms.uc.model
+    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, None,
+                      bound_t=hour_bounds(net, cfg.backoff_hz, uc.hours))
+    for t in range(uc.hours):
+        for g in range(system.units.count):
+            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
+            if u[t, g]:
+                table.add(t, g, u[t])
+    if cutoff is not None:
+        m.cutoff = float(cutoff)
+    res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,
+                           threads=cfg.threads)
+    if res["status"] == "infeasible":
+        return (np.inf if cutoff is None else float(cutoff)), None
+    lb = -np.inf if res["best_bound"] is None else float(res["best_bound"])
+    if cutoff is not None:
+        lb = min(lb, float(cutoff))
+    if res["objective"] is None:
+        return lb, None
+    return lb, (uc.schedule(), float(res["objective"]))
+
+
 def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: float,
            forced: np.ndarray, max_rounds: int = 12) -> tuple[dict, float] | None:
     """From ``sched``'s commitment: re-dispatch with every trip secured, and where an hour
