@@ -232,8 +232,9 @@ def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape):
                            time.perf_counter() + 30.0).bound
     settled = []
 
-    def settle(u, cutoff, limit_s):
-        settled.append(u.copy())
+    def settle(sched, cutoff, limit_s):
+        u = np.rint(sched["commitment"]).astype(np.int8)
+        settled.append(u)
         return exact_dispatch(system, day, net, cfg, CbcBackend(), u, None, limit_s, cutoff)
 
     res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
@@ -244,6 +245,29 @@ def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape):
     best = min(c[1] for c in res.candidates)
     assert best == pytest.approx(tight.objective, rel=1e-7)
     assert res.bound == pytest.approx(tight.objective, rel=1e-7)
+
+
+def test_check_lazy_proves_every_online_unit_by_nogood_rounds(monkeypatch):
+    """In a solve, the loop's outcome made unproven: the bound's no-good rounds (each
+    commitment polished, then settled exactly under the cutoff) prove the optimum of a free
+    network, whose plain bound MILP stays below it."""
+    from test_dc_polish import free_physical_net
+
+    from fscuc.milp import lazy
+
+    system, day = small_system(), small_day(6)
+    net = free_physical_net(system.units.count)
+    _binding(net, system, day, "every-online-unit")
+    base = {"time_limit_s": 60, "criterion": "every-online-unit", "mip_gap": 1e-6}
+    tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
+    run = lazy._Loop.run
+    monkeypatch.setattr(lazy._Loop, "run", lambda self, inc, lb0: dataclasses.replace(
+        run(self, inc, lb0), status="feasible", best_bound=None))
+    sol = solve_uc(system, day, net, {**base, "formulation": "check"}, CbcBackend())
+    assert sol.info["commit_cost_nogood_rounds"] >= 2
+    assert sol.status == "optimal" and sol.exactness_err <= 1e-6
+    assert sol.objective == pytest.approx(tight.objective, rel=1e-6)
+    assert sol.best_bound <= tight.objective * (1 + 1e-7) + 1e-6
 
 
 def test_check_lazy_runs_the_bound_after_an_unproven_loop(monkeypatch):

@@ -594,14 +594,20 @@ class Bound:
     candidates: list = field(default_factory=list)
 
 
-#: ``settle(u, cutoff, limit_s) -> (lb, candidate)``: at the day's commitment ``u`` [T, G], a
-#: lower bound on every secure schedule cheaper than ``cutoff`` (``cutoff`` itself when there
-#: is none; -inf when nothing was proven) and the cheapest one found, ``(schedule,
-#: objective)`` or None.
-Settle = Callable[[np.ndarray, "float | None", float], "tuple[float, tuple | None]"]
+#: ``settle(sched, cutoff, limit_s) -> (lb, candidate)``: at the commitment of the bound
+#: MILP's schedule ``sched``, a lower bound on every secure schedule cheaper than ``cutoff``
+#: (``cutoff`` itself when there is none; -inf when nothing was proven) and the cheapest one
+#: found, ``(schedule, objective)`` or None.
+Settle = Callable[[dict, "float | None", float], "tuple[float, tuple | None]"]
 #: A no-good round needs this much time left (a bound MILP and one settled commitment took
 #: 5-20 s each on every-online-unit [8], session 16).
 NOGOOD_MIN_LEFT_S = 3.0
+
+
+def cutoff_below(objective: float, mip_gap: float) -> float:
+    """A settling MILP's cutoff: a schedule must beat ``objective`` by most of ``mip_gap``
+    to matter (a hair inside it, so a cut-off proof proves the gap despite rounding)."""
+    return objective - 0.99 * mip_gap * abs(objective)
 
 
 def proven_gap(objective: float, bound: float, mip_gap: float) -> bool:
@@ -619,14 +625,23 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
     coupling of the secure dispatches; settling the commitments the bound rests on puts it
     back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds)."""
     settled, cands, rounds, t0 = np.inf, [], 0, time.perf_counter()
+    # per round: settle s, its bound, MILP s and status (a cutoff row on the objective made
+    # HiGHS slower: 13 s without an answer against 9 s to the optimum, session 16)
+    log = []
     inc, best = incumbent_obj, bound
     G = uc.system.units.count
+    # the MILP's own gap would leave its bound up to mip_gap under its optimum, and so never
+    # proves an incumbent within mip_gap (every-online-unit [8]: stuck at 0.013 %)
+    m.max_mip_gap = 0.1 * mip_gap
     while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
         if inc is not None and proven_gap(inc, best, mip_gap):
             break
-        u = np.rint(uc.schedule()["commitment"]).astype(np.int8)
-        cutoff = None if inc is None else inc - mip_gap * abs(inc)
-        lb, cand = settle(u, cutoff, 0.5 * (end_s - time.perf_counter()))
+        sched = uc.schedule()
+        u = np.rint(sched["commitment"]).astype(np.int8)
+        cutoff = None if inc is None else cutoff_below(inc, mip_gap)
+        ts = time.perf_counter()
+        lb, cand = settle(sched, cutoff, 0.5 * (end_s - time.perf_counter()))
+        log.append([round(time.perf_counter() - ts, 2), float(lb)])
         rounds += 1
         if cand is not None:
             cands.append(cand)
@@ -638,7 +653,9 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
         off = [(t, g) for t in range(uc.hours) for g in range(G) if not u[t, g]]
         m.add_constr(mip.xsum(1 - uc.u[t][g] for t, g in on)
                      + mip.xsum(uc.u[t][g] for t, g in off) >= 1, name=f"nogood_{rounds}")
+        ts = time.perf_counter()
         st = m.optimize(max_seconds=max(0.5, end_s - time.perf_counter()))
+        log[-1] += [round(time.perf_counter() - ts, 2), st.name.lower()]
         if st == mip.OptimizationStatus.INFEASIBLE:
             rest = np.inf
         elif np.isfinite(m.objective_bound):
@@ -648,20 +665,22 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
         best = max(best, min(settled, rest))
         if st != mip.OptimizationStatus.OPTIMAL:
             break
-    info.update(commit_cost_nogood_rounds=rounds,
+    info.update(commit_cost_nogood_rounds=rounds, commit_cost_nogood_log=log,
                 commit_cost_nogood_s=round(time.perf_counter() - t0, 3))
     return best, cands
 
 
 def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout,
                 shed_cap_mw: float | None, incumbent_obj: float | None, end_s: float,
-                refine_share: float = 0.5, settle: Settle | None = None) -> Bound:
+                refine_share: float = 0.5, settle: Settle | None = None,
+                nogood_end_s: float | None = None) -> Bound:
     """The UC with the commitment-cost rows and no network, a relaxation of the constrained
     UC, solved as a MILP by HiGHS until ``end_s`` (its costs settled first, for
     ``refine_share`` of the time).  HiGHS whatever the study's backend: the refinement solves
     the LP ten-odd times, which CBC took 5x longer for (20.6 s against 4.0 s on the quick
-    day), as :mod:`fscuc.milp.lp` does for its small LPs.  With ``settle``, the time left
-    after the MILP goes to no-good rounds (:func:`_nogood_rounds`)."""
+    day), as :mod:`fscuc.milp.lp` does for its small LPs.  With ``settle``, the MILP's
+    optimum is followed by no-good rounds (:func:`_nogood_rounds`) until ``nogood_end_s``
+    (default ``end_s``)."""
     t0 = time.perf_counter()
     m = mip.Model(solver_name="HIGHS")
     m.verbose = 0
@@ -699,7 +718,8 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
         if m.num_solutions:
             schedule = uc.schedule()
         if settle is not None and st == mip.OptimizationStatus.OPTIMAL and bound is not None:
-            bound, cands = _nogood_rounds(m, uc, settle, bound, incumbent_obj, end_s,
+            bound, cands = _nogood_rounds(m, uc, settle, bound, incumbent_obj,
+                                          end_s if nogood_end_s is None else nogood_end_s,
                                           float(cfg.mip_gap), info)
     info["commit_cost_bound"] = bound
     info["commit_cost_total_s"] = round(time.perf_counter() - t0, 3)
