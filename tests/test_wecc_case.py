@@ -157,9 +157,9 @@ def test_large_quick_study_is_the_case_with_a_closed_loop():
 
 @needs_andes
 def test_constant_power_loads_remove_most_of_the_gap_to_swing(system, points):
-    """``load_voltage_exponent``: the constant-impedance loads (the case's 2) shed load as
-    voltages sag after the trip, which swing does not model; with constant-power loads the
-    nadir falls, toward swing's (31 points, session 15: bias -0.160 Hz -> +0.028 Hz)."""
+    """``load_voltage_exponent``: constant-impedance loads (2, ANDES' default) shed load as
+    voltages sag after the trip, which swing does not model; with the case's mostly
+    constant-power loads (0.5) and constant power (0) the nadir falls, toward swing's."""
     from fscuc_andes.model import simulate_point
     from fscuc_andes.plugin import AndesSimulator
 
@@ -168,10 +168,11 @@ def test_constant_power_loads_remove_most_of_the_gap_to_swing(system, points):
     with pytest.raises(ParamError, match="load_voltage_exponent"):
         sim.check_params({"load_voltage_exponent": 3})
     point = _point(points, ANDES_POINT)
-    z = simulate_point(system, point, sim.check_params({}))
-    p = simulate_point(system, point, sim.check_params({"load_voltage_exponent": 0}))
-    assert z["converged"] and p["converged"], (z["reason"], p["reason"])
+    z = simulate_point(system, point, sim.check_params({"load_voltage_exponent": 2}))
     one = OperatingPoints(*(getattr(points, k)[ANDES_POINT:ANDES_POINT + 1] for k in FIELDS))
     swing = float(SwingSimulator().simulate(system, one, {}).nadir_hz[0])
-    assert p["nadir_hz"] < z["nadir_hz"] - 0.02
-    assert abs(p["nadir_hz"] - swing) < abs(z["nadir_hz"] - swing)
+    for params in ({}, {"load_voltage_exponent": 0}):
+        p = simulate_point(system, point, sim.check_params(params))
+        assert z["converged"] and p["converged"], (z["reason"], p["reason"])
+        assert p["nadir_hz"] < z["nadir_hz"] - 0.02
+        assert abs(p["nadir_hz"] - swing) < abs(z["nadir_hz"] - swing)

@@ -59,7 +59,13 @@ class Base:
 
 
 IEEE39 = Base("ieee39/ieee39_full.xlsx", "TGOV1N", LOAD_QD_OVER_PD, LOAD_Q_RATIO_MEAN)
-WECC = Base("wecc/wecc_full.xlsx", "IEEEG1", keep_injections=True, load_ap=2.0,
+# wecc_full's loads: 75 % constant power, 25 % constant impedance (exponent 0.5).  The file
+# gives no load model; constant power fails at the trip instant, and ANDES' default,
+# constant impedance, sheds load as voltages sag, which swing does not model.  Measured
+# against swing (benchmarks/bench_wecc.py's sampler, seed 0, points within the ratings,
+# sessions 15-16): exponent 2: 200 points, MAE 0.185 Hz, bias -0.184 Hz, 21.6 % solved;
+# 0: 136 points, MAE 0.053, bias +0.046, 11.3 %; 0.5: 200 points, see the case header.
+WECC = Base("wecc/wecc_full.xlsx", "IEEEG1", keep_injections=True, load_ap=0.5,
             hold_voltage_offline=True)
 BASES = (IEEE39, WECC)
 

@@ -20,7 +20,7 @@ from fscuc.types import Labels, OperatingPoints, System
 
 log = logging.getLogger(__name__)
 
-PLUGIN_VERSION = "0.1.0"
+PLUGIN_VERSION = "0.2.0"  # 0.2: wecc179-wind loads at voltage exponent 0.5 (was 2)
 MISSING = "the 'andes' simulator needs ANDES: pip install 'fscuc[andes]'"
 
 #: Defaults of every parameter (see :meth:`AndesSimulator.check_params`).
@@ -134,7 +134,8 @@ class AndesSimulator:
                                         lo=30.0, hi=3600.0)
         if p.get("load_voltage_exponent") is not None:  # only when set: cache keys stand
             # wecc179-wind, 31 points (session 15): swing - andes bias -0.160 Hz at 2
-            # (voltage sag sheds constant-impedance load), -0.049 at 1, +0.028 at 0
+            # (voltage sag sheds constant-impedance load), -0.049 at 1, +0.028 at 0; the
+            # case runs at 0.5 (bases.WECC: 207 points, MAE 0.034 Hz, bias +0.007 Hz)
             out["load_voltage_exponent"] = number(p, "load_voltage_exponent", 0.0, lo=0.0,
                                                   hi=2.0)
         return out
