@@ -24,10 +24,11 @@ CASE_FILE = CASES_DIR / "wecc179-wind.toml"
 STUDY = ROOT / "studies" / "wecc179-wind.toml"
 FIELDS = ("commitment", "dispatch_mw", "wind_mw", "load_mw", "tripped")
 #: A point of the study's sampler (seed 0) that ANDES solves (a 4.1 GW trip of G17; swing
-#: 49.335 Hz, andes 49.500 Hz), and the difference allowed: benchmarks/bench_wecc.py measured
-#: swing - andes MAE 0.185 Hz, bias -0.184 Hz (andes higher), max 0.518 Hz on 200 points.
+#: 49.335 Hz, andes 49.358 Hz with the case's loads, 49.500 Hz with constant impedance), and
+#: the difference allowed: swing - andes MAE 0.034 Hz, bias +0.007 Hz, max 0.277 Hz on 207
+#: points (session 16; constant impedance: MAE 0.185 Hz, max 0.518 Hz on 200).
 ANDES_POINT = 5
-ANDES_TOL_HZ = 0.55
+ANDES_TOL_HZ = 0.06  # 0.022 here; 0.165 with constant-impedance loads
 needs_andes = pytest.mark.skipif(importlib.util.find_spec("andes") is None,
                                  reason="ANDES is not installed")
 
