@@ -623,7 +623,8 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
     commitment (its settled bound covers it) or at one the MILP still allows (its bound
     does), so ``min(settled, MILP)`` bounds them all.  The per-hour costs drop the ramp
     coupling of the secure dispatches; settling the commitments the bound rests on puts it
-    back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds)."""
+    back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds, which at
+    60 s fit in 1 of 7 benchmark runs: 0.013 % in the others)."""
     settled, cands, rounds, t0 = np.inf, [], 0, time.perf_counter()
     # per round: settle s, its bound, MILP s and status (a cutoff row on the objective made
     # HiGHS slower: 13 s without an answer against 9 s to the optimum, session 16)
