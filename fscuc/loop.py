@@ -189,20 +189,23 @@ def next_backoff(prev_hz: np.ndarray, hour: np.ndarray, nadir_hz: np.ndarray,
     return out
 
 
+def worst_of(nadirs: list[np.ndarray], converged: list[np.ndarray]
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Trip by trip over several simulators' results on the same points: the lowest nadir of
+    those that converged (NaN if none did), and converged only when every one did (a trip
+    one simulator cannot settle is not called secure by the others)."""
+    ok = [np.asarray(c, dtype=bool) & np.isfinite(n) for n, c in zip(nadirs, converged)]
+    nad = np.vstack([np.where(o, n, np.inf) for n, o in zip(nadirs, ok)]).min(axis=0)
+    return np.where(np.isfinite(nad), nad, np.nan), np.logical_and.reduce(ok)
+
+
 def worst_labels(parts: list[Labels]) -> Labels:
-    """The check of the same points by several simulators, trip by trip: the lowest nadir of
-    those that converged, converged only when every one did (a trip one simulator cannot
-    settle is not called secure by the others).  Fields other than the nadir and
-    ``converged`` are the first simulator's."""
-    first = parts[0]
+    """:func:`worst_of` on Labels; fields other than the nadir and ``converged`` are the
+    first simulator's."""
     if len(parts) == 1:
-        return first
-    nad = np.vstack([np.where(p.converged & np.isfinite(p.nadir_hz), p.nadir_hz, np.inf)
-                     for p in parts]).min(axis=0)
-    conv = np.logical_and.reduce([np.asarray(p.converged, dtype=bool) &
-                                  np.isfinite(p.nadir_hz) for p in parts])
-    return dataclasses.replace(first, nadir_hz=np.where(np.isfinite(nad), nad, np.nan),
-                               converged=conv)
+        return parts[0]
+    nad, conv = worst_of([p.nadir_hz for p in parts], [p.converged for p in parts])
+    return dataclasses.replace(parts[0], nadir_hz=nad, converged=conv)
 
 
 def hours_of_interest(hour: np.ndarray, labels: Labels, limit_hz: float, band_hz: float,

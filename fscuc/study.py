@@ -635,9 +635,8 @@ def _closed_loop(r: _Reader, case: dict, at: str, study_loop: dict[str, Any], pr
         return {}  # no loop: the case's key (and so its stored results) is as before
     sim = r.layered(lambda t: LOOP.key("simulator").read(t, r.scope), layers)
     given = r.layered(lambda t: LOOP.key("check_simulators").read(t, r.scope), layers)
-    checks = given or []
     others = []  # besides the loop's simulator, each once
-    for ref in checks:
+    for ref in given or []:
         if ref != sim and ref not in others:
             others.append(ref)
     return {**out, "simulator": {"name": sim.name, "params": sim.params},

@@ -52,6 +52,7 @@ import mip
 import numpy as np
 
 from fscuc.milp import lp
+from fscuc.milp.master import proven
 from fscuc.milp.uc import build_uc, hour_cost
 from fscuc.system.features import features, largest_unit, row_inputs
 from fscuc.types import TrainedModel
@@ -610,11 +611,6 @@ def cutoff_below(objective: float, mip_gap: float) -> float:
     return objective - 0.99 * mip_gap * abs(objective)
 
 
-def proven_gap(objective: float, bound: float, mip_gap: float) -> bool:
-    """The bound proves the objective within ``mip_gap`` (relative)."""
-    return objective - bound <= mip_gap * max(abs(objective), 1e-9)
-
-
 def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | None,
                    end_s: float, mip_gap: float, info: dict) -> tuple[float, list]:
     """After the bound MILP proved ``bound`` at its commitment ``u``: settle ``u`` exactly,
@@ -635,7 +631,7 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
     # proves an incumbent within mip_gap (every-online-unit [8]: stuck at 0.013 %)
     m.max_mip_gap = 0.1 * mip_gap
     while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
-        if inc is not None and proven_gap(inc, best, mip_gap):
+        if inc is not None and proven((None, inc), best, mip_gap):
             break
         sched = uc.schedule()
         u = np.rint(sched["commitment"]).astype(np.int8)

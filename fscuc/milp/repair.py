@@ -95,11 +95,11 @@ def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limi
                             SLACK_PRICE_PER_HZ, time.perf_counter() + limit_s)
 
 
-def _dispatch_at(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed_cap_mw,
-                 limit_s: float, lu_hours: frozenset, shed_hours: frozenset, nets):
-    """:func:`soft_polish`'s model, solved once; ``nets``: each copy's network (None: the
-    case's)."""
-    cfg = UCSettings.of(cfg)
+def _dispatch_model(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed_cap_mw,
+                    lu_hours: frozenset, shed_hours: frozenset, nets):
+    """:func:`soft_polish`'s model at commitment ``u``: ``(uc, slack)``, the objective with
+    each hour's priced shortfall ``slack[t]`` (fixed to 0 in ``shed_hours``, where load is
+    shed instead); ``nets``: each copy's network (None: the case's)."""
     ms = build_master(system, day, cfg.replace(criterion="every-online-unit"), backend,
                       shed_cap_mw)
     uc, m = ms.uc, ms.uc.model
@@ -121,7 +121,16 @@ def _dispatch_at(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed
             if u[t, g]:
                 table.add(t, g, u[t], None if nets is None else nets[(t, g)])
     m.objective = m.objective + SLACK_PRICE_PER_HZ * mip.xsum(slack.values())
-    res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,
+    return uc, slack
+
+
+def _dispatch_at(system, day, net, cfg: UCSettings, backend, u: np.ndarray, shed_cap_mw,
+                 limit_s: float, lu_hours: frozenset, shed_hours: frozenset, nets):
+    """:func:`soft_polish`'s model, solved once."""
+    cfg = UCSettings.of(cfg)
+    uc, slack = _dispatch_model(system, day, net, cfg, backend, u, shed_cap_mw, lu_hours,
+                                shed_hours, nets)
+    res = backend.optimize(uc.model, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,
                            threads=cfg.threads)
     if res["objective"] is None:
         return None
@@ -136,16 +145,11 @@ def exact_dispatch(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw,
     allows, within ``shed_cap_mw``), for a bound (:data:`fscuc.milp.commit_costs.Settle`):
     ``(lb, (schedule, objective) or None)``, ``lb`` bounding every such dispatch cheaper than
     ``cutoff`` (the solver's cutoff: ``cutoff`` itself when it proves there is none)."""
-    cfg = UCSettings.of(cfg).replace(criterion="every-online-unit")
-    ms = build_master(system, day, cfg, backend, shed_cap_mw)
-    uc, m = ms.uc, ms.uc.model
-    table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, None,
-                      bound_t=hour_bounds(net, cfg.backoff_hz, uc.hours))
-    for t in range(uc.hours):
-        for g in range(system.units.count):
-            uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
-            if u[t, g]:
-                table.add(t, g, u[t])
+    cfg = UCSettings.of(cfg)
+    # every hour a shedding hour: no priced shortfall, the criterion itself
+    uc, _ = _dispatch_model(system, day, net, cfg, backend, u, shed_cap_mw, frozenset(),
+                            frozenset(range(day.hours)), None)
+    m = uc.model
     if cutoff is not None:
         m.cutoff = float(cutoff)
     res = backend.optimize(m, time_limit_s=max(0.3, limit_s), mip_gap=cfg.mip_gap,

@@ -606,19 +606,18 @@ def read_loop_checks(con: duckdb.DuckDBPyConnection, key: str
     r = con.execute("SELECT hour, nadir_hz, converged, prev_predicted_hz FROM loop_points "
                     "WHERE loop_key = ? AND kind = 'schedule' ORDER BY sample_idx",
                     [key]).fetchnumpy()
-    nadir = np.asarray(r["nadir_hz"], dtype=float)
-    conv = np.asarray(r["converged"], dtype=bool) & np.isfinite(nadir)
-    nadir = np.where(conv, nadir, np.inf)
-    others = con.execute("SELECT simulator, sample_idx, nadir_hz, converged FROM loop_checks "
-                         "WHERE loop_key = ? ORDER BY simulator, sample_idx",
-                         [key]).fetchnumpy()
-    for idx, nad, ok in zip(others["sample_idx"], others["nadir_hz"], others["converged"]):
-        ok = bool(ok) and np.isfinite(nad)
-        conv[idx] &= ok
-        if ok:
-            nadir[idx] = min(nadir[idx], float(nad))
-    return (np.asarray(r["hour"], dtype=np.int64), np.where(np.isinf(nadir), np.nan, nadir),
-            conv, np.asarray(r["prev_predicted_hz"], dtype=float))
+    from fscuc.loop import worst_of
+
+    nadirs, conv = [np.asarray(r["nadir_hz"], dtype=float)], [np.asarray(r["converged"])]
+    for (sim,) in con.execute("SELECT DISTINCT simulator FROM loop_checks WHERE loop_key = ? "
+                              "ORDER BY simulator", [key]).fetchall():
+        o = con.execute("SELECT nadir_hz, converged FROM loop_checks WHERE loop_key = ? AND "
+                        "simulator = ? ORDER BY sample_idx", [key, sim]).fetchnumpy()
+        nadirs.append(np.asarray(o["nadir_hz"], dtype=float))
+        conv.append(np.asarray(o["converged"]))
+    nadir, ok = worst_of(nadirs, conv)
+    return (np.asarray(r["hour"], dtype=np.int64), nadir, ok,
+            np.asarray(r["prev_predicted_hz"], dtype=float))
 
 
 def read_loop_round(con: duckdb.DuckDBPyConnection, key: str
