@@ -209,12 +209,16 @@ def test_bound_never_passes_the_proven_optimum(criterion, shape):
     assert (res.info.get("commit_cost_milps", 0) > 0) == (shape == "free")
 
 
-@pytest.mark.parametrize("shape", ["concave", "free"])
-def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape):
+@pytest.mark.parametrize("shape, incumbent, parallel", [
+    ("concave", False, False), ("free", False, False), ("free", True, False),
+    ("free", True, True)])
+def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape, incumbent,
+                                                                   parallel):
     """Every-online-unit: after the bound MILP, its commitment is settled by the exact
     dispatch MILP and cut off, in turn.  The bound never passes the proven optimum, and the
-    rounds (no incumbent, no gap) end with it proven: the settled schedules' best is the
-    optimum and the bound equals it."""
+    rounds (no gap) end with it proven: the settled schedules' best is the optimum and the
+    bound equals it.  With an incumbent above the optimum, the MILPs stop at schedules
+    under it and at the proof's bound; ``parallel`` settles in a thread beside them."""
     from test_dc_polish import free_physical_net
 
     from fscuc.milp.repair import exact_dispatch
@@ -232,14 +236,16 @@ def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape):
                            time.perf_counter() + 30.0).bound
     settled = []
 
-    def settle(sched, cutoff, limit_s):
+    def settle(sched, cutoff, limit_s, _settled):
         u = np.rint(sched["commitment"]).astype(np.int8)
         settled.append(u)
         return exact_dispatch(system, day, net, cfg, CbcBackend(), u, None, limit_s, cutoff)
 
-    res = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
-                         time.perf_counter() + 60.0, settle=settle)
+    inc = tight.objective * 1.002 if incumbent else None
+    res = cc.bound_solve(system, day, net, cfg, bt, lay, None, inc,
+                         time.perf_counter() + 60.0, settle=settle, parallel_settle=parallel)
     assert res.info["commit_cost_nogood_rounds"] == len(settled) >= 1
+    assert res.info["commit_cost_nogood_parallel"] is parallel
     assert len({u.tobytes() for u in settled}) == len(settled)  # each cut off once
     assert plain - 1e-6 <= res.bound <= tight.objective * (1 + 1e-9) + 1e-6
     best = min(c[1] for c in res.candidates)

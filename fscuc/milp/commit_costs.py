@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -52,6 +53,7 @@ import mip
 import numpy as np
 
 from fscuc.milp import lp
+from fscuc.milp.highs_stop import stop_at_bound
 from fscuc.milp.master import proven
 from fscuc.milp.uc import build_uc, hour_cost
 from fscuc.system.features import features, largest_unit, row_inputs
@@ -72,6 +74,9 @@ NEAR_PER_ROUND = 8
 #: A free network's exact (MILP) settling of the support ends at this share of the bound's
 #: time; the bound MILP gets the rest.
 EXACT_SHARE = 0.75
+#: The refinement stops when a round raised the LP bound by under this share of the MIP gap
+#: (every-online-unit [8]: its last three exact rounds, 1.1 s each, added 0.04 of 1.44e6).
+STALL_SHARE = 1e-3
 
 
 @dataclass
@@ -428,6 +433,7 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
     stats = {"lps": 0, "milps": 0}
     done = table.tight if exact else table.exact
     bounds, fixed = [], 0
+    gap = float(uc.settings.mip_gap)
     t0 = time.perf_counter()
     while time.perf_counter() < end_s:
         st = relax(uc.model, max(0.5, end_s - time.perf_counter()))
@@ -435,6 +441,8 @@ def refine(uc, table: CostTable, net: TrainedModel, layout, criterion: str,
             break
         lp_obj = float(uc.model.objective_value)
         bounds.append(lp_obj)
+        if len(bounds) > 1 and bounds[-1] - bounds[-2] <= STALL_SHARE * gap * abs(lp_obj):
+            break  # the support's last costs moved the bound by nothing the gap can see
         todo: dict[int, list] = {}
         for t, z in table.z.items():
             live = np.flatnonzero(table.live[t])
@@ -595,14 +603,28 @@ class Bound:
     candidates: list = field(default_factory=list)
 
 
-#: ``settle(sched, cutoff, limit_s) -> (lb, candidate)``: at the commitment of the bound
-#: MILP's schedule ``sched``, a lower bound on every secure schedule cheaper than ``cutoff``
-#: (``cutoff`` itself when there is none; -inf when nothing was proven) and the cheapest one
-#: found, ``(schedule, objective)`` or None.
-Settle = Callable[[dict, "float | None", float], "tuple[float, tuple | None]"]
+#: ``settle(sched, cutoff, limit_s, settled) -> (lb, candidate)``: at the commitment of the
+#: bound MILP's schedule ``sched``, a lower bound on every secure schedule cheaper than
+#: ``cutoff`` (``cutoff`` itself when there is none; -inf when nothing was proven) and the
+#: cheapest one found, ``(schedule, objective)`` or None.  ``settled``: ``cutoff`` is an
+#: earlier round's exactly settled schedule (a heuristic first pass cannot lower it).
+Settle = Callable[[dict, "float | None", float, bool], "tuple[float, tuple | None]"]
 #: A no-good round needs this much time left (a bound MILP and one settled commitment took
 #: 5-20 s each on every-online-unit [8], session 16).
 NOGOOD_MIN_LEFT_S = 3.0
+
+
+def _below(best: float, target: float, t0: float, end_s: float) -> float:
+    """The bound a no-good MILP must reach before a schedule under the proof's bound
+    ``target`` stops it: none in the first three quarters of the rounds' time from ``t0``
+    to ``end_s`` (every-online-unit [8] free: such a schedule came after 2-3 s, a bound
+    anywhere above the root's after 10-13 s), then a share of the way from ``best`` to
+    ``target`` growing to all of it, so the bound still rises when the time runs out before
+    the proof (concave-dispatch: 0.049 % with stops at once, 0.025-0.035 % at optima)."""
+    span = end_s - t0
+    used = 1.0 if span <= 0 else (time.perf_counter() - t0) / span
+    share = min(1.0, 4.0 * used - 3.0)
+    return -np.inf if share <= 0 else best + share * (target - best)
 
 
 def cutoff_below(objective: float, mip_gap: float) -> float:
@@ -611,73 +633,125 @@ def cutoff_below(objective: float, mip_gap: float) -> float:
     return objective - 0.99 * mip_gap * abs(objective)
 
 
+def _proof_bound(incumbent_obj: float | None, mip_gap: float) -> float:
+    """The bound at which :func:`fscuc.milp.master.proven` holds for the incumbent (+inf
+    without one: a MILP then runs to its own end)."""
+    if incumbent_obj is None:
+        return np.inf
+    return incumbent_obj - mip_gap * max(abs(incumbent_obj), 1e-9)
+
+
 def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | None,
-                   end_s: float, mip_gap: float, info: dict) -> tuple[float, list]:
+                   end_s: float, mip_gap: float, info: dict, parallel: bool = False
+                   ) -> tuple[float, list]:
     """After the bound MILP proved ``bound`` at its commitment ``u``: settle ``u`` exactly,
     cut it off (a no-good row over every unit-hour) and solve again, until the bound proves
     the incumbent or ``end_s``.  Valid at every step: any schedule is at a settled
     commitment (its settled bound covers it) or at one the MILP still allows (its bound
     does), so ``min(settled, MILP)`` bounds them all.  The per-hour costs drop the ramp
     coupling of the secure dispatches; settling the commitments the bound rests on puts it
-    back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds, which at
-    60 s fit in 1 of 7 benchmark runs: 0.013 % in the others)."""
+    back where it matters (every-online-unit [8]: 0.048 % -> proven in 3 rounds).
+
+    Every commitment the MILP allows under the proof's bound must be settled, in any order,
+    so each MILP stops at its first schedule under that bound (or once its bound is there:
+    :func:`fscuc.milp.highs_stop.stop_at_bound`).  ``parallel``: a commitment is settled in
+    a second thread while the MILP already runs with it cut off (the settle's solver must
+    not be HiGHS, whose instances share one scheduler); a settle that holds the bound where
+    it is, or finds a cheaper incumbent, stops or retargets that MILP."""
     settled, cands, rounds, t0 = np.inf, [], 0, time.perf_counter()
-    # per round: settle s, its bound, MILP s and status (a cutoff row on the objective made
-    # HiGHS slower: 13 s without an answer against 9 s to the optimum, session 16)
+    # per round: settle s, its bound, MILP s and how it ended (a cutoff row on the objective
+    # made HiGHS slower: 13 s without an answer against 9 s to the optimum, session 16)
     log = []
     inc, best = incumbent_obj, bound
     G = uc.system.units.count
     # the MILP's own gap would leave its bound up to mip_gap under its optimum, and so never
     # proves an incumbent within mip_gap (every-online-unit [8]: stuck at 0.013 %)
     m.max_mip_gap = 0.1 * mip_gap
-    while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
-        if inc is not None and proven((None, inc), best, mip_gap):
-            break
-        sched = uc.schedule()
-        u = np.rint(sched["commitment"]).astype(np.int8)
-        cutoff = None if inc is None else cutoff_below(inc, mip_gap)
+    live = {"target": _proof_bound(inc, mip_gap), "quit": False}
+    pool = ThreadPoolExecutor(1, thread_name_prefix="fscuc-settle") if parallel else None
+
+    def job(sched, cutoff, limit_s, exact_cutoff, best_now):
         ts = time.perf_counter()
-        lb, cand = settle(sched, cutoff, 0.5 * (end_s - time.perf_counter()))
-        log.append([round(time.perf_counter() - ts, 2), float(lb)])
-        rounds += 1
-        if cand is not None:
-            cands.append(cand)
-            inc = cand[1] if inc is None else min(inc, cand[1])
-        settled = min(settled, lb)
-        if settled <= best:  # this commitment holds the bound where it is
-            break
-        on = [(t, g) for t in range(uc.hours) for g in range(G) if u[t, g]]
-        off = [(t, g) for t in range(uc.hours) for g in range(G) if not u[t, g]]
-        m.add_constr(mip.xsum(1 - uc.u[t][g] for t, g in on)
-                     + mip.xsum(uc.u[t][g] for t, g in off) >= 1, name=f"nogood_{rounds}")
-        ts = time.perf_counter()
-        st = m.optimize(max_seconds=max(0.5, end_s - time.perf_counter()))
-        log[-1] += [round(time.perf_counter() - ts, 2), st.name.lower()]
-        if st == mip.OptimizationStatus.INFEASIBLE:
-            rest = np.inf
-        elif np.isfinite(m.objective_bound):
-            rest = float(m.objective_bound)
-        else:
-            break
-        best = max(best, min(settled, rest))
-        if st != mip.OptimizationStatus.OPTIMAL:
-            break
+        lb, cand = settle(sched, cutoff, limit_s, exact_cutoff)
+        if cand is not None:  # a cheaper incumbent lowers the proof's bound at once
+            live["target"] = min(live["target"], _proof_bound(cand[1], mip_gap))
+        live["quit"] = lb <= best_now  # the commitment holds the bound where it is
+        return lb, cand, time.perf_counter() - ts
+
+    try:
+        while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
+            if inc is not None and proven((None, inc), best, mip_gap):
+                break
+            sched = uc.schedule()
+            u = np.rint(sched["commitment"]).astype(np.int8)
+            cutoff = None if inc is None else cutoff_below(inc, mip_gap)
+            args = (sched, cutoff, 0.5 * (end_s - time.perf_counter()),
+                    bool(cands) and inc == min(c[1] for c in cands), best)
+            rounds += 1
+            on = [(t, g) for t in range(uc.hours) for g in range(G) if u[t, g]]
+            off = [(t, g) for t in range(uc.hours) for g in range(G) if not u[t, g]]
+            m.add_constr(mip.xsum(1 - uc.u[t][g] for t, g in on)
+                         + mip.xsum(uc.u[t][g] for t, g in off) >= 1, name=f"nogood_{rounds}")
+            live["quit"] = False
+            pending = pool.submit(job, *args) if pool is not None else None
+            if pending is None:
+                lb, cand, took = job(*args)
+                log.append([round(took, 2), float(lb)])
+                inc = _take(cands, cand, inc)
+                settled = min(settled, lb)
+                if settled <= best:
+                    break
+            ts = time.perf_counter()
+            with stop_at_bound(m, lambda: live["target"],
+                               below=lambda: _below(best, live["target"], t0, end_s),
+                               quit=lambda: live["quit"]) as stop:
+                st = m.optimize(max_seconds=max(0.5, end_s - time.perf_counter()))
+            took_milp = round(time.perf_counter() - ts, 2)
+            if pending is not None:
+                lb, cand, took = pending.result()
+                log.append([round(took, 2), float(lb)])
+                inc = _take(cands, cand, inc)
+                settled = min(settled, lb)
+            log[-1] += [took_milp, stop["stopped"] or st.name.lower()]
+            if settled <= best:
+                break
+            if st == mip.OptimizationStatus.INFEASIBLE:
+                rest = np.inf
+            elif np.isfinite(m.objective_bound):
+                rest = float(m.objective_bound)
+            else:
+                break
+            best = max(best, min(settled, rest))
+            if st != mip.OptimizationStatus.OPTIMAL and stop["stopped"] != "below":
+                break
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
     info.update(commit_cost_nogood_rounds=rounds, commit_cost_nogood_log=log,
-                commit_cost_nogood_s=round(time.perf_counter() - t0, 3))
+                commit_cost_nogood_s=round(time.perf_counter() - t0, 3),
+                commit_cost_nogood_parallel=bool(parallel))
     return best, cands
+
+
+def _take(cands: list, cand, inc: float | None) -> float | None:
+    """The incumbent's objective after a settle that found ``cand`` (or None)."""
+    if cand is None:
+        return inc
+    cands.append(cand)
+    return cand[1] if inc is None else min(inc, cand[1])
 
 
 def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout,
                 shed_cap_mw: float | None, incumbent_obj: float | None, end_s: float,
                 refine_share: float = 0.5, settle: Settle | None = None,
-                nogood_end_s: float | None = None) -> Bound:
+                nogood_end_s: float | None = None, parallel_settle: bool = False) -> Bound:
     """The UC with the commitment-cost rows and no network, a relaxation of the constrained
     UC, solved as a MILP by HiGHS until ``end_s`` (its costs settled first, for
     ``refine_share`` of the time).  HiGHS whatever the study's backend: the refinement solves
     the LP ten-odd times, which CBC took 5x longer for (20.6 s against 4.0 s on the quick
     day), as :mod:`fscuc.milp.lp` does for its small LPs.  With ``settle``, the MILP's
-    optimum is followed by no-good rounds (:func:`_nogood_rounds`) until ``nogood_end_s``
-    (default ``end_s``)."""
+    optimum is followed by no-good rounds (:func:`_nogood_rounds`, ``parallel_settle``
+    passed on) until ``nogood_end_s`` (default ``end_s``)."""
     t0 = time.perf_counter()
     m = mip.Model(solver_name="HIGHS")
     m.verbose = 0
@@ -706,7 +780,11 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
     if left > 0.5:
         m.max_mip_gap = float(cfg.mip_gap)
         _no_heuristics(m)
-        st = m.optimize(max_seconds=left)
+        # its optimum, not any schedule under the proof's bound: the rounds that follow it
+        # settle its commitment first (starting them at its first such schedule took six
+        # rounds and ended on a worse incumbent, every-online-unit [8])
+        with stop_at_bound(m, _proof_bound(incumbent_obj, float(cfg.mip_gap))):
+            st = m.optimize(max_seconds=left)
         info["commit_cost_milp_status"] = st.name.lower()
         if st in (mip.OptimizationStatus.OPTIMAL, mip.OptimizationStatus.FEASIBLE,
                   mip.OptimizationStatus.NO_SOLUTION_FOUND) \
@@ -717,7 +795,8 @@ def bound_solve(system, day, net: TrainedModel, cfg, bound_t: np.ndarray, layout
         if settle is not None and st == mip.OptimizationStatus.OPTIMAL and bound is not None:
             bound, cands = _nogood_rounds(m, uc, settle, bound, incumbent_obj,
                                           end_s if nogood_end_s is None else nogood_end_s,
-                                          float(cfg.mip_gap), info)
+                                          float(cfg.mip_gap), info,
+                                          parallel=parallel_settle)
     info["commit_cost_bound"] = bound
     info["commit_cost_total_s"] = round(time.perf_counter() - t0, 3)
     return Bound(bound, schedule, info, cands)

@@ -320,17 +320,19 @@ def _commit_cost_skip(ctx: UCSolve) -> str | None:
 
 
 def settle_commitment(ctx: UCSolve, sched: dict, shed_cap_mw, cutoff: float | None,
-                      limit_s: float):
+                      limit_s: float, settled: bool = False):
     """:data:`fscuc.milp.commit_costs.Settle` for every-online-unit: the schedule's
     commitment polished first (an LP, or a free network's linearised LPs: a schedule in a
     second or two), then the exact dispatch MILP cut off below the better of ``cutoff`` and
     the polished cost (so it only has to prove nothing is cheaper: 3 s instead of 9 s on
-    every-online-unit [8])."""
+    every-online-unit [8]).  No polish when ``cutoff`` is already a settled schedule's
+    (1.3-2.2 s a round on every-online-unit [8], where it never beat one)."""
     end = time.perf_counter() + limit_s
     u = np.rint(sched["commitment"]).astype(np.int8)
     cand = None
-    out = soft_polish(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, u, shed_cap_mw,
-                      max(0.3, limit_s / 3), point=sched)
+    out = None if settled and cutoff is not None else \
+        soft_polish(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, u, shed_cap_mw,
+                    max(0.3, limit_s / 3), point=sched)
     if out is not None and out[2].max() <= 0:
         cand = (out[0], out[1])
         own = commit_costs.cutoff_below(out[1], ctx.cfg.mip_gap)
@@ -338,6 +340,13 @@ def settle_commitment(ctx: UCSolve, sched: dict, shed_cap_mw, cutoff: float | No
     lb, exact = exact_dispatch(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, u,
                                shed_cap_mw, max(0.3, end - time.perf_counter()), cutoff)
     return lb, (exact if exact is not None else cand)
+
+
+def _settles_beside_highs(backend) -> bool:
+    """Whether the backend's settles may run in a thread beside the bound's HiGHS MILP:
+    the bundled CBC only (HiGHS instances share one scheduler; another plugin's solver is
+    unknown).  Every-online-unit [8]: the settles' 2-3.5 s a round then overlap the MILPs."""
+    return getattr(backend, "solver_name", None) == "CBC"
 
 
 def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyTable,
@@ -350,8 +359,8 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
     end = ctx.deadline.end - keep * max(0.0, ctx.deadline.left())
     settle = None
     if ctx.cfg.criterion == "every-online-unit":  # its exact dispatch is the criterion's
-        def settle(sched, cutoff, limit_s):
-            return settle_commitment(ctx, sched, shed_cap_mw, cutoff, limit_s)
+        def settle(sched, cutoff, limit_s, settled):
+            return settle_commitment(ctx, sched, shed_cap_mw, cutoff, limit_s, settled)
     try:
         # the rounds may take the time kept for the polish and the loop after the bound:
         # each settles a commitment exactly (its polish included), and the loop stops at
@@ -360,7 +369,8 @@ def _commit_cost_bound(ctx: UCSolve, out: LoopOutcome, shed_cap_mw, table: CopyT
         res = commit_costs.bound_solve(ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.bound_t,
                                        layout_of(ctx.net, ctx.system), shed_cap_mw,
                                        None if inc is None else inc[1], end, settle=settle,
-                                       nogood_end_s=ctx.deadline.end - FLOORS_S["master"])
+                                       nogood_end_s=ctx.deadline.end - FLOORS_S["master"],
+                                       parallel_settle=_settles_beside_highs(ctx.backend))
     except Exception as exc:  # a bound is an extra: the loop's outcome stands
         ctx.info.update({"commit_cost_error": f"{type(exc).__name__}: {exc}"})
         return out

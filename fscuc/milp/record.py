@@ -99,7 +99,9 @@ class SolveInfo:
     # every-online-unit: the bound MILP's commitments settled exactly and cut off in turn
     commit_cost_nogood_rounds: int | None = None
     commit_cost_nogood_s: float | None = None
-    commit_cost_nogood_log: list | None = None  # [settle s, its bound, MILP s, MILP status]
+    # [settle s, its bound, MILP s, how the MILP ended: bound / below / quit / a status]
+    commit_cost_nogood_log: list | None = None
+    commit_cost_nogood_parallel: bool | None = None  # settles in a thread beside the MILPs
     # -- the solver and the loops -----------------------------------------------------------
     solver_offset_s: float | None = None  # when the (first) MILP started
     solver_s: float | None = None
