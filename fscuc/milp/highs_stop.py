@@ -6,7 +6,7 @@ threshold; HiGHS itself runs on to its gap, and through python-mip it ignores a 
 callback ends the solve the moment the dual bound passes the target.  The callback reads the
 bound through ``Highs_getCallbackDataOutItem`` (by name, so the struct's layout, which changed
 between HiGHS releases, does not matter) and sets ``user_interrupt``, the data-in struct's
-first field in every release.  Where the library lacks that function (HiGHS before 1.8),
+first field in every release.  Where the library lacks that function (older releases),
 :func:`stop_at_bound` is a no-op and the solve runs as before.
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ def _load():
             ffi = cffi.FFI()
             ffi.cdef(_CDEF)
             lib = ffi.dlopen(mh.libfile)
-            lib.Highs_getCallbackDataOutItem  # noqa: B018 - missing before HiGHS 1.8
+            lib.Highs_getCallbackDataOutItem  # noqa: B018 - absent in older releases
             _lib.append((ffi, lib))
         except Exception:  # noqa: BLE001 - no callback: the solve runs to its own end
             _lib.append(None)
