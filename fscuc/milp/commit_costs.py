@@ -54,7 +54,7 @@ import numpy as np
 
 from fscuc.milp import lp
 from fscuc.milp.highs_stop import stop_at_bound
-from fscuc.milp.master import proven
+from fscuc.milp.master import proof_bound, proven
 from fscuc.milp.uc import build_uc, hour_cost
 from fscuc.system.features import features, largest_unit, row_inputs
 from fscuc.types import TrainedModel
@@ -634,11 +634,9 @@ def cutoff_below(objective: float, mip_gap: float) -> float:
 
 
 def _proof_bound(incumbent_obj: float | None, mip_gap: float) -> float:
-    """The bound at which :func:`fscuc.milp.master.proven` holds for the incumbent (+inf
-    without one: a MILP then runs to its own end)."""
-    if incumbent_obj is None:
-        return np.inf
-    return incumbent_obj - mip_gap * max(abs(incumbent_obj), 1e-9)
+    """:func:`fscuc.milp.master.proof_bound`, +inf without an incumbent (a MILP then runs to
+    its own end)."""
+    return np.inf if incumbent_obj is None else proof_bound(incumbent_obj, mip_gap)
 
 
 def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | None,
@@ -678,6 +676,11 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
         live["quit"] = lb <= best_now  # the commitment holds the bound where it is
         return lb, cand, time.perf_counter() - ts
 
+    def record(lb, cand, took):
+        """A settle's result logged and taken: the incumbent and settled bound after it."""
+        log.append([round(took, 2), float(lb)])
+        return _take(cands, cand, inc), min(settled, lb)
+
     try:
         while m.num_solutions and end_s - time.perf_counter() > NOGOOD_MIN_LEFT_S:
             if inc is not None and proven((None, inc), best, mip_gap):
@@ -695,10 +698,7 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
             live["quit"] = False
             pending = pool.submit(job, *args) if pool is not None else None
             if pending is None:
-                lb, cand, took = job(*args)
-                log.append([round(took, 2), float(lb)])
-                inc = _take(cands, cand, inc)
-                settled = min(settled, lb)
+                inc, settled = record(*job(*args))
                 if settled <= best:
                     break
             ts = time.perf_counter()
@@ -708,10 +708,7 @@ def _nogood_rounds(m, uc, settle: Settle, bound: float, incumbent_obj: float | N
                 st = m.optimize(max_seconds=max(0.5, end_s - time.perf_counter()))
             took_milp = round(time.perf_counter() - ts, 2)
             if pending is not None:
-                lb, cand, took = pending.result()
-                log.append([round(took, 2), float(lb)])
-                inc = _take(cands, cand, inc)
-                settled = min(settled, lb)
+                inc, settled = record(*pending.result())
             log[-1] += [took_milp, stop["stopped"] or st.name.lower()]
             if settled <= best:
                 break

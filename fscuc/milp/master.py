@@ -54,10 +54,15 @@ def take_round(res: dict, rounds: list, lb: float) -> tuple[dict, float, str | N
     return entry, lb, "no_incumbent" if res["objective"] is None else None
 
 
+def proof_bound(objective: float, mip_gap: float) -> float:
+    """The bound at which an incumbent of ``objective`` is proven within ``mip_gap``."""
+    return objective - mip_gap * max(abs(objective), 1e-9)
+
+
 def proven(incumbent: tuple | None, lb: float, mip_gap: float) -> bool:
     """The incumbent ``(schedule, objective)`` is within ``mip_gap`` of the bound ``lb``."""
     return incumbent is not None and lb > -float("inf") and \
-        incumbent[1] - lb <= mip_gap * max(abs(incumbent[1]), 1e-9) + 1e-6
+        lb >= proof_bound(incumbent[1], mip_gap) - 1e-6
 
 
 def root_lp(ctx, m) -> float | None:
