@@ -65,6 +65,17 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
     Key("target_margin_hz", "num", 0.0, "the loop's check and back-off count a trip as "
         "violated below the limit plus this (Hz); the validations keep the limit",
         range=(0.0, 1.0)),
+    # the network's error where the UC goes decides the last violations; a back-off asks the
+    # network for more and can push the hour somewhere worse (quick day, hour 18 shed 453 MW)
+    Key("pin", "bool", False, "redispatch each violating hour by simulation (its commitment "
+        "kept; the loop's simulator guides, every check simulator verifies; "
+        "`fscuc/redispatch.py`) and pin the secure point found in this and every later "
+        "round's solve; an hour it cannot secure is left to the back-off"),
+    # quick day, 2 rounds to 0 / 0 violation hours (swing / ANDES): commitment kept
+    # +4.46 %, with up to 3 units tried +6.07 % (each start-up is paid in its hour)
+    Key("pin_units", "int", 0, "with `pin`: offline units the search may start in an hour "
+        "no dispatch of its commitment secures, cheapest first (0: the commitment is kept)",
+        range=(0, 100)),
     Key("retrain", "bool", True, "retrain the predictor on the added points each round "
         "(false: keep the case's model, with `backoff` the bounds alone move)"),
     Key("simulator", Ref("simulator"), Derived("the dataset's simulator",
@@ -75,9 +86,11 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
     # the model was trained on and stops only when the full-order one agrees
     Key("check_simulators", Many(Ref("simulator")), None,
         "re-simulate every round's schedule besides the loop's `simulator` (e.g. "
-        "`[\"andes\"]`): a trip violates when any of them finds it below the target or did "
-        "not converge, and the back-off takes the largest shortfall; the added points keep "
-        "the loop simulator's labels", optional=True),
+        "`[\"andes\"]`; default: the `[validation] simulators`): a trip violates when any of "
+        "them finds it below the target or did not converge, the back-off takes the largest "
+        "shortfall and a pinned hour must satisfy every one; the added points keep the loop "
+        "simulator's labels (`[\"swing\"]`, the loop's own: no other check)",
+        optional=True),
 ))
 KEYS = LOOP.names
 #: Keys the study loader resolves (component references, defaults from other sections).

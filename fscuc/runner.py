@@ -103,6 +103,9 @@ def loop_key(registry: Registry, case, parent_solve_key: str, round_: int, crite
         params["backoff_step_hz"] = cl["backoff_step_hz"]
     if cl.get("target_margin_hz"):
         params["target_margin_hz"] = cl["target_margin_hz"]
+    if cl.get("pin"):  # only when set
+        params["pin"] = True
+        params["pin_units"] = cl["pin_units"]
     if cl.get("check_simulators"):  # only when some: loops checked by their own keep keys
         params["check_simulators"] = [_ref(registry, "simulator", ComponentRef(**c))
                                       for c in cl["check_simulators"]]
@@ -196,7 +199,7 @@ def plan(s: Study, registry: Registry) -> Plan:
                                     cl["margin"]) if cl["retrain"] else m_keys[case.predictor]
             p.add(("model", item), m_key, ("loop", item))
             s_key = solve_key(s, registry, case, m_key,
-                              list(loops) if cl["backoff"] else None)
+                              list(loops) if cl["backoff"] or cl["pin"] else None)
             p.add(("solve", item), s_key, ("model", item))
             for sim, label in sims:
                 p.add(("validation", f"{item}@{label}"),
@@ -906,7 +909,9 @@ class Runner:
         s = self.study
         chains = {name: {"case": case, "solve": key, "points": [], "labels": [],
                          "backoff": np.asarray(case.uc.get("backoff_hz") or
-                                               np.zeros(self.day.hours), dtype=float)}
+                                               np.zeros(self.day.hours), dtype=float),
+                         "pins": {p["hour"]: p for p in case.uc.get("pinned", [])},
+                         "new_pins": False}
                   for name, (key, case) in solves.items() if case.rounds}
         if not chains or ds_key is None:
             return
@@ -925,9 +930,17 @@ class Runner:
                 row, pts, y = got
                 chain["points"].append(pts)
                 chain["labels"].append(y)
-                if case.closed_loop["backoff"]:
-                    chain["backoff"] = self._next_backoff(chain["backoff"], row,
-                                                          case.closed_loop)
+                chain["new_pins"] = False
+                if case.closed_loop["pin"]:  # hours redispatched by simulation, kept after
+                    with self.store.transaction() as con:
+                        found = records.read_loop_pins(con, row["loop_key"])
+                    chain["new_pins"] = bool(found)
+                    chain["pins"].update({p["hour"]: p for p in found})
+                if case.closed_loop["backoff"]:  # a pinned hour's bound is its point's
+                    nb = self._next_backoff(chain["backoff"], row, case.closed_loop)
+                    pinned = sorted(chain["pins"])
+                    nb[pinned] = chain["backoff"][pinned]
+                    chain["backoff"] = nb
                 key = self.plan.keys[("model", item)]
                 if not self._have("models", key, "model", item):
                     models.append((item, s.predictor(case.predictor), key, r))
@@ -942,17 +955,27 @@ class Runner:
                 key, prev = self.plan.keys[("solve", item)], chains[name]["solve"]
                 chains[name]["solve"] = key
                 if not self._have("solves", key, "solve", item):
-                    if case.closed_loop["backoff"]:  # the round's per-hour bounds
-                        case = dataclasses.replace(case, uc={
-                            **case.uc, "backoff_hz": [float(b) for b in
-                                                      chains[name]["backoff"]],
-                            **self._floor(case, prev)})
+                    case = self._round_uc(case, chains[name], prev)
                     solves_todo.append((item, case, key, self.plan.keys[("model", item)]))
             pts_of = {round_item(n, r): chains[n]["points"] for n in chains}
             for item in self._solve(solves_todo, pts_of):
                 chains.pop(item.split("#")[0])
             for name in [n for n in chains if chains[n]["case"].rounds >= r]:
                 self._validate(round_item(name, r), chains[name]["solve"], chains[name]["case"])
+
+    def _round_uc(self, case, chain: dict[str, Any], prev_key: str):
+        """``case`` with the round's ``[uc]``: its per-hour back-off, its pinned hours, and
+        the previous round's bound as a floor where this UC is a restriction of that one
+        (no new pin: a pinned hour may be cheaper than its learned constraint allowed)."""
+        extra: dict[str, Any] = {}
+        if case.closed_loop["backoff"]:
+            extra["backoff_hz"] = [float(b) for b in chain["backoff"]]
+        if chain["pins"]:
+            extra["pinned"] = [chain["pins"][t] for t in sorted(chain["pins"])]
+        if not extra:
+            return case
+        floor = {} if chain["new_pins"] else self._floor(case, prev_key)
+        return dataclasses.replace(case, uc={**case.uc, **extra, **floor})
 
     def _floor(self, case, prev_key: str) -> dict[str, float]:
         """``{"bound_floor": b}``: the previous round's proven bound, when this round's UC
@@ -1047,6 +1070,10 @@ class Runner:
             viol = np.unique(hour[ok & (worst.nadir_hz < target_hz)])
             unchecked = np.unique(hour[~ok])
             converged = len(viol) == 0 and len(unchecked) == 0
+            fixes = []
+            if cl["pin"] and not converged:
+                fixes = self._redispatch(case, parent_solve, sched, viol, [sim] + others,
+                                         target_hz, item, running)
             kind = np.zeros(len(points), dtype=np.int64)
             hours = np.zeros(0, np.int64)
             if not converged:
@@ -1074,19 +1101,9 @@ class Runner:
             return False
         prev_model = self.plan.keys[("model", case.predictor if r == 1
                                      else round_item(case.name, r - 1))]
-        spec = s.predictor(case.predictor)
         prev_pred = mae = bias = None
         if not converged:
-            x = features(points.commitment, points.dispatch_mw, points.tripped,
-                         feature_set=spec.feature_set, load_mw=points.load_mw,
-                         wind_mw=points.wind_mw, pmax_mw=s.system.units.pmax_mw)
-            model = self._model(prev_model)
-            if model.output == "nadir_hz":
-                prev_pred = np.asarray(model.forward(x), dtype=float).reshape(-1)
-                ok = labels.converged & np.isfinite(labels.nadir_hz)
-                if ok.any():
-                    err = prev_pred[ok] - labels.nadir_hz[ok]
-                    mae, bias = float(np.mean(np.abs(err))), float(np.mean(err))
+            prev_pred, mae, bias = self._prev_error(case, prev_model, points, labels)
         else:  # converged: the check is stored, no point is added
             keep = np.zeros(0, dtype=np.int64)
             points, labels, hour, kind = _take(points, keep), _take_labels(labels, keep), \
@@ -1100,17 +1117,78 @@ class Runner:
             params={k: v for k, v in cl.items() if k != "simulator"}, n_checks=int(n_checks),
             violation_hours=int(len(viol)), unchecked_hours=int(len(unchecked)),
             converged=bool(converged), n_hours_of_interest=int(len(hours)), prev_mae_hz=mae,
-            prev_bias_hz=bias, wall_s=time.perf_counter() - t0, seed=s.seed)
+            prev_bias_hz=bias, wall_s=time.perf_counter() - t0, seed=s.seed,
+            pinned_hours=sum(f.status == "secure" for f in fixes) if cl["pin"] else None)
         records.write_loop_round(self.store, key=key, meta=meta, hour=hour, kind=kind,
                                  points=points, labels=labels, prev_predicted=prev_pred,
                                  checks=[(label, reg.entry("simulator", c.name).version,
                                           _take_labels(lab, np.arange(n_checks)))
                                          for label, (c, lab) in zip(labels_of_checks[1:],
                                                                     checks)],
-                                 study_hash=s.hash, item=item,
+                                 fixes=fixes, study_hash=s.hash, item=item,
                                  replace=self._replace("loop", item))
         self.summary.computed.append(f"loop:{item}")
         return True
+
+    def _prev_error(self, case, prev_model: str, points: OperatingPoints, labels: Labels):
+        """``(predicted, mae, bias)`` of the previous round's model on the added points
+        (predicted - true; all None for a score model)."""
+        s = self.study
+        spec = s.predictor(case.predictor)
+        x = features(points.commitment, points.dispatch_mw, points.tripped,
+                     feature_set=spec.feature_set, load_mw=points.load_mw,
+                     wind_mw=points.wind_mw, pmax_mw=s.system.units.pmax_mw)
+        model = self._model(prev_model)
+        if model.output != "nadir_hz":
+            return None, None, None
+        pred = np.asarray(model.forward(x), dtype=float).reshape(-1)
+        ok = labels.converged & np.isfinite(labels.nadir_hz)
+        if not ok.any():
+            return pred, None, None
+        err = pred[ok] - labels.nadir_hz[ok]
+        return pred, float(np.mean(np.abs(err))), float(np.mean(err))
+
+    def _redispatch(self, case, parent: str, sched: tuple, hours: np.ndarray,
+                    sims: list[ComponentRef], target_hz: float, item: str,
+                    running: list[str]) -> list:
+        """:func:`fscuc.redispatch.redispatch_hour` for each of ``hours`` in turn, each on the
+        schedule with the hours before it already replaced (their ramps then hold together):
+        guided by ``sims[0]``, verified by the rest."""
+        from fscuc.closedloop import farm_wind
+        from fscuc.milp.settings import UCSettings
+        from fscuc.redispatch import redispatch_hour, schedulable
+
+        u, p, shed, wind = sched
+        cur = {"commitment": np.array(u), "dispatch_mw": np.array(p, dtype=float),
+               "wind_used_mw": farm_wind(self.day, wind), "shed_mw": np.asarray(shed, float)}
+        cfg = UCSettings.of(case.uc)
+        backend = _BlamedBackend(self.tasks_registry, case.backend.name)
+        crit = case.uc.get("criterion", "largest-unit")
+        with self.store.transaction() as con:  # the pins the schedule was solved with
+            pins = {q["hour"]: q for q in records.read_solve_pins(con, parent)}
+        out = []
+        for t in (int(h) for h in hours):
+            def simulate(ref, pts, t=t):
+                running.append(ref.name)
+                return self._simulate(ref, pts, "loop", f"closed loop {item}: redispatching "
+                                                        f"hour {t} ({ref.name})")
+            fix = redispatch_hour(
+                self.study.system, self.day, cur, t,
+                simulate=lambda pts: simulate(sims[0], pts),
+                verify=[lambda pts, ref=ref: simulate(ref, pts) for ref in sims[1:]],
+                target_hz=target_hz, criterion=crit, tie_mw=self.study.tie_mw, settings=cfg,
+                backend=backend, switch_on=case.closed_loop["pin_units"])
+            if fix.status == "secure" and tuple(cur["commitment"][t]) != fix.commitment and \
+                    not schedulable(self.study.system, self.day, cfg, backend,
+                                    [*pins.values(), fix.pin]):
+                fix = dataclasses.replace(fix, status="unschedulable")  # min up/down, say
+            if fix.status == "secure":
+                pins[t] = fix.pin
+                cur["commitment"][t] = fix.commitment
+                cur["dispatch_mw"][t] = fix.dispatch_mw
+                cur["wind_used_mw"][t] = fix.wind_mw
+            out.append(fix)
+        return out
 
     def stage_fidelity(self, ds_key: str) -> None:
         """Re-simulate dataset points with the other validation simulators (issue: how far

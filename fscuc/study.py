@@ -381,6 +381,8 @@ class _Reader:
         #: what derived defaults, bounds and choices read (see the declarations)
         self.known: dict[str, Any] = {"stem": path.stem}
         self.scope = Scope(self.known, self.resolve)
+        #: a closed loop's default check simulators: the study's validation simulators
+        self.loop_checks: list = []
 
     def fail(self, key: str | None, message: str) -> StudyError:
         return StudyError(str(self.path), key, message, _line_of(self.text, key) if key else None)
@@ -635,6 +637,8 @@ def _closed_loop(r: _Reader, case: dict, at: str, study_loop: dict[str, Any], pr
         return {}  # no loop: the case's key (and so its stored results) is as before
     sim = r.layered(lambda t: LOOP.key("simulator").read(t, r.scope), layers)
     given = r.layered(lambda t: LOOP.key("check_simulators").read(t, r.scope), layers)
+    if given is None:  # a loop stops only when every simulator its schedules face agrees
+        given = r.loop_checks
     others = []  # besides the loop's simulator, each once
     for ref in given or []:
         if ref != sim and ref not in others:
@@ -656,8 +660,10 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
     st = r.read(STUDY, r.raw.get("study", {}), "study")
     ds = _dataset(r)
     predictors = _predictors(r, ds)
-    day, cases = _cases(r, predictors, time_limit_s)
     va = r.read(VALIDATION, r.raw.get("validation", {}), "validation")
+    # a closed loop is checked by every validation simulator unless it says otherwise
+    r.loop_checks = list(va["simulators"]) if va["enabled"] else []
+    day, cases = _cases(r, predictors, time_limit_s)
     report = r.raw.get("report", {})
     r.read(REPORT, report, "report")
     return Study(path=path, text=r.text, name=st["name"], seed=st["seed"],

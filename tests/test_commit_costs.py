@@ -36,7 +36,7 @@ def _binding(net, system, day, criterion):
 def _table(system, day, net, criterion):
     cfg = UCSettings.of({"criterion": criterion})
     uc = build_uc(mip.Model(solver_name="HIGHS"), system, day, cfg)
-    bt = hour_bounds(net, (), day.hours)
+    bt = hour_bounds(net, UCSettings.of({}), system, day)
     tab = cc.merit_table(uc, net, criterion, bt)
     nw = cc._Net(net, layout_of(net, system), system.units.count)
     un = system.units
@@ -165,7 +165,7 @@ def test_bound_with_line_sides_never_passes_the_proven_optimum(criterion, monkey
     tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
     assert tight.status == "optimal", tight.message
     cfg = UCSettings.of(base)
-    bt = hour_bounds(net, (), day.hours)
+    bt = hour_bounds(net, UCSettings.of({}), system, day)
     lay = layout_of(net, system)
 
     def bound():
@@ -198,7 +198,7 @@ def test_bound_never_passes_the_proven_optimum(criterion, shape):
     assert tight.status == "optimal", tight.message
     assert tight.objective > free.objective + 1.0  # the constraint costs something
     cfg = UCSettings.of({"criterion": criterion, "mip_gap": 0.0})
-    bt = hour_bounds(net, (), day.hours)
+    bt = hour_bounds(net, UCSettings.of({}), system, day)
     lay = layout_of(net, system)
     for inc in (None, tight.objective):  # reduced-cost fixing keeps the optimum
         res = cc.bound_solve(system, day, net, cfg, bt, lay, None, inc,
@@ -231,7 +231,7 @@ def test_nogood_rounds_settle_commitments_up_to_the_proven_optimum(shape, incumb
     tight = solve_uc(system, day, net, {**base, "formulation": "tight"}, CbcBackend())
     assert tight.status == "optimal", tight.message
     cfg = UCSettings.of(base)
-    bt, lay = hour_bounds(net, (), day.hours), layout_of(net, system)
+    bt, lay = hour_bounds(net, UCSettings.of({}), system, day), layout_of(net, system)
     plain = cc.bound_solve(system, day, net, cfg, bt, lay, None, None,
                            time.perf_counter() + 30.0).bound
     settled = []
@@ -408,7 +408,7 @@ def test_exact_costs_lie_between_the_secant_and_every_secure_dispatch(criterion)
     nw = cc._Net(net, layout_of(net, system), G)
     assert nw.convex
     cfg = UCSettings.of({"criterion": criterion})
-    bt = hour_bounds(net, (), day.hours)
+    bt = hour_bounds(net, UCSettings.of({}), system, day)
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     mc, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
     rng = np.random.default_rng(1)

@@ -365,7 +365,7 @@ def test_repair_sheds_where_no_unit_can_be_added(criterion):
     import time
 
     from fscuc.milp.repair import repair
-    from fscuc.milp.settings import check_uc_settings
+    from fscuc.milp.settings import UCSettings, check_uc_settings
     from fscuc.milp.uc import forced_status
 
     system, day = small_system(), small_day(6)
@@ -387,7 +387,7 @@ def test_repair_sheds_where_no_unit_can_be_added(criterion):
         assert rep is not None
         fixed, _ = rep
         assert not insecure(net, system, day, fixed, criterion, 0.0,
-                            hour_bounds(net, bo, T))
+                            hour_bounds(net, UCSettings.of(cfg), system, day))
         shed = np.asarray(fixed["shed_mw"]).reshape(T, -1).sum(axis=1)
         shed_at_peak.append(shed[peak])
         no_shed = check_uc_settings({**cfg, "shedding": False})

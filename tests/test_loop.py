@@ -403,3 +403,59 @@ def test_a_loop_checked_by_a_stricter_simulator_backs_off_what_either_finds(tmp_
     for t, w in both.items():  # at least each hour's worse shortfall plus the step
         assert backoff[t] >= (49.2 - w + 0.01 - 1e-9 if w < 49.2 else 0.0)
     assert all(backoff[t] > 0 for t in only_strict)
+
+
+def test_pinned_hours_are_redispatched_by_simulation_and_kept(tmp_path):
+    """``pin = true``: a round's check redispatches each violating hour by simulation (its
+    commitment kept) and pins the secure point found in the round's solve: the solve's
+    schedule holds it exactly, its re-simulation is secure there, the back-off leaves the
+    hour alone, no bound floor carries over (a pinned hour may be cheaper than its learned
+    constraint allowed), and the loop ends with a secure schedule."""
+    reg = _registry()
+    path = _study(tmp_path, rounds=3, margin=False)
+    path.write_text(path.read_text().replace(
+        "neighbours = 6", "neighbours = 0, backoff = true, retrain = false, pin = true, "
+                          "pin_units = 3"))
+    db = tmp_path / "pin.duckdb"
+    summary = run_study(load_study(path, reg), reg, db)
+    assert not summary.failed
+    assert _violation_hours(db, "opt") > 0
+    pins = _rows(db, "SELECT p.hour, p.status, p.start_nadir_hz, p.nadir_hz, p.commitment, "
+                     "p.dispatch_mw FROM loop_pins p JOIN current_loop_rounds l USING "
+                     "(loop_key) WHERE l.item = 'opt#1' ORDER BY p.hour")
+    (n_viol, n_pinned), = _rows(db, "SELECT violation_hours, pinned_hours FROM "
+                                    "current_loop_rounds WHERE item = 'opt#1'")
+    assert len(pins) == n_viol and n_pinned == sum(p[1] == "secure" for p in pins) > 0
+    secure = {p[0]: p for p in pins if p[1] == "secure"}
+    for _, _, start, nadir, _, _ in secure.values():
+        assert start < 49.2 <= nadir
+    # a unit started where no dispatch of the hour's commitment was secure (the tiny day's
+    # units sit at their minimum at night): that unit's minimum up time held around it
+    (started,) = _rows(db, "SELECT count(*) FROM loop_pins p JOIN current_loop_rounds l USING "
+                           "(loop_key) JOIN current_solves s ON s.item = 'opt' JOIN schedules c "
+                           "ON c.solve_key = s.solve_key AND c.hour = p.hour WHERE p.status = "
+                           "'secure' AND c.commitment < p.commitment[c.unit + 1]")[0]
+    assert started > 0
+    (settings,) = _rows(db, "SELECT settings FROM current_solves WHERE item = 'opt#1'")[0]
+    cfg = json.loads(settings)
+    assert [p["hour"] for p in cfg["pinned"]] == sorted(secure)
+    assert "bound_floor" not in cfg
+    back0 = np.zeros(6)
+    for t in secure:
+        assert cfg["backoff_hz"][t] == back0[t]
+    sched = _rows(db, "SELECT s.hour, s.unit, s.commitment, s.dispatch_mw FROM schedules s "
+                      "JOIN current_solves c USING (solve_key) WHERE c.item = 'opt#1'")
+    for t, g, u, p in sched:
+        if t in secure:
+            assert u == secure[t][4][g] and p == pytest.approx(secure[t][5][g], abs=1e-4)
+    val = dict(_rows(db, "SELECT c.hour, min(c.nadir_hz) FROM validation_checks c JOIN "
+                         "current_validations v USING (validation_key) WHERE v.item = "
+                         "'opt#1@swing' GROUP BY c.hour"))
+    for t, p in secure.items():
+        assert val[t] == pytest.approx(p[3], abs=1e-6)  # the pinned point, simulated again
+    last, converged = _rows(db, "SELECT max(round), bool_and(converged OR round < (SELECT "
+                                "max(round) FROM current_loop_rounds)) FROM "
+                                "current_loop_rounds")[0]
+    assert converged and _violation_hours(db, f"opt#{last - 1}") == 0
+    md = render_markdown(str(db), resolve_study(str(db), None))
+    assert re.search(rf"\| {len(secure)} h \|", md)

@@ -24,18 +24,23 @@ def length_problem(backoff_hz: Sequence[float], hours: int) -> str | None:
     return None
 
 
-def hour_bounds(net: TrainedModel, backoff_hz: Sequence[float], hours: int) -> np.ndarray:
-    """[hours] float64: ``net.bound + backoff_hz[t]`` (``net.bound`` in every hour when
-    ``backoff_hz`` is empty).  A back-off of another length than the day, or on a score
-    model (a back-off in Hz means nothing there), raises :class:`ParamError`."""
+def hour_bounds(net: TrainedModel, cfg, system, day) -> np.ndarray:
+    """[hours] float64: ``net.bound + cfg.backoff_hz[t]`` (``net.bound`` in every hour when
+    ``backoff_hz`` is empty), each pinned hour's entry lowered to the network's prediction at
+    its pinned point (:func:`fscuc.milp.pins.pinned_bounds`).  ``cfg``: the solve's
+    :class:`~fscuc.milp.settings.UCSettings`.  A back-off of another length than the day, or
+    on a score model (a back-off in Hz means nothing there), raises :class:`ParamError`."""
+    from fscuc.milp.pins import pinned_bounds
+
+    backoff_hz, hours = cfg.backoff_hz, day.hours
     bound = np.full(hours, net.bound, dtype=np.float64)
-    if not len(backoff_hz):
-        return bound
-    wrong = length_problem(backoff_hz, hours)
-    if wrong:
-        raise ParamError("backoff_hz", wrong)
-    if net.output != "nadir_hz" and any(v > 0 for v in backoff_hz):
-        raise ParamError("backoff_hz", f"the predictor's output is {net.output!r}, not a nadir "
-                                       "in Hz: a back-off in Hz applies only to "
-                                       "'nadir_hz' models; leave backoff_hz empty")
-    return bound + np.asarray(backoff_hz, dtype=np.float64)
+    if len(backoff_hz):
+        wrong = length_problem(backoff_hz, hours)
+        if wrong:
+            raise ParamError("backoff_hz", wrong)
+        if net.output != "nadir_hz" and any(v > 0 for v in backoff_hz):
+            raise ParamError("backoff_hz", f"the predictor's output is {net.output!r}, not a "
+                                           "nadir in Hz: a back-off in Hz applies only to "
+                                           "'nadir_hz' models; leave backoff_hz empty")
+        bound = bound + np.asarray(backoff_hz, dtype=np.float64)
+    return pinned_bounds(net, system, day, cfg.pinned, bound)

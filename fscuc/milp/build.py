@@ -29,7 +29,7 @@ def embed_network(uc: UCModel, net: TrainedModel, criterion: str, formulation: s
     ``uc.settings.backoff_hz``, see :func:`fscuc.milp.backoff.hour_bounds`)."""
     polys = hour_polytopes(uc)
     if bound_t is None:
-        bound_t = hour_bounds(net, uc.settings.backoff_hz, uc.hours)
+        bound_t = hour_bounds(net, uc.settings, uc.system, uc.day)
     if formulation == "paper":
         return embed_paper(uc, net, criterion, tighten, polys, Embedding(), bound_t)
     return embed_tight(uc, net, criterion, tighten, presolve and tighten, polys, Embedding(),

@@ -44,7 +44,7 @@ class CapTable:
         self.largest = mu is not None
         self.mu_none: dict = {}  # t -> the "nobody online" variable (largest-unit)
         if bound_t is None:
-            bound_t = hour_bounds(net, uc.settings.backoff_hz, uc.hours)
+            bound_t = hour_bounds(net, uc.settings, uc.system, uc.day)
         need_t = [float(b) + em.FEAS_EPS_HZ for b in bound_t]
         self.rows: dict[tuple, np.ndarray] = {}
         self.hour_rows: dict[int, np.ndarray] = {}  # t -> every commitment the hour allows

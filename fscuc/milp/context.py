@@ -41,7 +41,7 @@ class UCSolve:
 
     def __post_init__(self):
         if self.bound_t is None and self.net is not None:
-            self.bound_t = hour_bounds(self.net, self.cfg.backoff_hz, self.day.hours)
+            self.bound_t = hour_bounds(self.net, self.cfg, self.system, self.day)
 
     @property
     def t0(self) -> float:

@@ -81,7 +81,7 @@ def soft_polish(system, day, net, cfg, backend, u: np.ndarray, shed_cap_mw, limi
 
     if not dc_polish.applies(net):
         return solve_at(None, limit_s)
-    bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
+    bound_t = hour_bounds(net, cfg, system, day)
     if point is None:
         point = {"dispatch_mw": np.zeros(u.shape), "wind_used_mw": np.zeros(
             np.asarray(day.wind_mw).shape)}
@@ -114,7 +114,7 @@ def _dispatch_model(system, day, net, cfg: UCSettings, backend, u: np.ndarray, s
     slack = {t: m.add_var(f"short_{t}", lb=0.0, ub=0.0 if t in shed_hours else mip.INF)
              for t in range(uc.hours)}
     table = CopyTable(uc, net, em.layout_of(net, system), ms.polys, gates, slack=slack,
-                      bound_t=hour_bounds(net, cfg.backoff_hz, uc.hours))
+                      bound_t=hour_bounds(net, cfg, system, day))
     for t in range(uc.hours):
         for g in range(system.units.count):
             uc.u[t][g].lb = uc.u[t][g].ub = float(u[t, g])
@@ -173,7 +173,7 @@ def repair(system, day, net, cfg, backend, sched: dict, shed_cap_mw, deadline: f
     cap), if the study allows shedding.  ``deadline``: a ``perf_counter`` time."""
     cfg = UCSettings.of(cfg)
     u = np.rint(sched["commitment"]).astype(np.int8)
-    bound_t = hour_bounds(net, cfg.backoff_hz, day.hours)
+    bound_t = hour_bounds(net, cfg, system, day)
     lu_hours: set = set()  # largest-unit hours that no unit can be added to
     shed_hours: set = set()  # ... and that still are insecure: secured by shedding
     point = sched  # where a free network is linearised first: the schedule repaired

@@ -14,6 +14,7 @@ from typing import Any
 
 from fscuc.config import Key, Section
 from fscuc.errors import ParamError
+from fscuc.milp.pins import VALUES as PIN_VALUES, Pin, check_pins, pins_of
 
 FORMULATIONS = ("tight", "paper", "check")
 CRITERIA = ("largest-unit", "every-online-unit")
@@ -92,6 +93,13 @@ UC = Section("uc", "The unit-commitment MILP of every case (a case's `uc = {...}
         "a proven lower bound on this UC's objective (the solve's bound starts there): the "
         "closed loop sets it to the previous round's bound when the round only raises "
         "bounds", optional=True),
+    # set by a closed loop with `pin = true` (fscuc.runner): hours redispatched by
+    # simulation, fixed in this solve (fscuc/milp/pins.py)
+    Key("pinned", "any", [],
+        "hours fixed to a simulator-verified point: each hour's commitment, dispatch, wind "
+        "and shed load are fixed and its learned constraint is replaced by that point's "
+        "simulation (set by a closed loop with `pin = true`)", check=check_pins,
+        values=PIN_VALUES),
 ))
 
 
@@ -113,6 +121,8 @@ def _written(out: dict[str, Any]) -> dict[str, Any]:
         del out["backoff_hz"]
     if out.get("bound_floor", 0.0) is None:
         del out["bound_floor"]
+    if not out["pinned"]:
+        del out["pinned"]
     return out
 
 
@@ -149,6 +159,7 @@ class UCSettings:
     tie_mw: float = 0.0
     backoff_hz: tuple[float, ...] = ()  # empty: no back-off (all zeros are read as empty)
     bound_floor: float | None = None
+    pinned: tuple[Pin, ...] = ()  # empty: no hour pinned
 
     @classmethod
     def of(cls, params: "UCSettings | Mapping[str, Any] | None") -> "UCSettings":
@@ -156,7 +167,8 @@ class UCSettings:
         if isinstance(params, cls):
             return params
         values = UC.read(params)
-        return cls(**{**values, "backoff_hz": tuple(values["backoff_hz"])})
+        return cls(**{**values, "backoff_hz": tuple(values["backoff_hz"]),
+                      "pinned": pins_of(values["pinned"])})
 
     def replace(self, **changes: Any) -> "UCSettings":
         """The same settings with ``changes`` (validated again)."""
@@ -165,4 +177,5 @@ class UCSettings:
     def as_dict(self) -> dict[str, Any]:
         """Exactly :func:`check_uc_settings`'s dict (``tie_mw``, ``backoff_hz`` only when
         set)."""
-        return _written({**dataclasses.asdict(self), "backoff_hz": list(self.backoff_hz)})
+        return _written({**dataclasses.asdict(self), "backoff_hz": list(self.backoff_hz),
+                         "pinned": [p.as_dict() for p in self.pinned]})

@@ -19,6 +19,7 @@ from fscuc.milp.build import build
 from fscuc.milp.context import UCSolve
 from fscuc.milp.deadline import Deadline
 from fscuc.milp.incumbent import Start, start_and_cap
+from fscuc.milp.pins import fit_problem, off_pins
 from fscuc.milp.record import SolveInfo, failed_solution
 from fscuc.milp.settings import UCSettings
 from fscuc.protocols import Progress, no_progress
@@ -43,17 +44,31 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings, bac
     """Build and solve one UC day; ``model`` None means no frequency constraint (case a).
     ``settings``: the ``[uc]`` table (a dict, validated here, or :class:`UCSettings`)."""
     cfg = UCSettings.of(settings)  # a bad table raises ParamError: not a solver fault
+    if cfg.pinned and fit_problem(cfg.pinned, system, day):
+        raise ParamError("pinned", fit_problem(cfg.pinned, system, day))
     deadline = Deadline.starting_now(cfg.time_limit_s)
     info = SolveInfo(cfg.formulation, cfg.criterion, getattr(backend, "name", "?"))
     # so does a back-off that does not fit the day or the model (UCSolve.bound_t)
     ctx = UCSolve(system, day, model, cfg, backend, deadline, info, progress,
                   resolve=lambda sub: solve_uc(system, day, model, sub, backend))
     try:
-        return with_floor(_solve(ctx), cfg)
+        return _kept_pins(with_floor(_solve(ctx), cfg), cfg)
     except Exception as exc:  # a fault in building or solving is a status, not a crash
         return failed_solution("error",
                                f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}",
                                deadline.elapsed())
+
+
+def _kept_pins(sol: Solution, cfg: UCSettings) -> Solution:
+    """``sol``, or an error if its schedule left a pinned hour (every model is built with
+    the pins as bounds, so this is a fault of a path, never the user's)."""
+    if not cfg.pinned or sol.commitment is None:
+        return sol
+    why = off_pins({"commitment": sol.commitment, "dispatch_mw": sol.dispatch_mw}, cfg.pinned)
+    if why is None:
+        return sol
+    return failed_solution("error", f"internal: the schedule found {why}", sol.wall_s,
+                           info=sol.info)
 
 
 def with_floor(sol: Solution, cfg: UCSettings) -> Solution:

@@ -96,7 +96,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     out: dict[str, Any] = {"schedule": None, "base": None, "objective": None, "rounds": 0,
                            "log": []}
-    bound_t = hour_bounds(net, settings.backoff_hz, T)
+    bound_t = hour_bounds(net, settings, system, day)
     caps = np.tile(pmax, (T, 1))  # per hour and unit, only ever lowered
     n_on = np.zeros(T, dtype=int)
 
@@ -204,7 +204,8 @@ def _all_online(system, day, net, settings, backend, caps, out, repair, accept, 
         sched = uc.schedule()
         if accept(sched, res["objective"], f"all-online {rnd}"):
             return
-        if not repair(sched, np.ones(T, dtype=bool) & _bad(net, settings, day, sched, pmax)):
+        bad = _bad(net, settings, system, day, sched, pmax)
+        if not repair(sched, np.ones(T, dtype=bool) & bad):
             return
 
 
@@ -222,6 +223,6 @@ def _tighten(m, uc, caps, n_on, added) -> None:
             added["n_on"][t] = n_on[t]
 
 
-def _bad(net, settings, day, sched, pmax_mw):
+def _bad(net, settings, system, day, sched, pmax_mw):
     return insecure_hours(net, settings.criterion, day, sched, pmax_mw,
-                          hour_bounds(net, settings.backoff_hz, day.hours))
+                          hour_bounds(net, settings, system, day))

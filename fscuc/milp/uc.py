@@ -14,6 +14,7 @@ import mip
 import numpy as np
 
 from fscuc.milp.line_screen import binding_sides
+from fscuc.milp.pins import apply_pins
 from fscuc.milp.settings import UCSettings
 from fscuc.types import Day, Network, System
 
@@ -139,6 +140,7 @@ def build_uc(model: mip.Model, system: System, day: Day, settings) -> UCModel:
         _add_reserve(uc)
     n_lines = _add_lines(uc) if cfg.line_limits else 0
     _set_cost(uc, avail)
+    apply_pins(uc)  # after every row: a pin is bounds only
     uc.info.update({"line_constraints": n_lines, "wind_avail_mw": avail})
     return uc
 

@@ -89,7 +89,7 @@ CASE_SPEC = Spec(
               "binaries", "1st inc s", "exact err", "folded"))
 LOOP_SPEC = Spec(
     essential=("round", "added points", "UC cost $", "viol. hours (sim)", "round s"),
-    optional=("prev MAE Hz", "prev bias Hz", "back-off", "vs base", "min nadir Hz (sim)",
+    optional=("prev MAE Hz", "prev bias Hz", "back-off", "pinned", "vs base", "min nadir Hz (sim)",
               "solve s", "train s", "loop s", "gap %"))
 SECURITY_SPEC = Spec(
     essential=("case", "viol. hours (sim)"),

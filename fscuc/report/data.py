@@ -156,6 +156,7 @@ def _case(con, items: list[dict[str, Any]], keys: dict, name: str, model_by_key:
         rounds.append({"round": r, "item": cr["item"], "loop": loops.get(r),
                        "train_s": m["train_s"] if m else None,
                        "backoff_hz": settings.get("backoff_hz"),
+                       "pinned_hours": [p["hour"] for p in settings.get("pinned") or []],
                        **{k: cr[k] for k in ("objective", "gap", "wall_s", "status",
                                              "validations")}})
     final = max(per_round)

@@ -97,7 +97,8 @@ def case_rows(d: ReportData) -> list[list[str]]:
 
 # -- closed loops ----------------------------------------------------------------------------
 
-LOOP_COLUMNS = ["round", "added points", "prev MAE Hz", "prev bias Hz", "back-off", "UC cost $",
+LOOP_COLUMNS = ["round", "added points", "prev MAE Hz", "prev bias Hz", "back-off", "pinned",
+                "UC cost $",
                 "vs base", "gap %", "solve s", "viol. hours (sim)", "min nadir Hz (sim)",
                 "loop s", "train s", "round s"]
 
@@ -127,7 +128,8 @@ def loop_rows(d: ReportData, c: dict[str, Any]) -> list[list[str]]:
         lp, vals = r["loop"] or {}, r["validations"]
         rows.append([str(r["round"]), fmt(lp.get("n_points")),
                      fmt(lp.get("prev_mae_hz"), ".4f"), fmt(lp.get("prev_bias_hz"), "+.4f"),
-                     _backoff_cell(r.get("backoff_hz")), fmt(r["objective"], ",.0f"), _vs_base(d, r["objective"]), _gap(r["gap"]),
+                     _backoff_cell(r.get("backoff_hz")), _pinned_cell(r.get("pinned_hours")),
+                     fmt(r["objective"], ",.0f"), _vs_base(d, r["objective"]), _gap(r["gap"]),
                      fmt(r["wall_s"], ".1f"), _join(vals, _hours_cell),
                      _join(vals, lambda v: fmt(v["min_nadir_hz"], ".3f")),
                      fmt(lp.get("wall_s"), ".1f"), fmt(r["train_s"], ".1f"),
@@ -139,6 +141,11 @@ def _backoff_cell(backoff_hz: list[float] | None) -> str:
     """The round's per-hour back-off (``[uc] backoff_hz``): ``3 h, max 0.042 Hz``."""
     b = [x for x in (backoff_hz or []) if x > 0]
     return f"{len(b)} h, max {max(b):.3f} Hz" if b else "-"
+
+
+def _pinned_cell(hours: list[int] | None) -> str:
+    """The round's hours pinned to a simulator-verified point (``[uc] pinned``)."""
+    return f"{len(hours)} h" if hours else "-"
 
 
 def loop_summary(c: dict[str, Any]) -> str:

@@ -25,7 +25,7 @@ KEY_COLUMN = {"datasets": "dataset_key", "models": "model_key", "solves": "solve
 CHILD_TABLES = {"datasets": ("samples",), "models": ("model_layers", "metrics"),
                 "solves": ("schedules", "solve_hours"), "validations": ("validation_checks",),
                 "fidelity": ("fidelity_points",),
-                "loop_rounds": ("loop_points", "loop_checks")}
+                "loop_rounds": ("loop_points", "loop_checks", "loop_pins")}
 #: The ``study_items`` stage of each runner stage (``failures`` uses the runner's names).
 SLOT_STAGE = {"dataset": "dataset", "train": "model", "solve": "solve", "validate": "validation",
               "fidelity": "fidelity", "loop": "loop"}
@@ -143,12 +143,18 @@ class LoopRoundMeta:
     seed: int
     #: every simulator that checked the schedule, the loop's own first
     check_simulators: Sequence[str] = ()
+    #: hours redispatched by simulation and pinned (None: the loop does not pin)
+    pinned_hours: int | None = None
 
 
 #: The record each item table is written from.
 META_OF = {"datasets": DatasetMeta, "models": ModelMeta, "solves": SolveMeta,
            "validations": ValidationMeta, "fidelity": FidelityMeta,
            "loop_rounds": LoopRoundMeta}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def _json(obj: Any) -> str:
@@ -425,6 +431,12 @@ def read_solve_bound(con: duckdb.DuckDBPyConnection, key: str) -> float | None:
     return float(row[0])
 
 
+def read_solve_pins(con: duckdb.DuckDBPyConnection, key: str) -> list[dict[str, Any]]:
+    """The ``[uc] pinned`` hours a stored solve was solved with (none: [])."""
+    row = con.execute("SELECT settings FROM solves WHERE solve_key = ?", [key]).fetchone()
+    return list(json.loads(row[0]).get("pinned") or []) if row and row[0] else []
+
+
 def read_schedule(con: duckdb.DuckDBPyConnection, key: str):
     """(commitment [T,G], dispatch_mw [T,G], shed_mw [T], wind_used_mw) of a solve; the wind
     per farm [T,W] as dispatched, or per hour [T] for solves stored before it was kept."""
@@ -551,10 +563,11 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
                      kind: np.ndarray, points: OperatingPoints, labels: Labels,
                      prev_predicted: np.ndarray | None, study_hash: str, item: str,
                      checks: Sequence[tuple[str, str, Labels]] = (),
-                     replace: bool = False) -> None:
+                     fixes: Sequence[Any] = (), replace: bool = False) -> None:
     """A round's check of the previous schedule and its added points (none when converged).
     ``checks``: ``(simulator, version, labels)`` of the other check simulators on the
-    schedule's trips (the first ``meta.n_checks`` points)."""
+    schedule's trips (the first ``meta.n_checks`` points); ``fixes``: the
+    :class:`fscuc.redispatch.HourFix` of each hour redispatched."""
     from fscuc.loop import KINDS
 
     n = len(points)
@@ -566,8 +579,8 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
             "INSERT INTO loop_rounds (loop_key, study_hash, run_id, case_name, round, "
             "parent_solve_key, prev_model_key, simulator, simulator_version, params, n_checks,"
             " violation_hours, unchecked_hours, converged, n_hours_of_interest, n_points, "
-            "prev_mae_hz, prev_bias_hz, wall_s, seed, check_simulators) VALUES "
-            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            "prev_mae_hz, prev_bias_hz, wall_s, seed, check_simulators, pinned_hours) VALUES "
+            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
             [key, study_hash, meta.run_id, meta.case_name, meta.round,
              meta.parent_solve_key, meta.prev_model_key,
              labels.simulator or meta.simulator,
@@ -575,7 +588,13 @@ def write_loop_round(store: Store, *, key: str, meta: LoopRoundMeta, hour: np.nd
              meta.n_checks, meta.violation_hours, meta.unchecked_hours,
              meta.converged, meta.n_hours_of_interest, n, meta.prev_mae_hz,
              meta.prev_bias_hz, meta.wall_s, meta.seed,
-             list(meta.check_simulators) or None])
+             list(meta.check_simulators) or None, meta.pinned_hours])
+        for f in fixes:
+            con.execute("INSERT INTO loop_pins VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                        [key, f.hour, f.status, _finite(f.start_nadir_hz),
+                         _finite(f.nadir_hz), f.cost_delta, f.iterations, f.simulations,
+                         list(f.commitment) or None, list(f.dispatch_mw) or None,
+                         list(f.wind_mw) or None])
         if n == 0:
             return
         for name, version, lab in checks:
@@ -618,6 +637,16 @@ def read_loop_checks(con: duckdb.DuckDBPyConnection, key: str
     nadir, ok = worst_of(nadirs, conv)
     return (np.asarray(r["hour"], dtype=np.int64), nadir, ok,
             np.asarray(r["prev_predicted_hz"], dtype=float))
+
+
+def read_loop_pins(con: duckdb.DuckDBPyConnection, key: str) -> list[dict[str, Any]]:
+    """The ``[uc] pinned`` entries of a stored round's secure redispatched hours."""
+    rows = con.execute("SELECT hour, commitment, dispatch_mw, wind_mw FROM loop_pins "
+                       "WHERE loop_key = ? AND status = 'secure' ORDER BY hour",
+                       [key]).fetchall()
+    return [{"hour": int(h), "commitment": [int(x) for x in u],
+             "dispatch_mw": [float(x) for x in p], "wind_mw": [float(x) for x in w],
+             "shed_mw": 0.0} for h, u, p, w in rows]
 
 
 def read_loop_round(con: duckdb.DuckDBPyConnection, key: str

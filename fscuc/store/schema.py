@@ -161,6 +161,20 @@ MIGRATIONS: list[tuple[str, str]] = [
         PRIMARY KEY (loop_key, simulator, sample_idx));
     ALTER TABLE loop_rounds ADD COLUMN check_simulators VARCHAR[];
     """),
+    ("0008_loop_pins", """
+    -- A closed-loop round with `pin = true`: each violating hour of the previous schedule
+    -- redispatched by simulation (fscuc/redispatch.py; commitment, wind and shed kept).
+    -- status 'secure': the point (commitment, dispatch_mw, wind_mw per farm) is pinned in
+    -- this and every later round's solve; start_nadir_hz / nadir_hz: the worst secured trip
+    -- before (the loop's simulator) and after (every check simulator); cost_delta: the
+    -- hour's cost change, $.  loop_rounds.pinned_hours: the secure ones (NULL: no pinning).
+    CREATE TABLE loop_pins (
+        loop_key VARCHAR, hour INTEGER, status VARCHAR, start_nadir_hz DOUBLE,
+        nadir_hz DOUBLE, cost_delta DOUBLE, iterations INTEGER, simulations INTEGER,
+        commitment TINYINT[], dispatch_mw DOUBLE[], wind_mw DOUBLE[],
+        PRIMARY KEY (loop_key, hour));
+    ALTER TABLE loop_rounds ADD COLUMN pinned_hours INTEGER;
+    """),
 ]
 
 LATEST = len(MIGRATIONS)
