@@ -1169,9 +1169,11 @@ class Runner:
         out = []
         for t in (int(h) for h in hours):
             def simulate(ref, pts, t=t):
-                running.append(ref.name)
-                return self._simulate(ref, pts, "loop", f"closed loop {item}: redispatching "
-                                                        f"hour {t} ({ref.name})")
+                running.append(ref.name)  # a failure here is this simulator's
+                labels = self._simulate(ref, pts, "loop", f"closed loop {item}: "
+                                                          f"redispatching hour {t} ({ref.name})")
+                running.pop()
+                return labels
             fix = redispatch_hour(
                 self.study.system, self.day, cur, t,
                 simulate=lambda pts: simulate(sims[0], pts),
