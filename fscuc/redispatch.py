@@ -8,12 +8,14 @@ back-off 0.028 -> 0.329 Hz, then shedding).  Here the simulator, not the network
 moves the nadir: sequential linear programming on the simulated nadir (after the
 trust-region SLP of Fletcher & de la Maza, 1989), one hour at a time.
 
-- The hour keeps its commitment, its wind per farm and its (zero) shed load; the LP is the
-  UC's own rows for that hour (balance, limits, DC lines, reserve) and its ramps to the
-  schedule's outputs in the neighbouring hours, so the schedule with this hour replaced is
-  still a schedule (the commitment, so min up/down, is unchanged).
-- Each iteration simulates the point and one balanced 5 MW move of every online unit against
-  a reference unit (one batch): the directional derivatives of every secured trip's nadir.
+- The hour keeps its commitment and its (zero) shed load, and its wind per farm — curtailed
+  in proportion where the study allows curtailment; the LP is the UC's own rows for that
+  hour (balance, limits, DC lines, reserve) and its ramps to the schedule's outputs in the
+  neighbouring hours, so the schedule with this hour replaced is still a schedule (the
+  commitment, so min up/down, is unchanged).
+- Each iteration simulates the point and one balanced 5 MW move of every online unit (and
+  of the wind) against a reference unit — or against the wind when every unit sits at a
+  limit — in one batch: the directional derivatives of every secured trip's nadir.
   The LP minimises the hour's cost subject to each linearised nadir >= the target, within a
   trust region (a step that does not raise the worst nadir halves it).  Largest-unit: the
   tripped unit (and its near ties) stays the largest, so the trips the LP secures are the
