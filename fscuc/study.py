@@ -609,6 +609,25 @@ def _case(r: _Reader, value: Any, at: str, under: _Under, specs: list[PredictorS
                     v["description"], loop)
 
 
+def _check_pins(r: _Reader, system, day_params: dict, cases: list[CaseSpec]) -> None:
+    """``[uc] pinned`` against the system and the day (lengths, hours, unit limits), before
+    anything is computed."""
+    from fscuc.milp.pins import fit_problem, pins_of
+    from fscuc.system.day import make_day
+
+    day = None
+    for i, case in enumerate(cases):
+        if not case.uc.get("pinned"):
+            continue
+        day = day or make_day(system, day_params)
+        why = fit_problem(pins_of(case.uc["pinned"]), system, day)
+        if why:
+            raw = r.raw["cases"][i].get("uc", {}) if isinstance(r.raw.get("cases"), list) \
+                else {}
+            where = f"cases[{i + 1}].uc" if "pinned" in raw else "uc"
+            raise r.fail(f"{where}.{why.split(':')[0]}", why.split(": ", 1)[1])
+
+
 def _check_near_ties(r: _Reader, at: str, case: dict, uc: dict, spec) -> None:
     """``tie_mw`` > 0 (secure near-tie trips) works with check-lazy only so far."""
     if uc.get("tie_mw", 0.0) <= 0 or spec is None or uc["criterion"] != "largest-unit":
@@ -664,6 +683,7 @@ def load_study(path: str | Path, registry: Registry, *, time_limit_s: float | No
     # a closed loop is checked by every validation simulator unless it says otherwise
     r.loop_checks = list(va["simulators"]) if va["enabled"] else []
     day, cases = _cases(r, predictors, time_limit_s)
+    _check_pins(r, system, day, cases)
     report = r.raw.get("report", {})
     r.read(REPORT, report, "report")
     return Study(path=path, text=r.text, name=st["name"], seed=st["seed"],

@@ -115,6 +115,13 @@ CATALOGUE = [
      ["cases[2].uc.backoff_hz", "2 values for a day of 6 hours"]),
     ("uc-backoff-negative", _sub("time_limit_s = 20", "time_limit_s = 20\nbackoff_hz = [-1]"),
      ["uc.backoff_hz", "[0, 10] Hz"]),
+    ("uc-pinned-not-a-table", _sub("time_limit_s = 20", "time_limit_s = 20\npinned = [3]"),
+     ["uc.pinned[1]", "expected a table"]),
+    ("case-pinned-beyond-day", _sub('name = "b"\npredictor = "mlp-mae"',
+                                    'name = "b"\npredictor = "mlp-mae"\nuc = { pinned = [{'
+                                    'hour = 9, commitment = [1], dispatch_mw = [5.0], '
+                                    'wind_mw = [0.0]}] }'),
+     ["cases[2].uc.pinned[1].hour", "beyond the day's 6 hours"]),
     ("loop-simulator", _append('[closed_loop]\nrounds = 1\nsimulator = "swimg"'),
      ["closed_loop.simulator", "did you mean 'swing'"]),
     ("validation-simulator-param",
