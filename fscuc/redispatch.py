@@ -52,7 +52,7 @@ STEP_MW, MIN_STEP_MW, MAX_STEP_MW = 80.0, 2.0, 400.0
 #: linearisation's error, so the simulated point usually lands above the target.
 LIN_MARGIN_HZ = 0.003
 #: Iterations (one simulation batch each) per hour at most.
-MAX_ITER = 12
+MAX_ITER = 40
 #: Largest-unit: every other online unit stays this far below the tripped one (MW) beyond
 #: the near-tie band, so no other unit becomes a trip the LP did not secure.
 ORDER_GAP_MW = 0.01
@@ -113,7 +113,7 @@ class _HourLP:
     rows of ``uc._add_ramps`` with those outputs as constants)."""
 
     def __init__(self, system: System, day: Day, sched: dict, t: int, settings, backend,
-                 u_t: np.ndarray):
+                 u_t: np.ndarray, ramp_to=None):
         from fscuc.milp.uc import build_uc
 
         T, un = day.hours, system.units
@@ -151,12 +151,13 @@ class _HourLP:
                     continue
                 su = max(float(un.startup_ramp_mw[g]), float(pmin[g]))
                 sd = max(float(un.shutdown_ramp_mw[g]), float(pmin[g]))
-                if t > 0 or settings.initial_state:
+                if (t > 0 and (ramp_to is None or t - 1 in ramp_to)) or \
+                        (t == 0 and settings.initial_state):
                     pp, up = (p[t - 1, g], u[t - 1, g]) if t else (init_p[g], init_on[g])
                     v, w = max(u[t, g] - up, 0.0), max(up - u[t, g], 0.0)
                     self.m.add_constr(x[g] - pp <= ru * up + su * v)
                     self.m.add_constr(pp - x[g] <= ru * u[t, g] + sd * w)
-                if t + 1 < T:
+                if t + 1 < T and (ramp_to is None or t + 1 in ramp_to):
                     pn, u_next = p[t + 1, g], u[t + 1, g]
                     v, w = max(u_next - u[t, g], 0.0), max(u[t, g] - u_next, 0.0)
                     self.m.add_constr(pn - x[g] <= ru * u[t, g] + su * v)
@@ -204,13 +205,17 @@ class _HourLP:
 
 def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: Simulate,
                     verify: Sequence[Simulate] = (), target_hz: float, criterion: str,
-                    tie_mw: float, settings, backend, switch_on: int = 0) -> HourFix:
+                    tie_mw: float, settings, backend, switch_on: int = 0,
+                    ramp_to=None) -> HourFix:
     """The cheapest dispatch near hour ``t`` of ``sched`` whose every secured trip
     ``simulate`` — and each of ``verify`` — finds at or above ``target_hz``: with the hour's
     commitment, else with one more unit online, the cheapest of up to ``switch_on``
     offline units first (the solve that pins it keeps that unit's minimum up time around
     the hour).  ``settings``: the case's
-    :class:`~fscuc.milp.settings.UCSettings` (lines, reserve, ramps, initial state)."""
+    :class:`~fscuc.milp.settings.UCSettings` (lines, reserve, ramps, initial state).
+    ``ramp_to``: the neighbouring hours whose outputs bind the hour's ramps (None: both;
+    a closed loop passes its pinned hours: the solve re-dispatches the others, and
+    :func:`ramps_hold` / :func:`schedulable` say whether it can)."""
     from fscuc.milp.uc import forced_status
 
     un, T = system.units, day.hours
@@ -218,7 +223,7 @@ def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: 
     p0 = np.asarray(sched["dispatch_mw"], dtype=float)[t] * u
     w = np.asarray(sched["wind_used_mw"], dtype=float).reshape(T, -1)[t]
     search = _Search(system, day, sched, t, simulate, verify, criterion, tie_mw, settings,
-                     backend, p0, w)
+                     backend, p0, w, ramp_to)
     start = search.worst_at(u, p0, w)
     shed = np.asarray(sched["shed_mw"], dtype=float).reshape(T, -1).sum(axis=1)[t]
     if shed > 1e-6:
@@ -251,7 +256,7 @@ class _Search:
     """The trust-region SLP of one hour (see the module docstring)."""
 
     def __init__(self, system, day, sched, t, simulate, verify, criterion, tie_mw, settings,
-                 backend, p0, w0):
+                 backend, p0, w0, ramp_to=None):
         un = system.units
         self.system, self.day, self.sched, self.t = system, day, sched, t
         self.simulate, self.verify = simulate, list(verify)
@@ -262,12 +267,13 @@ class _Search:
         self.pmin, self.pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
         self.sims = 0
         self._lps: dict = {}
+        self.ramp_to = ramp_to
 
     def lp(self, u: np.ndarray) -> "_HourLP":
         key = tuple(int(x) for x in u)
         if key not in self._lps:
             self._lps[key] = _HourLP(self.system, self.day, self.sched, self.t,
-                                     self.settings, self.backend, u)
+                                     self.settings, self.backend, u, self.ramp_to)
         return self._lps[key]
 
     def worst_at(self, u, p, w, with_verify=False) -> float:
@@ -403,6 +409,35 @@ def _concat(parts: list[OperatingPoints]) -> OperatingPoints:
     from fscuc.loop import concat_points
 
     return concat_points(parts)
+
+
+def ramps_hold(system: System, sched: dict, t: int, fix: HourFix, settings) -> bool:
+    """Whether ``sched`` with hour ``t`` replaced by ``fix`` keeps the ramp limits to both
+    neighbouring hours (the rows of ``uc._add_ramps``, start-up and shut-down ramps
+    included) and the commitment (so min up/down) is the schedule's."""
+    un = system.units
+    u = np.rint(np.asarray(sched["commitment"])).astype(float)
+    if tuple(int(x) for x in u[t]) != fix.commitment:
+        return False
+    if not settings.ramps:
+        return True
+    p = np.asarray(sched["dispatch_mw"], dtype=float) * u
+    p = p.copy()
+    p[t] = fix.dispatch_mw
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    ru = np.asarray(un.ramp_mw_per_h, float)
+    binds = (ru > 0) & (ru < pmax)
+    su = np.maximum(np.asarray(un.startup_ramp_mw, float), pmin)
+    sd = np.maximum(np.asarray(un.shutdown_ramp_mw, float), pmin)
+    for a in (t, t + 1):  # the steps into hour t and out of it
+        if a == 0 or a >= len(u):
+            continue
+        v, w = np.maximum(u[a] - u[a - 1], 0), np.maximum(u[a - 1] - u[a], 0)
+        up = p[a] - p[a - 1] <= ru * u[a - 1] + su * v + 1e-6
+        down = p[a - 1] - p[a] <= ru * u[a] + sd * w + 1e-6
+        if not (up & down | ~binds).all():
+            return False
+    return True
 
 
 def schedulable(system: System, day: Day, settings, backend, pins: Sequence[dict],

@@ -1156,7 +1156,7 @@ class Runner:
         guided by ``sims[0]``, verified by the rest."""
         from fscuc.closedloop import farm_wind
         from fscuc.milp.settings import UCSettings
-        from fscuc.redispatch import redispatch_hour, schedulable
+        from fscuc.redispatch import ramps_hold, redispatch_hour, schedulable
 
         u, p, shed, wind = sched
         cur = {"commitment": np.array(u), "dispatch_mw": np.array(p, dtype=float),
@@ -1179,11 +1179,13 @@ class Runner:
                 simulate=lambda pts: simulate(sims[0], pts),
                 verify=[lambda pts, ref=ref: simulate(ref, pts) for ref in sims[1:]],
                 target_hz=target_hz, criterion=crit, tie_mw=self.study.tie_mw, settings=cfg,
-                backend=backend, switch_on=case.closed_loop["pin_units"])
-            if fix.status == "secure" and tuple(cur["commitment"][t]) != fix.commitment and \
-                    not schedulable(self.study.system, self.day, cfg, backend,
-                                    [*pins.values(), fix.pin]):
-                fix = dataclasses.replace(fix, status="unschedulable")  # min up/down, say
+                backend=backend, switch_on=case.closed_loop["pin_units"], ramp_to=set(pins))
+            # ramps to free hours are the solve's to meet, and a started unit's min up
+            # time: a UC with every pin must have a schedule
+            if fix.status == "secure" and not ramps_hold(self.study.system, cur, t, fix, cfg) \
+                    and not schedulable(self.study.system, self.day, cfg, backend,
+                                        [*pins.values(), fix.pin]):
+                fix = dataclasses.replace(fix, status="unschedulable")
             if fix.status == "secure":
                 pins[t] = fix.pin
                 cur["commitment"][t] = fix.commitment

@@ -163,3 +163,32 @@ def test_redispatch_finds_a_schedulable_point_the_simulators_call_secure(fscuc_s
         again = schedule_points(system, one, np.array([u]), np.array([p]), np.zeros(1),
                                 np.array([w]), tie_mw=1.0)[1]
         assert simulate(again).nadir_hz.min() >= target + need - 1e-9
+
+
+def test_ramps_hold_reads_the_ramp_rows_into_and_out_of_the_hour(fscuc_system):
+    from fscuc.redispatch import HourFix, ramps_hold
+
+    system, G = fscuc_system, fscuc_system.units.count
+    un = system.units
+    u = np.ones((3, G), np.int8)
+    p = np.tile((un.pmin_mw + un.pmax_mw) / 2, (3, 1))
+    sched = {"commitment": u, "dispatch_mw": p}
+    cfg = UCSettings.of({})
+
+    def fix(q, commitment=(1,) * G):
+        return HourFix(1, "secure", 49.0, 49.3, 0.0, 1, 1, tuple(commitment), tuple(q), ())
+
+    g = int(np.argmin(un.ramp_mw_per_h / un.pmax_mw))  # a unit whose ramp binds
+    assert 0 < un.ramp_mw_per_h[g] < un.pmax_mw[g]
+    p[:, g] = un.pmin_mw[g]
+    q = p[1].copy()
+    assert ramps_hold(system, sched, 1, fix(q), cfg)
+    q[g] = un.pmin_mw[g] + un.ramp_mw_per_h[g] + 1.0  # one MW past the ramp up from hour 0
+    assert q[g] <= un.pmax_mw[g]
+    assert not ramps_hold(system, sched, 1, fix(q), cfg)
+    assert ramps_hold(system, sched, 1, fix(q), cfg.replace(ramps=False))
+    q[g] = un.pmin_mw[g] + un.ramp_mw_per_h[g] - 1.0  # within it, both ways
+    assert ramps_hold(system, sched, 1, fix(q), cfg)
+    off = np.ones(G, int)
+    off[g] = 0
+    assert not ramps_hold(system, sched, 1, fix(p[1] * off, off), cfg)  # commitment changed
