@@ -39,7 +39,7 @@ import mip
 import numpy as np
 
 from fscuc.closedloop import secured_trips
-from fscuc.loop import worst_of
+from fscuc.loop import concat_points, worst_of
 from fscuc.types import Day, Labels, OperatingPoints, System
 
 Simulate = Callable[[OperatingPoints], Labels]
@@ -362,7 +362,7 @@ class _Search:
             rows = [p] + [q for _, _, q, _ in moves]
             pts = [_points(u, [q], qw, self.load, trips) for q, qw in
                    zip(rows, [w] + [qw for *_, qw in moves])]
-            nad, n = _worst([self.simulate], _concat(pts))
+            nad, n = _worst([self.simulate], concat_points(pts))
             self.sims += n
             nad = nad.reshape(len(rows), len(trips))
             if not np.isfinite(nad).all():
@@ -403,12 +403,6 @@ class _Search:
                 if step < MIN_STEP_MW:
                     return "not found", start, p, w, it
         return "not found", start, p, w, MAX_ITER
-
-
-def _concat(parts: list[OperatingPoints]) -> OperatingPoints:
-    from fscuc.loop import concat_points
-
-    return concat_points(parts)
 
 
 def ramps_hold(system: System, sched: dict, t: int, fix: HourFix, settings) -> bool:

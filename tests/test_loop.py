@@ -105,6 +105,18 @@ def _violation_hours(db: Path, item: str) -> int:
                  [f"{item}@swing"])[0][0]
 
 
+def _run_loop(tmp_path: Path, reg, rounds: int, keys: str, name: str) -> tuple[Path, Path]:
+    """The optimistic case's loop with ``neighbours = 0`` and ``keys``, run: its study and
+    store, checked to have run and to have started insecure."""
+    path = _study(tmp_path, rounds=rounds, margin=False)
+    path.write_text(path.read_text().replace("neighbours = 6", f"neighbours = 0, {keys}"))
+    db = tmp_path / f"{name}.duckdb"
+    summary = run_study(load_study(path, reg), reg, db)
+    assert not summary.failed
+    assert _violation_hours(db, "opt") > 0
+    return path, db
+
+
 @pytest.fixture(scope="module")
 def loop_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("loop")
@@ -273,14 +285,8 @@ def test_backoff_without_retraining_secures_an_optimistic_predictor(tmp_path):
     schedule that re-simulates secure.  With ``target_margin_hz`` the check counts every
     hour below the limit plus the margin."""
     reg = _registry()
-    path = _study(tmp_path, rounds=5, margin=False)
-    text = path.read_text()
-    path.write_text(text.replace("neighbours = 6", "neighbours = 0, backoff = true, "
-                                                   "retrain = false"))
-    db = tmp_path / "bo.duckdb"
-    summary = run_study(load_study(path, reg), reg, db)
-    assert not summary.failed
-    assert _violation_hours(db, "opt") > 0
+    path, db = _run_loop(tmp_path, reg, 5, "backoff = true, retrain = false", "bo")
+    text = _study(tmp_path, rounds=5, margin=False).read_text()  # the loop table unset
     rounds = _rows(db, "SELECT round, converged, violation_hours FROM current_loop_rounds "
                        "WHERE case_name = 'opt' ORDER BY round")
     last, converged, viol = rounds[-1]
@@ -411,15 +417,8 @@ def test_pinned_hours_are_redispatched_by_simulation_and_kept(tmp_path):
     schedule holds it exactly, its re-simulation is secure there, the back-off leaves the
     hour alone, no bound floor carries over (a pinned hour may be cheaper than its learned
     constraint allowed), and the loop ends with a secure schedule."""
-    reg = _registry()
-    path = _study(tmp_path, rounds=3, margin=False)
-    path.write_text(path.read_text().replace(
-        "neighbours = 6", "neighbours = 0, backoff = true, retrain = false, pin = true, "
-                          "pin_units = 3"))
-    db = tmp_path / "pin.duckdb"
-    summary = run_study(load_study(path, reg), reg, db)
-    assert not summary.failed
-    assert _violation_hours(db, "opt") > 0
+    _, db = _run_loop(tmp_path, _registry(), 3,
+                      "backoff = true, retrain = false, pin = true, pin_units = 3", "pin")
     pins = _rows(db, "SELECT p.hour, p.status, p.start_nadir_hz, p.nadir_hz, p.commitment, "
                      "p.dispatch_mw FROM loop_pins p JOIN current_loop_rounds l USING "
                      "(loop_key) WHERE l.item = 'opt#1' ORDER BY p.hour")

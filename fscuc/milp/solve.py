@@ -44,8 +44,9 @@ def solve_uc(system: System, day: Day, model: TrainedModel | None, settings, bac
     """Build and solve one UC day; ``model`` None means no frequency constraint (case a).
     ``settings``: the ``[uc]`` table (a dict, validated here, or :class:`UCSettings`)."""
     cfg = UCSettings.of(settings)  # a bad table raises ParamError: not a solver fault
-    if cfg.pinned and fit_problem(cfg.pinned, system, day):
-        raise ParamError("pinned", fit_problem(cfg.pinned, system, day))
+    misfit = fit_problem(cfg.pinned, system, day) if cfg.pinned else None
+    if misfit:
+        raise ParamError("pinned", misfit)
     deadline = Deadline.starting_now(cfg.time_limit_s)
     info = SolveInfo(cfg.formulation, cfg.criterion, getattr(backend, "name", "?"))
     # so does a back-off that does not fit the day or the model (UCSolve.bound_t)
