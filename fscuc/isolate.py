@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from fscuc import interrupt
 from fscuc.protocols import Progress, no_progress
 
 
@@ -118,7 +119,8 @@ def call(fn: Callable[[Any, Progress], Any], arg: Any, *, progress: Progress = n
     proc = ctx.Process(target=_child, args=(child, fn, arg, err_path, os.getpid()),
                        daemon=True)
     try:
-        proc.start()
+        with interrupt.deferred():  # a start cut in half makes the child print a traceback
+            proc.start()
         child.close()
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         watch = _CrashWatch(err_path)

@@ -222,6 +222,53 @@ def test_interrupt_then_resume_matches_uninterrupted(reference, tmp_path, sig, d
     assert _content(tmp_path / "x.duckdb") == reference
 
 
+def test_a_signal_while_a_child_starts_leaves_no_traceback_from_the_child():
+    """Seen in CI: SIGINT 3.5 s into the tiny study cut the isolated solve's start in half:
+    the parent closed the task pipe unwritten, and the spawned child (never killed: a failed
+    ``start()`` leaves no handle) printed ``EOFError: Ran out of input`` with a traceback
+    under the one-line "interrupted".  The signal here lands right after the child is
+    spawned, before its task is written."""
+    code = ("import os, signal\nimport multiprocessing.util as mp_util\n"
+            "from fscuc import interrupt, isolate\n"
+            "spawn = mp_util.spawnv_passfds\n"
+            "def spawn_then_signal(*a, **k):\n"
+            "    pid = spawn(*a, **k)\n"
+            "    if 'spawn_main' in str(a):  # the child, not the resource tracker\n"
+            "        os.kill(os.getpid(), signal.SIGINT)\n"
+            "    return pid\n"
+            "mp_util.spawnv_passfds = spawn_then_signal\n"
+            "interrupt.install()\n"
+            "try:\n"
+            "    isolate.call(isolate._tail, '/nonexistent')\n"
+            "except KeyboardInterrupt:\n"
+            "    print('interrupted', interrupt.requested())\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)  # returns once the child, too, has closed stderr
+    assert p.stdout.strip() == "interrupted True", (p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr and "EOFError" not in p.stderr, p.stderr
+
+
+def test_deferred_raises_the_interrupt_when_the_block_ends():
+    from fscuc import interrupt
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    interrupt.install()
+    reached = []
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupt.deferred():
+                with interrupt.deferred():
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.05)
+                    reached.append("inner")
+                reached.append("outer")
+        assert reached == ["inner", "outer"] and interrupt.requested()
+    finally:
+        interrupt.reset()
+        signal.signal(signal.SIGINT, before[0])
+        signal.signal(signal.SIGTERM, before[1])
+
+
 def test_a_signal_after_a_finished_run_does_not_turn_it_into_a_kill():
     """Seen once: SIGINT at 9.0 s reached the tiny study just after it finished, during the
     interpreter's teardown, and the finished run ended with status -2.  The console script

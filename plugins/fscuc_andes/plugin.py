@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 import fscuc
+from fscuc import interrupt
 from fscuc.errors import FscucError, ParamError, check_keys, choice, number
 from fscuc.protocols import Progress, no_progress
 from fscuc.system.sampler import check_points
@@ -195,8 +196,9 @@ class AndesSimulator:
         try:
             with cf.ProcessPoolExecutor(processes, mp_context=ctx, initializer=_init_worker,
                                         initargs=(system, params)) as pool:
-                futures = {pool.submit(_run_task, task): task[0] for task in tasks}
                 try:
+                    with interrupt.deferred():  # the first submit starts the workers
+                        futures = {pool.submit(_run_task, task): task[0] for task in tasks}
                     for fut in cf.as_completed(futures):
                         i = futures[fut]
                         try:

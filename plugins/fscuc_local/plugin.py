@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import fscuc
+from fscuc import interrupt
 from fscuc.errors import check_keys
 from fscuc.protocols import Progress, no_progress
 
@@ -38,8 +39,10 @@ class LocalExecutor:
             return
         # spawn, not fork: torch and solver libraries do not survive a fork reliably.
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+            futures: dict = {}
             try:
+                with interrupt.deferred():  # the first submit spawns the workers
+                    futures.update({pool.submit(fn, task): i for i, task in enumerate(tasks)})
                 for fut in cf.as_completed(futures):
                     try:
                         yield futures[fut], fut.result()
