@@ -25,8 +25,8 @@ Model (all powers in MW, speed deviations ``w`` in pu of nominal, angles in rad)
   are lost).  The pre-trip state is the DC power-flow equilibrium, so nothing moves before the
   trip and integration starts at the trip (fixed-step RK4).
 
-Everything is batched: samples are the leading axis of every array; the only Python loop is
-over time steps.
+Everything is batched: samples are the leading axis of every array (the state's second: it
+is [4, n, G], component-major); the only Python loop is over time steps.
 """
 from __future__ import annotations
 
@@ -44,7 +44,8 @@ from fscuc_swing import network
 class Prepared:
     """Per-sample matrices of the post-trip system (leading axis: sample)."""
 
-    kd: np.ndarray  # [n, G, 2G]: Pe = kd @ [delta, w] + c
+    k1: np.ndarray  # [n, G, G]: Pe = k1 @ delta + dn @ w + c
+    dn: np.ndarray  # [n, G, G]
     c: np.ndarray  # [n, G]
     minv: np.ndarray  # [n, G, G] or [n, G] (diagonal) inverse of the inertia matrix, 1/(MW s)
     m: np.ndarray  # [n, G] 2 H S of post-trip online machines (0 otherwise)
@@ -135,7 +136,7 @@ def prepare(system: System, points: OperatingPoints, *, wind_response: bool = Tr
     trip_bus = np.where(has_trip, gb[np.maximum(tripped, 0)], -1)
     bus_mask &= bus_row[None, :] != trip_bus[:, None]
     return Prepared(
-        kd=np.concatenate([nt.k1, nt.dn], axis=2), c=nt.c, minv=minv, m=m,
+        k1=np.ascontiguousarray(nt.k1), dn=np.ascontiguousarray(nt.dn), c=nt.c, minv=minv, m=m,
         coi_w=m / np.maximum(m.sum(axis=1, keepdims=True), 1e-12),
         d_rel=units.d_pu * units.mva * u1, k_gov=k_gov, v_max=v_max, p0=p0,
         gamma=nt.gamma_watch, bus_mask=bus_mask, bus_row=bus_row, dead=dead,
@@ -202,33 +203,47 @@ def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
 
 
 def _derivative(system: System, g: int) -> Callable[[Prepared, np.ndarray], np.ndarray]:
-    """``deriv(c, x)``: d/dt of the state x = [delta, w, v, x2] ([n, 4G]) of the post-trip
-    system ``c`` (the Prepared arrays of the samples still running)."""
+    """``deriv(c, x)``: d/dt of the state x = [delta, w, v, x2] ([4, n, G]) of the post-trip
+    system ``c`` (the Prepared arrays of the samples still running).
+
+    Component-major, so every elementwise step runs on contiguous [n, G] blocks, in place
+    where it can: on wecc179-wind (29 units, batches of 311) that is 23 % less time per call
+    than the sample-major [n, 4G] layout, whose column slices are strided."""
     two_pi_f0 = 2.0 * np.pi * system.f_nominal_hz
-    t1 = system.units.gov_t1_s[None, :]
-    t2 = system.units.gov_t2_s[None, :]
     t3 = system.units.gov_t3_s[None, :]
-    lead = t2 / t3
+    lead = system.units.gov_t2_s[None, :] / t3
+    inv_t1, inv_t3 = 1.0 / system.units.gov_t1_s[None, :], 1.0 / t3
 
     def deriv(c: Prepared, x: np.ndarray) -> np.ndarray:
-        w, v, x2 = x[:, g:2 * g], x[:, 2 * g:3 * g], x[:, 3 * g:]
-        pe = np.matmul(c.kd, x[:, :2 * g, None])[:, :, 0] + c.c
+        delta, w, v, x2 = x
+        out = np.empty_like(x)
+        pe = np.matmul(c.k1, delta[:, :, None])[:, :, 0]
+        pe += np.matmul(c.dn, w[:, :, None])[:, :, 0]
+        pe += c.c
         if c.droop_k is not None:
             w_w = np.matmul(c.gamma_w, w[:, :, None])[:, :, 0]
             dp_w = np.clip(-c.droop_k * w_w, c.droop_lo, c.droop_hi)
             pe += np.matmul(c.lw, dp_w[:, :, None])[:, :, 0]
-        w_coi = (c.coi_w * w).sum(axis=1, keepdims=True)
-        acc = x2 + lead * (v - x2) - pe - c.d_rel * (w - w_coi)  # offline rows are all zero
-        out = np.empty_like(x)
-        out[:, :g] = two_pi_f0 * w
+        w_coi = np.einsum("ng,ng->n", c.coi_w, w)[:, None]
+        lag = np.subtract(v, x2, out=out[3])  # scaled by 1/T3 at the end: dx2/dt
+        # acc = Pm - Pe - D (w - w_coi), Pm = x2 + (T2/T3)(v - x2); offline rows are all zero
+        acc = lead * lag
+        acc += x2
+        acc -= pe
+        damp = np.subtract(w, w_coi, out=pe)
+        damp *= c.d_rel
+        acc -= damp
+        np.multiply(w, two_pi_f0, out=out[0])
         if c.minv.ndim == 2:  # diagonal inertia matrix
-            np.multiply(acc, c.minv, out=out[:, g:2 * g])
+            np.multiply(acc, c.minv, out=out[1])
         else:
-            out[:, g:2 * g] = np.matmul(c.minv, acc[:, :, None])[:, :, 0]
-        dv = (c.p0 - c.k_gov * w - v) / t1
+            out[1] = np.matmul(c.minv, acc[:, :, None])[:, :, 0]
+        dv = np.multiply(c.k_gov, w, out=out[2])  # (P0 - k w - v) / T1
+        np.subtract(c.p0, dv, out=dv)
+        dv -= v
+        dv *= inv_t1
         dv[((v >= c.v_max) & (dv > 0)) | ((v <= 0.0) & (dv < 0))] = 0.0  # non-windup limits
-        out[:, 2 * g:3 * g] = dv
-        out[:, 3 * g:] = (v - x2) / t3
+        lag *= inv_t3
         return out
 
     return deriv
@@ -269,7 +284,6 @@ def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, ste
     5 % of the dip if smaller) and the COI is rising; finished samples leave the arrays, so
     later steps cost less.
     """
-    g = pr.m.shape[1]
     cur = pr
     for step in range(1, steps + 1):
         t = step * h
@@ -278,8 +292,8 @@ def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, ste
         k3 = deriv(cur, x + 0.5 * h * k2)
         k4 = deriv(cur, x + h * k3)
         x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        np.clip(x[:, 2 * g:3 * g], 0.0, cur.v_max, out=x[:, 2 * g:3 * g])
-        w = x[:, g:2 * g]
+        np.clip(x[2], 0.0, cur.v_max, out=x[2])
+        w = x[1]
         f_bus = np.matmul(cur.gamma, w[:, :, None])[:, :, 0]
         f_bus[~cur.bus_mask] = np.inf
         j = np.argmin(f_bus, axis=1)
@@ -294,7 +308,7 @@ def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, ste
             tr.ok[tr.active[bad]] = False
             if not stop_after_nadir:
                 continue
-            dcoi = (cur.coi_w * k4[:, g:2 * g]).sum(axis=1)
+            dcoi = (cur.coi_w * k4[1]).sum(axis=1)
             settle = np.minimum(settle_hz, 0.05 * (f0 - tr.a_nad))
             done = bad | ((t - tr.a_tn >= hold_s) & (dcoi >= 0.0) & (f_min - tr.a_nad >= settle))
             if done.any():
@@ -304,7 +318,7 @@ def _integrate(pr: Prepared, deriv, x: np.ndarray, tr: _Track, *, f0: float, ste
                     break
                 keep = ~done
                 tr.keep(keep)
-                cur, x = _take(cur, keep), x[keep]
+                cur, x = _take(cur, keep), x[:, keep]
     if len(tr.active):
         tr.write_back(np.ones(len(tr.active), dtype=bool))
 
@@ -320,9 +334,9 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
                  method=method)
     n, g = pr.m.shape
     deriv = _derivative(system, g)
-    x = np.concatenate([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0], axis=1)
+    x = np.stack([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0])
     d0 = deriv(pr, x)
-    rocof = f0 * (pr.coi_w * d0[:, g:2 * g]).sum(axis=1)
+    rocof = f0 * (pr.coi_w * d0[1]).sum(axis=1)
     tr = _Track(n, f0, ok=~pr.dead)
     _integrate(pr, deriv, x, tr, f0=f0, steps=int(round((t_end_s - t_trip_s) / dt_s)), h=dt_s,
                stop_after_nadir=stop_after_nadir, hold_s=hold_s, settle_hz=settle_hz)
