@@ -1174,12 +1174,21 @@ class Runner:
                                                           f"redispatching hour {t} ({ref.name})")
                 running.pop()
                 return labels
-            fix = redispatch_hour(
-                self.study.system, self.day, cur, t,
-                simulate=lambda pts: simulate(sims[0], pts),
-                verify=[lambda pts, ref=ref: simulate(ref, pts) for ref in sims[1:]],
-                target_hz=target_hz, criterion=crit, tie_mw=self.study.tie_mw, settings=cfg,
-                backend=backend, switch_on=case.closed_loop["pin_units"], ramp_to=set(pins))
+            kw = dict(simulate=lambda pts: simulate(sims[0], pts),
+                      verify=[lambda pts, ref=ref: simulate(ref, pts) for ref in sims[1:]],
+                      target_hz=target_hz, criterion=crit, tie_mw=self.study.tie_mw,
+                      settings=cfg, backend=backend)
+            # first within ramp reach of both neighbours' outputs, at the hour's commitment:
+            # the schedule with the hour replaced is still a schedule, so the next solve
+            # keeps a feasible point (fig5 (b), session 18: fixes that moved their free
+            # neighbours left the round's learned UC infeasible)
+            fix = redispatch_hour(self.study.system, self.day, cur, t, **kw)
+            free = {t - 1, t + 1} & set(range(self.day.hours)) - set(pins)
+            if fix.status not in ("secure", "sheds") and \
+                    (free or case.closed_loop["pin_units"]):
+                fix = redispatch_hour(self.study.system, self.day, cur, t, **kw,
+                                      switch_on=case.closed_loop["pin_units"],
+                                      ramp_to=set(pins))
             # ramps to free hours are the solve's to meet, and a started unit's min up
             # time: a UC with every pin must have a schedule
             if fix.status == "secure" and not ramps_hold(self.study.system, cur, t, fix, cfg) \
