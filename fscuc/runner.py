@@ -1024,18 +1024,52 @@ class Runner:
         ok = np.flatnonzero(conv & np.isfinite(y))
         return row, _take(pts, ok), y[ok]
 
-    def _check_schedule(self, sims: list[ComponentRef], points: OperatingPoints, item: str,
+    def _check_schedule(self, sims: list[ComponentRef], hour: np.ndarray,
+                        points: OperatingPoints, item: str, solve_item: str,
                         running: list[str]) -> list[Labels]:
         """A round's schedule trips simulated by the loop's simulator and each check
-        simulator; ``running`` gets the name of each as it starts (a failure names it)."""
+        simulator — or read from the validation of that schedule (``solve_item``) by the same
+        simulator with the same parameters, which simulated exactly these trips;
+        ``running`` gets the name of each as it starts (a failure names it)."""
         out = []
         for i, sim in enumerate(sims):
             running.append(sim.name)
-            what = "re-simulating" if i == 0 else "checking"
-            out.append(self._simulate(sim, points, "loop", f"closed loop {item}: {what} the "
-                                                           f"schedule ({sim.name})"))
+            got = self._validated(sim, solve_item, hour, points)
+            if got is None:
+                what = "re-simulating" if i == 0 else "checking"
+                got = self._simulate(sim, points, "loop", f"closed loop {item}: {what} the "
+                                                          f"schedule ({sim.name})")
+            out.append(got)
         running.append(sims[0].name)
         return out
+
+    def _validated(self, sim: ComponentRef, solve_item: str, hour: np.ndarray,
+                   points: OperatingPoints) -> Labels | None:
+        """The nadirs of ``points`` (trips of ``solve_item``'s schedule at ``hour``) as
+        its stored validation by ``sim`` found them — the same simulator, parameters and
+        version, every trip present — else None (the loop simulates them).  The loop reads
+        nothing else of a label; in an ANDES-checked loop this halves the ANDES runs."""
+        s = self.study
+        version = self.registry.entry("simulator", sim.name).version
+        for ref, label in zip(s.validation_simulators, s.validation_labels):
+            key = self.plan.keys.get(("validation", f"{solve_item}@{label}"))
+            if ref.name != sim.name or dict(ref.params) != dict(sim.params) or key is None:
+                continue
+            with self.store.transaction() as con:
+                got = records.read_validation_checks(con, key)
+            if got is None or got[0] != version:
+                continue
+            rows = [got[1].get((int(t), int(g))) for t, g in zip(hour, points.tripped)]
+            if any(r is None for r in rows):
+                continue
+            n = len(rows)
+            nan = np.full(n, np.nan)
+            return Labels(nadir_hz=np.array([r[0] for r in rows], dtype=float),
+                          coi_nadir_hz=nan, rocof_hz_s=nan, qss_hz=nan, t_nadir_s=nan,
+                          nadir_bus=np.zeros(n, dtype=np.int64),
+                          converged=np.array([r[1] for r in rows], dtype=bool),
+                          wall_s=np.zeros(n), simulator=sim.name, simulator_version=version)
+        return None
 
     def _compute_loop_round(self, case, r: int, item: str, key: str, parent_solve: str
                             ) -> bool:
@@ -1061,7 +1095,8 @@ class Runner:
         labels_of_checks = unique_labels([sim] + others)
         try:
             hour, points, base = loop.schedule_base(s.system, day, sched, crit, s.tie_mw)
-            labels, *checks = self._check_schedule([sim] + others, points, item, running)
+            labels, *checks = self._check_schedule([sim] + others, hour, points, item,
+                                                   round_item(case.name, r - 1), running)
             worst = loop.worst_labels([labels] + checks)
             checks = list(zip(others, checks))
             ok = worst.converged & np.isfinite(worst.nadir_hz)

@@ -411,6 +411,40 @@ def test_a_loop_checked_by_a_stricter_simulator_backs_off_what_either_finds(tmp_
     assert all(backoff[t] > 0 for t in only_strict)
 
 
+def test_a_rounds_check_reads_the_validation_of_the_same_schedule(tmp_path, monkeypatch):
+    """The validation of round r's schedule simulated exactly the trips round r + 1's check
+    needs: the check reads them by the same simulator and parameters (swing here), and
+    simulates only what no validation ran (the stricter simulator's other offset)."""
+    calls = []
+    simulate = Runner._simulate
+
+    def recording(self, ref, points, stage, label):
+        calls.append(label)
+        return simulate(self, ref, points, stage, label)
+
+    monkeypatch.setattr(Runner, "_simulate", recording)
+    reg = _registry()
+    path = _study(tmp_path, rounds=1, margin=False)
+    path.write_text(path.read_text().replace(
+        "neighbours = 6", 'neighbours = 0, check_simulators = [{ name = "pessimist", '
+                          'offset_hz = 0.02 }]') + f'\n[validation]\nsimulators = ["swing", '
+                                                   f'{STRICT}]\n')
+    db = tmp_path / "rv.duckdb"
+    assert not run_study(load_study(path, reg), reg, db).failed
+    checks = [c for c in calls if "the schedule" in c]
+    assert checks == ["closed loop opt#1: checking the schedule (pessimist)"], checks
+    [(key,)] = _rows(db, "SELECT loop_key FROM current_loop_rounds WHERE item = 'opt#1'")
+    own = dict(_rows(db, "SELECT hour * 100 + tripped, nadir_hz FROM loop_points WHERE "
+                         "loop_key = ? AND kind = 'schedule'", [key]))
+    val = dict(_rows(db, "SELECT c.hour * 100 + c.tripped, c.nadir_hz FROM validation_checks "
+                         "c JOIN current_validations v USING (validation_key) WHERE v.item = "
+                         "'opt@swing'"))
+    assert own == val
+    strict = dict(_rows(db, "SELECT hour * 100 + tripped, nadir_hz FROM loop_checks WHERE "
+                            "loop_key = ?", [key]))
+    assert strict == pytest.approx({k: v - 0.02 for k, v in val.items()}, abs=1e-9)
+
+
 def test_pinned_hours_are_redispatched_by_simulation_and_kept(tmp_path):
     """``pin = true``: a round's check redispatches each violating hour by simulation (its
     commitment kept) and pins the secure point found in the round's solve: the solve's

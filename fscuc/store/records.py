@@ -490,6 +490,20 @@ def write_validation(store: Store, *, key: str, meta: ValidationMeta, hour: np.n
                     "AND NOT converged", [key])
 
 
+def read_validation_checks(con: duckdb.DuckDBPyConnection, key: str
+                           ) -> tuple[str, dict[tuple[int, int], tuple[float, bool]]] | None:
+    """``(simulator_version, {(hour, tripped): (nadir_hz, converged)})`` of a stored
+    validation, or None."""
+    row = con.execute("SELECT simulator_version FROM validations WHERE validation_key = ?",
+                      [key]).fetchone()
+    if row is None:
+        return None
+    r = con.execute("SELECT hour, tripped, nadir_hz, converged FROM validation_checks WHERE "
+                    "validation_key = ?", [key]).fetchall()
+    return row[0], {(int(h), int(g)): (float("nan") if n is None else float(n), bool(c))
+                    for h, g, n, c in r}
+
+
 def write_failure(store: Store, *, run_id: str, study_hash: str, stage: str, item: str,
                   key: str, plugin: str, error: str, below: Iterable[tuple[str, str]] = ()
                   ) -> None:
