@@ -378,13 +378,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     import importlib
 
     args = list(sys.argv[1:] if argv is None else argv)
+    if {"-h", "--help"} & set(args):
+        print(main.__doc__.replace("``", ""))
+        return 0
     check = "--check" in args
     args = [a for a in args if a != "--check"]
+    unknown = [a for a in args if a.startswith("-")]
+    if unknown or len(args) > 2:
+        print(f"python -m fscuc.config: unexpected argument {(unknown or args[2:])[0]!r}; "
+              "usage: [--check] [FILE] [MODULE:ROOT]", file=sys.stderr)
+        return 2
     path = Path(args[0] if args else "README.md")
     module, _, name = (args[1] if len(args) > 1 else "fscuc.study:STUDY_FILE").partition(":")
-    # looked up by name: the declarations import this module, not the other way round
-    root = getattr(importlib.import_module(module), name)
-    text = path.read_text()
+    try:
+        # looked up by name: the declarations import this module, not the other way round
+        root = getattr(importlib.import_module(module), name)
+        text = path.read_text()
+    except (ImportError, AttributeError, OSError) as exc:
+        print(f"python -m fscuc.config: {exc}", file=sys.stderr)
+        return 2
     new = splice(text, reference(root))
     if check:
         if new != text:

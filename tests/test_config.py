@@ -161,3 +161,14 @@ def test_markdown_states_default_allowed_and_meaning():
     assert "| `limit` | nominal - 1 | a number in [0, nominal) | a limit |" in md
     assert "| `name` | required | a string | its name |" in md
     assert "a table: `[sampler]`" in md and "`[1, 2]`" in SAMPLER.markdown()
+
+
+def test_the_reference_writer_answers_help_and_bad_arguments_without_a_traceback(tmp_path,
+                                                                                 capsys):
+    from fscuc.config import main
+
+    assert main(["--help"]) == 0 and "[--check] [FILE]" in capsys.readouterr().out
+    assert main(["--bogus"]) == 2 and "'--bogus'" in capsys.readouterr().err
+    missing = tmp_path / "missing.md"
+    assert main([str(missing)]) == 2 and str(missing) in capsys.readouterr().err
+    assert main([str(missing), "fscuc.nothing:ROOT"]) == 2
