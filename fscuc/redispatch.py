@@ -206,12 +206,15 @@ class _HourLP:
 def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: Simulate,
                     verify: Sequence[Simulate] = (), target_hz: float, criterion: str,
                     tie_mw: float, settings, backend, switch_on: int = 0,
-                    ramp_to=None) -> HourFix:
+                    ramp_to=None, prefer: Sequence[int] = (),
+                    choose: Callable[[list[HourFix]], HourFix] | None = None) -> HourFix:
     """The cheapest dispatch near hour ``t`` of ``sched`` whose every secured trip
     ``simulate`` — and each of ``verify`` — finds at or above ``target_hz``: with the hour's
-    commitment, else with one more unit online, the cheapest of up to ``switch_on``
-    offline units first (the solve that pins it keeps that unit's minimum up time around
-    the hour).  ``settings``: the case's
+    commitment, else with one more unit online: the offline units of ``prefer`` (started
+    for other hours already, say), then up to ``switch_on`` more, the cheapest to run for
+    the hour first (the solve that pins it keeps that unit's minimum up time around the
+    hour).  ``choose``: picks among every secure start-up found (e.g. by the day's cost of
+    its pin); without it the first is taken.  ``settings``: the case's
     :class:`~fscuc.milp.settings.UCSettings` (lines, reserve, ramps, initial state).
     ``ramp_to``: the neighbouring hours whose outputs bind the hour's ramps (None: both;
     a closed loop passes its pinned hours: the solve re-dispatches the others, and
@@ -236,8 +239,10 @@ def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: 
     # cheapest to run at its minimum output for the hour, start-up included
     price = (np.asarray(un.cost_noload_per_h, float) + np.asarray(un.cost_per_mwh, float)
              * np.asarray(un.pmin_mw, float) + np.asarray(un.cost_startup, float))
-    off = [int(g) for g in np.argsort(price, kind="stable") if not u[g] and forced[g] >= 0]
-    for g in off[:switch_on]:
+    free = [int(g) for g in np.argsort(price, kind="stable") if not u[g] and forced[g] >= 0]
+    first = [int(g) for g in prefer if int(g) in free]
+    found = []
+    for g in dict.fromkeys(first + [g for g in free if g not in first][:switch_on]):
         u2 = u.copy()
         u2[g] = 1
         got = search.cheapest(u2)
@@ -248,7 +253,11 @@ def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: 
                                                target_hz)
         it += it2
         if status == "secure":
-            return search.fix(status, start, nadir, u2, p, wp, it)
+            found.append(search.fix(status, start, nadir, u2, p, wp, it))
+            if choose is None:
+                break
+    if found:
+        return found[0] if choose is None else choose(found)
     return search.fix("not found", start, start, u, p0, w, it)
 
 
@@ -439,10 +448,18 @@ def schedulable(system: System, day: Day, settings, backend, pins: Sequence[dict
     """Whether the UC without a frequency constraint has a schedule with every hour of
     ``pins`` fixed (min up/down, ramps and the initial state across them): a pin that starts
     a unit asks the hours around it to keep that unit on.  A time-out counts as no."""
+    return pinned_cost(system, day, settings, backend, pins, limit_s, mip_gap=1.0) is not None
+
+
+def pinned_cost(system: System, day: Day, settings, backend, pins: Sequence[dict],
+                limit_s: float = 20.0, mip_gap: float = 1e-3) -> float | None:
+    """The day's cost by the UC without a frequency constraint with every hour of ``pins``
+    fixed (None: no schedule found): what a start-up a pin asks for costs over the day —
+    its minimum up time, start-up and the energy it displaces, not the one hour's."""
     from fscuc.milp.uc import build_uc
 
     cfg = settings.replace(pinned=list(pins), backoff_hz=[], bound_floor=None)
     m = backend.new_model("fscuc-pins-schedulable")
     build_uc(m, system, day, cfg)
-    res = backend.optimize(m, time_limit_s=limit_s, mip_gap=1.0, threads=settings.threads)
-    return res["objective"] is not None
+    res = backend.optimize(m, time_limit_s=limit_s, mip_gap=mip_gap, threads=settings.threads)
+    return res["objective"]

@@ -1191,7 +1191,7 @@ class Runner:
         guided by ``sims[0]``, verified by the rest."""
         from fscuc.closedloop import farm_wind
         from fscuc.milp.settings import UCSettings
-        from fscuc.redispatch import ramps_hold, redispatch_hour, schedulable
+        from fscuc.redispatch import pinned_cost, ramps_hold, redispatch_hour, schedulable
 
         u, p, shed, wind = sched
         cur = {"commitment": np.array(u), "dispatch_mw": np.array(p, dtype=float),
@@ -1201,7 +1201,17 @@ class Runner:
         crit = case.uc.get("criterion", "largest-unit")
         with self.store.transaction() as con:  # the pins the schedule was solved with
             pins = {q["hour"]: q for q in records.read_solve_pins(con, parent)}
-        out = []
+        out, started = [], []  # started: units this round's fixes switched on
+
+        def cheapest_day(fixes):
+            # a start-up's cost is the day's (its minimum up time, the energy it displaces),
+            # not the hour's: each candidate's pin priced by the UC without a frequency
+            # constraint (fig5 (c), session 18: the cheapest unit for the hour cost +$25.9k)
+            costs = [pinned_cost(self.study.system, self.day, cfg, backend,
+                                 [*pins.values(), f.pin]) for f in fixes]
+            ok = [i for i, c in enumerate(costs) if c is not None]
+            return fixes[min(ok, key=lambda i: costs[i])] if ok else fixes[0]
+
         for t in (int(h) for h in hours):
             def simulate(ref, pts, t=t):
                 running.append(ref.name)  # a failure here is this simulator's
@@ -1223,7 +1233,8 @@ class Runner:
                     (free or case.closed_loop["pin_units"]):
                 fix = redispatch_hour(self.study.system, self.day, cur, t, **kw,
                                       switch_on=case.closed_loop["pin_units"],
-                                      ramp_to=set(pins))
+                                      ramp_to=set(pins), prefer=started,
+                                      choose=cheapest_day)
             # ramps to free hours are the solve's to meet, and a started unit's min up
             # time: a UC with every pin must have a schedule
             if fix.status == "secure" and not ramps_hold(self.study.system, cur, t, fix, cfg) \
@@ -1231,6 +1242,9 @@ class Runner:
                                         [*pins.values(), fix.pin]):
                 fix = dataclasses.replace(fix, status="unschedulable")
             if fix.status == "secure":
+                started += [g for g, (a, b) in enumerate(zip(cur["commitment"][t],
+                                                            fix.commitment))
+                            if b and not a and g not in started]
                 pins[t] = fix.pin
                 cur["commitment"][t] = fix.commitment
                 cur["dispatch_mw"][t] = fix.dispatch_mw
