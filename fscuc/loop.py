@@ -74,8 +74,10 @@ LOOP = Section("closed_loop", "The closed loop of every learned case (a case's `
     # quick day, 2 rounds to 0 / 0 violation hours (swing / ANDES): commitment kept
     # +4.46 %, with up to 3 units tried +6.07 % (each start-up is paid in its hour)
     Key("pin_units", "int", 0, "with `pin`: offline units the search may start in an hour "
-        "no dispatch of its commitment secures, cheapest first (0: the commitment is kept)",
-        range=(0, 100)),
+        "no dispatch of its commitment secures (units this round's fixes started first, then "
+        "this many, the cheapest for the hour first; of the secure ones the one whose pin "
+        "costs the day least, by the UC without a frequency constraint; 0: the commitment "
+        "is kept)", range=(0, 100)),
     Key("retrain", "bool", True, "retrain the predictor on the added points each round "
         "(false: keep the case's model, with `backoff` the bounds alone move)"),
     Key("simulator", Ref("simulator"), Derived("the dataset's simulator",
