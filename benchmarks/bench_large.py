@@ -78,7 +78,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--backends", default="cbc,highs")
-    ap.add_argument("--only", default="", help="e.g. eou:32,lu:32 (default: every target)")
+    ap.add_argument("--only", default="", help="e.g. none,eou:32,lu:32 (none: case (a); default: "
+                                                "every target)")
     ap.add_argument("--formulations", default="check")
     ap.add_argument("--samples", type=int, default=1676)
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every time limit")
@@ -92,7 +93,8 @@ def main(argv=None) -> int:
           f"{'exact':>8} {'MAE Hz':>6} {'viol h':>6}  verdict")
     data: dict = {}
     for short, net, limit, target in TARGETS:
-        if args.only and f"{short}:{net}" not in args.only.split(",") and short != "none":
+        if args.only and f"{short}:{net}" not in args.only.split(",") and \
+                short not in args.only.split(","):  # "none": case (a)
             continue
         criterion = bm.CRITERION[short]
         model = None
