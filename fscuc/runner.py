@@ -656,7 +656,8 @@ class Runner:
         self.summary.computed.append("dataset:dataset")
         return key
 
-    def _simulate(self, ref, points: OperatingPoints, stage: str, label: str) -> Labels:
+    def _simulate(self, ref, points: OperatingPoints, stage: str, label: str, *,
+                  transient: bool = False) -> Labels:
         n = len(points)
         jobs = max(1, self.options.jobs)
         n_chunks = 1 if jobs == 1 else min(n, jobs * 4)
@@ -664,7 +665,7 @@ class Runner:
         tasks = [(ref.name, ref.params, self.study.system, _take(points, idx),
                   self.tasks_registry) for idx in order]
         parts: list[Labels | None] = [None] * len(tasks)
-        with self.ui.task(label, total=n) as advance:
+        with self.ui.task(label, total=n, transient=transient) as advance:
             for i, res in self._map(simulate_task, tasks, jobs):
                 if isinstance(res, BaseException):
                     raise res
@@ -1216,7 +1217,8 @@ class Runner:
             def simulate(ref, pts, t=t):
                 running.append(ref.name)  # a failure here is this simulator's
                 labels = self._simulate(ref, pts, "loop", f"closed loop {item}: "
-                                                          f"redispatching hour {t} ({ref.name})")
+                                                          f"redispatching hour {t} ({ref.name})",
+                                        transient=True)  # one line per hour, below
                 running.pop()
                 return labels
             kw = dict(simulate=lambda pts: simulate(sims[0], pts),
@@ -1241,6 +1243,10 @@ class Runner:
                     and not schedulable(self.study.system, self.day, cfg, backend,
                                         [*pins.values(), fix.pin]):
                 fix = dataclasses.replace(fix, status="unschedulable")
+            self.ui.info(f"closed loop {item}: hour {t} {fix.status}"
+                         + (f" at {fix.nadir_hz:.3f} Hz, {fix.cost_delta:+,.0f} $/h"
+                            if fix.status == "secure" else "")
+                         + f" ({fix.iterations} iterations, {fix.simulations} trips simulated)")
             if fix.status == "secure":
                 started += [g for g, (a, b) in enumerate(zip(cur["commitment"][t],
                                                             fix.commitment))

@@ -24,14 +24,16 @@ class UI:
         self.console.print(f"[yellow]warning:[/] {msg}", highlight=False)
 
     @contextmanager
-    def task(self, label: str, total: float | None) -> Iterator[Callable[..., None]]:
-        """A progress bar; yields ``advance(n=1, total=None, **fields)``."""
+    def task(self, label: str, total: float | None, *, transient: bool = False
+             ) -> Iterator[Callable[..., None]]:
+        """A progress bar; yields ``advance(n=1, total=None, **fields)``.  ``transient``:
+        the bar is removed when done (the many small steps of a search)."""
         if self.quiet:
             yield lambda *a, **k: None
             return
         columns = [SpinnerColumn(), TextColumn("{task.description}"), BarColumn(),
                    MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.fields[extra]}")]
-        with Progress(*columns, console=self.console, transient=False) as bar:
+        with Progress(*columns, console=self.console, transient=transient) as bar:
             tid = bar.add_task(label, total=total, extra="")
 
             def advance(n: float = 1, total: float | None = None, **fields: Any) -> None:
