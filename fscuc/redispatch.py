@@ -207,14 +207,17 @@ def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: 
                     verify: Sequence[Simulate] = (), target_hz: float, criterion: str,
                     tie_mw: float, settings, backend, switch_on: int = 0,
                     ramp_to=None, prefer: Sequence[int] = (),
-                    choose: Callable[[list[HourFix]], HourFix] | None = None) -> HourFix:
+                    choose: Callable[[list[HourFix]], HourFix] | None = None,
+                    with_on: Sequence[int] = ()) -> HourFix:
     """The cheapest dispatch near hour ``t`` of ``sched`` whose every secured trip
     ``simulate`` — and each of ``verify`` — finds at or above ``target_hz``: with the hour's
     commitment, else with one more unit online: the offline units of ``prefer`` (started
     for other hours already, say), then up to ``switch_on`` more, the cheapest to run for
     the hour first (the solve that pins it keeps that unit's minimum up time around the
     hour).  ``choose``: picks among every secure start-up found (e.g. by the day's cost of
-    its pin); without it the first is taken.  ``settings``: the case's
+    its pin); without it the first is taken.  ``with_on``: units the hour must run with
+    (started for an earlier hour, within their minimum up time): the search starts from the
+    hour's cheapest dispatch with them online.  ``settings``: the case's
     :class:`~fscuc.milp.settings.UCSettings` (lines, reserve, ramps, initial state).
     ``ramp_to``: the neighbouring hours whose outputs bind the hour's ramps (None: both;
     a closed loop passes its pinned hours: the solve re-dispatches the others, and
@@ -227,12 +230,21 @@ def redispatch_hour(system: System, day: Day, sched: dict, t: int, *, simulate: 
     w = np.asarray(sched["wind_used_mw"], dtype=float).reshape(T, -1)[t]
     search = _Search(system, day, sched, t, simulate, verify, criterion, tie_mw, settings,
                      backend, p0, w, ramp_to)
-    start = search.worst_at(u, p0, w)
     shed = np.asarray(sched["shed_mw"], dtype=float).reshape(T, -1).sum(axis=1)[t]
     if shed > 1e-6:
+        start = search.worst_at(u, p0, w)
         return search.fix("sheds", start, start, u, p0, w, 0)
-    status, nadir, p, wp, it = search.run(u, p0, w, start, target_hz) if u.any() else \
-        ("no room", start, p0, w, 0)
+    start = first_nadir = search.worst_at(u, p0, w)  # the schedule's, as reported
+    p1, w1 = p0, w
+    if any(not u[g] for g in with_on):
+        u[list(with_on)] = 1
+        got = search.cheapest(u)
+        if got is None:  # cannot run with them at all: a start-up the day cannot keep
+            return search.fix("no room", start, start, u, p0, w, 0)
+        p1, w1 = got
+        first_nadir = search.worst_at(u, p1, w1)
+    status, nadir, p, wp, it = search.run(u, p1, w1, first_nadir, target_hz) if u.any() \
+        else ("no room", start, p1, w1, 0)
     if status == "secure" or not switch_on:
         return search.fix(status, start, nadir, u, p, wp, it)
     forced = forced_status(system, T, settings.initial_state)[t]

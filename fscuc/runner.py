@@ -1203,6 +1203,8 @@ class Runner:
         with self.store.transaction() as con:  # the pins the schedule was solved with
             pins = {q["hour"]: q for q in records.read_solve_pins(con, parent)}
         out, started = [], []  # started: units this round's fixes switched on
+        must_on: dict[int, set[int]] = {}  # hour -> units a fix started must keep on there
+        un = self.study.system.units
 
         def cheapest_day(fixes):
             # a start-up's cost is the day's (its minimum up time, the energy it displaces),
@@ -1229,6 +1231,10 @@ class Runner:
             # the schedule with the hour replaced is still a schedule, so the next solve
             # keeps a feasible point (fig5 (b), session 18: fixes that moved their free
             # neighbours left the round's learned UC infeasible)
+            # a unit an earlier hour's fix started stays on through its minimum up time
+            # (fig5 (c), session 19: hour 20 pinned with G8 off after hour 19 started it
+            # left round 1 infeasible)
+            kw["with_on"] = sorted(must_on.get(t, ()))
             fix = redispatch_hour(self.study.system, self.day, cur, t, **kw)
             free = {t - 1, t + 1} & set(range(self.day.hours)) - set(pins)
             if fix.status not in ("secure", "sheds") and \
@@ -1238,8 +1244,9 @@ class Runner:
                                       ramp_to=set(pins), prefer=started,
                                       choose=cheapest_day)
             # ramps to free hours are the solve's to meet, and a started unit's min up
-            # time: a UC with every pin must have a schedule
-            if fix.status == "secure" and not ramps_hold(self.study.system, cur, t, fix, cfg) \
+            # time: once a commitment changed, a UC with every pin must have a schedule
+            if fix.status == "secure" and (started or not ramps_hold(self.study.system, cur,
+                                                                      t, fix, cfg)) \
                     and not schedulable(self.study.system, self.day, cfg, backend,
                                         [*pins.values(), fix.pin]):
                 fix = dataclasses.replace(fix, status="unschedulable")
@@ -1248,9 +1255,12 @@ class Runner:
                             if fix.status == "secure" else "")
                          + f" ({fix.iterations} iterations, {fix.simulations} trips simulated)")
             if fix.status == "secure":
-                started += [g for g, (a, b) in enumerate(zip(cur["commitment"][t],
-                                                            fix.commitment))
-                            if b and not a and g not in started]
+                new = [g for g, (a, b) in enumerate(zip(cur["commitment"][t], fix.commitment))
+                       if b and not a]
+                started += [g for g in new if g not in started]
+                for g in new:
+                    for t2 in range(t + 1, min(t + int(un.min_up_h[g]), self.day.hours)):
+                        must_on.setdefault(t2, set()).add(g)
                 pins[t] = fix.pin
                 cur["commitment"][t] = fix.commitment
                 cur["dispatch_mw"][t] = fix.dispatch_mw
