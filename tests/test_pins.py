@@ -163,6 +163,15 @@ def test_redispatch_finds_a_schedulable_point_the_simulators_call_secure(fscuc_s
         again = schedule_points(system, one, np.array([u]), np.array([p]), np.zeros(1),
                                 np.array([w]), tie_mw=1.0)[1]
         assert simulate(again).nadir_hz.min() >= target + need - 1e-9
+    # a unit an earlier hour started (``with_on``): the hour is searched with it online and
+    # the point found keeps it; the reported start is still the schedule's own nadir
+    g = int(np.flatnonzero(free.commitment[t] == 0)[0])
+    fix = redispatch_hour(system, day, sched, t, simulate=simulate, target_hz=worst + 0.03,
+                          criterion="largest-unit", tie_mw=1.0, settings=cfg,
+                          backend=CbcBackend(), with_on=[g])
+    assert fix.status == "secure" and fix.commitment[g] == 1, fix
+    assert fix.start_nadir_hz == pytest.approx(worst, abs=1e-9) and fix.nadir_hz >= worst + 0.03
+    assert np.array_equal(np.delete(fix.commitment, g), np.delete(free.commitment[t], g))
 
 
 def test_ramps_hold_reads_the_ramp_rows_into_and_out_of_the_hour(fscuc_system):
