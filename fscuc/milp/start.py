@@ -113,7 +113,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
                 trips = [int(np.argmax(np.where(u[t] > 0, p[t], -np.inf)))]
             else:
                 trips = [g for g in range(G) if u[t, g] and y[t, g] < bound_t[t]]
-            more = False
+            more = capped = False
             for g in trips:
                 cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]),
                                  pmax_mw=pmax, bound=float(bound_t[t]))
@@ -125,9 +125,14 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
                 else:
                     new = caps[t].copy()
                     new[g] = min(new[g], max(cap, pmin[g]))
-                changed |= bool(np.any(new < caps[t] - 1e-6))
+                capped |= bool(np.any(new < caps[t] - 1e-6))
                 caps[t] = new
-            if more:
+            changed |= capped
+            # caps that no longer change (the largest output at its cap is still called
+            # insecure, a tie say) stall the rounds, and the start fell back to every unit
+            # online (wecc179-wind largest-unit [32]: 18.1 M after a 15.78 M round with two
+            # insecure hours left): one more unit instead
+            if more or not capped:
                 want = min(int(u[t].sum()) + 1, G)
                 if want > n_on[t]:
                     n_on[t] = want
