@@ -104,40 +104,7 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
         return budget_s - (time.perf_counter() - t0)
 
     def repair(sched: dict, bad: np.ndarray) -> bool:
-        """Lower caps / raise unit counts for the insecure hours; False if nothing changes."""
-        u, p = sched["commitment"], sched["dispatch_mw"]
-        y = predicted(net, criterion, day, sched, pmax)
-        changed = False
-        for t in np.flatnonzero(bad):
-            if criterion == "largest-unit":
-                trips = [int(np.argmax(np.where(u[t] > 0, p[t], -np.inf)))]
-            else:
-                trips = [g for g in range(G) if u[t, g] and y[t, g] < bound_t[t]]
-            more = capped = False
-            for g in trips:
-                cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]),
-                                 pmax_mw=pmax, bound=float(bound_t[t]))
-                if cap is None:  # no output helps with this commitment: add a unit
-                    more = True
-                    continue
-                if criterion == "largest-unit":  # capping the largest promotes the next one
-                    new = np.minimum(caps[t], np.maximum(cap, pmin))
-                else:
-                    new = caps[t].copy()
-                    new[g] = min(new[g], max(cap, pmin[g]))
-                capped |= bool(np.any(new < caps[t] - 1e-6))
-                caps[t] = new
-            changed |= capped
-            # caps that no longer change (the largest output at its cap is still called
-            # insecure, a tie say) stall the rounds, and the start fell back to every unit
-            # online (wecc179-wind largest-unit [32]: 18.1 M after a 15.78 M round with two
-            # insecure hours left): one more unit instead
-            if more or not capped:
-                want = min(int(u[t].sum()) + 1, G)
-                if want > n_on[t]:
-                    n_on[t] = want
-                    changed = True
-        return changed
+        return _repair_caps(net, criterion, day, sched, bad, caps, n_on, bound_t, pmin, pmax)
 
     def accept(sched: dict, obj: float, tag: str) -> bool:
         bad = insecure_hours(net, criterion, day, sched, pmax, bound_t)
@@ -187,6 +154,48 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
                     uc.u[t][g].lb = 1.0
     out["wall_s"] = time.perf_counter() - t0
     return out
+
+
+
+def _repair_caps(net, criterion: str, day: Day, sched: dict, bad: np.ndarray, caps: np.ndarray,
+                 n_on: np.ndarray, bound_t: np.ndarray, pmin: np.ndarray, pmax: np.ndarray
+                 ) -> bool:
+    """The heuristic start's repair: lower ``caps`` / raise ``n_on`` (both in place) for the
+    insecure hours ``bad`` of ``sched``; False if nothing changes."""
+    G = len(pmin)
+    u, p = sched["commitment"], sched["dispatch_mw"]
+    y = predicted(net, criterion, day, sched, pmax)
+    changed = False
+    for t in np.flatnonzero(bad):
+        if criterion == "largest-unit":
+            trips = [int(np.argmax(np.where(u[t] > 0, p[t], -np.inf)))]
+        else:
+            trips = [g for g in range(G) if u[t, g] and y[t, g] < bound_t[t]]
+        more = capped = False
+        for g in trips:
+            cap = secure_cap(net, day, sched, t, g, pmin[g], float(p[t, g]),
+                             pmax_mw=pmax, bound=float(bound_t[t]))
+            if cap is None:  # no output helps with this commitment: add a unit
+                more = True
+                continue
+            if criterion == "largest-unit":  # capping the largest promotes the next one
+                new = np.minimum(caps[t], np.maximum(cap, pmin))
+            else:
+                new = caps[t].copy()
+                new[g] = min(new[g], max(cap, pmin[g]))
+            capped |= bool(np.any(new < caps[t] - 1e-6))
+            caps[t] = new
+        changed |= capped
+        # caps that no longer change (the largest output at its cap is still called
+        # insecure, a tie say) stall the rounds, and the start fell back to every unit
+        # online (wecc179-wind largest-unit [32]: 18.1 M after a 15.78 M round with two
+        # insecure hours left): one more unit instead
+        if more or not capped:
+            want = min(int(u[t].sum()) + 1, G)
+            if want > n_on[t]:
+                n_on[t] = want
+                changed = True
+    return changed
 
 
 def _all_online(system, day, net, settings, backend, caps, out, repair, accept, left):
