@@ -1227,14 +1227,13 @@ class Runner:
                       verify=[lambda pts, ref=ref: simulate(ref, pts) for ref in sims[1:]],
                       target_hz=target_hz, criterion=crit, tie_mw=self.study.tie_mw,
                       settings=cfg, backend=backend)
-            # first within ramp reach of both neighbours' outputs, at the hour's commitment:
-            # the schedule with the hour replaced is still a schedule, so the next solve
-            # keeps a feasible point (fig5 (b), session 18: fixes that moved their free
-            # neighbours left the round's learned UC infeasible)
             # a unit an earlier hour's fix started stays on through its minimum up time
             # (fig5 (c), session 19: hour 20 pinned with G8 off after hour 19 started it
             # left round 1 infeasible)
             kw["with_on"] = sorted(must_on.get(t, ()))
+            # first within ramp reach of both neighbours' outputs, at the hour's commitment:
+            # the schedule with the hour replaced is then still a schedule, so the pin
+            # leaves the free neighbours their points
             fix = redispatch_hour(self.study.system, self.day, cur, t, **kw)
             free = {t - 1, t + 1} & set(range(self.day.hours)) - set(pins)
             if fix.status not in ("secure", "sheds") and \
