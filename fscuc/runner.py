@@ -1054,7 +1054,7 @@ class Runner:
         version = self.registry.entry("simulator", sim.name).version
         for ref, label in zip(s.validation_simulators, s.validation_labels):
             key = self.plan.keys.get(("validation", f"{solve_item}@{label}"))
-            if ref.name != sim.name or dict(ref.params) != dict(sim.params) or key is None:
+            if ref != sim or key is None:  # the same simulator with the same parameters
                 continue
             with self.store.transaction() as con:
                 got = records.read_validation_checks(con, key)

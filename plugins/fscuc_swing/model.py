@@ -202,7 +202,7 @@ def equilibrium_w(pr: Prepared, load_damping_pu: float) -> np.ndarray:
     return -x
 
 
-def _derivative(system: System, g: int) -> Callable[[Prepared, np.ndarray], np.ndarray]:
+def _derivative(system: System) -> Callable[[Prepared, np.ndarray], np.ndarray]:
     """``deriv(c, x)``: d/dt of the state x = [delta, w, v, x2] ([4, n, G]) of the post-trip
     system ``c`` (the Prepared arrays of the samples still running).
 
@@ -333,7 +333,7 @@ def simulate_arrays(system: System, points: OperatingPoints, *, t_end_s: float, 
     pr = prepare(system, points, wind_response=wind_response, all_buses=all_buses,
                  method=method)
     n, g = pr.m.shape
-    deriv = _derivative(system, g)
+    deriv = _derivative(system)
     x = np.stack([pr.delta0, np.zeros((n, g)), pr.p0, pr.p0])
     d0 = deriv(pr, x)
     rocof = f0 * (pr.coi_w * d0[1]).sum(axis=1)
