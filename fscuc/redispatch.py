@@ -370,8 +370,9 @@ class _Search:
             moves.append((int(g), d, q, w * (1.0 - d / total)))
         return moves or None
 
-    def run(self, u, p, w, start: float, target_hz: float):
-        """SLP from ``(p, w)`` at commitment ``u``: ``(status, nadir, p, w, iterations)``."""
+    def run(self, u, p, w, start: float, target_hz: float, margin_hz: float = LIN_MARGIN_HZ):
+        """SLP from ``(p, w)`` at commitment ``u``: ``(status, nadir, p, w, iterations)``;
+        each linearised nadir asked for ``margin_hz`` above the goal."""
         lp = self.lp(u)
         on = np.flatnonzero(u)
         goal, best, step = target_hz, start, STEP_MW
@@ -398,7 +399,7 @@ class _Search:
                     else:
                         coef[g] = slope
                 # balanced moves: x_ref - p_ref = -(the others' + the wind's), coef[ref] = 0
-                cuts.append((goal + LIN_MARGIN_HZ - nad[0, i], coef, coef_w))
+                cuts.append((goal + margin_hz - nad[0, i], coef, coef_w))
             order = []
             if self.criterion == "largest-unit":
                 order = [(int(j), k, self.tie_mw + ORDER_GAP_MW) for j in on
@@ -424,6 +425,20 @@ class _Search:
                 if step < MIN_STEP_MW:
                     return "not found", start, p, w, it
         return "not found", start, p, w, MAX_ITER
+
+
+def standalone_search(system: System, day: Day, t: int, *, simulate: Simulate,
+                      criterion: str, tie_mw: float, settings, backend) -> "_Search":
+    """The SLP of hour ``t`` alone: no neighbouring hour binds it (``settings`` without
+    ramps), the day's wind of that hour per farm, any commitment (``cheapest(u)``,
+    ``run(u, p, w, nadir, target)``) — for :mod:`fscuc.security_cost`."""
+    T, G = day.hours, system.units.count
+    avail = np.minimum(np.asarray(day.wind_mw, dtype=float).reshape(T, -1),
+                       np.asarray(system.wind.capacity_mw, dtype=float)[None, :])
+    sched = {"commitment": np.zeros((T, G), np.int8), "dispatch_mw": np.zeros((T, G)),
+             "wind_used_mw": avail, "shed_mw": np.zeros(T)}
+    return _Search(system, day, sched, t, simulate, [], criterion, tie_mw, settings, backend,
+                   np.zeros(G), avail[t].copy(), ramp_to=())
 
 
 def ramps_hold(system: System, sched: dict, t: int, fix: HourFix, settings) -> bool:

@@ -25,9 +25,11 @@ def cli() -> None:
 
 
 def _register_commands() -> None:
-    from fscuc.cli import case, export, plugins, report, run, runs, securable, sql, validate
+    from fscuc.cli import (case, export, plugins, report, run, runs, securable, security_cost,
+                           sql, validate)
 
-    for mod in (run, validate, report, sql, plugins, runs, export, case, securable):
+    for mod in (run, validate, report, sql, plugins, runs, export, case, securable,
+                security_cost):
         cli.add_command(mod.command)
 
 

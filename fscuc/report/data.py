@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from fscuc.store import Store
+from fscuc.store import Store, security_costs
 
 
 @dataclass
@@ -26,6 +26,8 @@ class ReportData:
     round_models: list[dict[str, Any]] = field(default_factory=list)
     #: whether the study re-simulates its schedules (else risk is the false-secure rate)
     validated: bool = False
+    #: ``fscuc security-cost`` of the study: the newest per (simulator, criterion)
+    security_costs: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _rows(con, sql: str, params: list) -> list[dict[str, Any]]:
@@ -107,6 +109,7 @@ def collect(db_path: str, study_hash: str) -> ReportData:
         # Schedules checked with two simulators: the same hours and trips, compared.
         fidelity += _schedule_fidelity(con, [c for c in cases if len(c["validations"]) > 1])
         failures = _failures(con, items, study_hash, run)
+        bounds = security_costs.latest_for_study(con, study_hash)
     try:
         rep = tomllib.loads(study["toml"]).get("report", {})
     except Exception:
@@ -118,7 +121,8 @@ def collect(db_path: str, study_hash: str) -> ReportData:
                       schedules=schedules, fidelity=fidelity, failures=failures,
                       missing=missing, baseline_case=baseline,
                       round_models=[m for m in all_models if m["item"] in round_items],
-                      validated=any(r["stage"] == "validation" for r in items))
+                      validated=any(r["stage"] == "validation" for r in items),
+                      security_costs=bounds)
 
 
 def _round_of(item: str) -> tuple[str, int]:

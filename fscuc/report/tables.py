@@ -21,6 +21,14 @@ def header_lines(d: ReportData) -> list[str]:
             f"{ds['simulator']} {ds['simulator_version']}; nadir {fmt(ds['min_nadir'], '.3f')}–"
             f"{fmt(ds['max_nadir'], '.3f')} Hz, {fmt(100 * (ds['share_below'] or 0), '.1f')} % "
             f"below the limit; {fmt(ds['wall_s'], '.1f')} s")
+    for b in d.security_costs:
+        if b["bound"] is None:
+            continue
+        extra = "" if b["extra_frac"] is None else \
+            f"{100 * b['extra_frac']:+.2f} % over the no-constraint day, "
+        lines.append(f"security costs at least {extra}${b['bound']:,.0f} by {b['simulator']} "
+                     f"({b['criterion']}, {b['target_hz']:g} Hz; `fscuc security-cost`, a "
+                     f"search of each hour, not a proof)")
     return lines
 
 

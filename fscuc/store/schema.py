@@ -175,6 +175,30 @@ MIGRATIONS: list[tuple[str, str]] = [
         PRIMARY KEY (loop_key, hour));
     ALTER TABLE loop_rounds ADD COLUMN pinned_hours INTEGER;
     """),
+    ("0009_security_costs", """
+    -- `fscuc security-cost STUDY.toml`: what frequency security costs at least on the
+    -- study's day by one simulator (fscuc/security_cost.py).  bound: the day MILP's lower
+    -- bound of the cheapest secure day ($; a search of each hour, not a proof);
+    -- baseline: the day's UC without a frequency constraint; extra_frac = bound / baseline - 1.
+    -- other_hours: hours whose bound solution took "any other commitment" (slack capped).
+    CREATE TABLE security_costs (
+        cost_key VARCHAR PRIMARY KEY, study_hash VARCHAR, simulator VARCHAR,
+        simulator_version VARCHAR, simulator_params VARCHAR, backend VARCHAR,
+        backend_version VARCHAR, criterion VARCHAR, tie_mw DOUBLE, target_hz DOUBLE,
+        options VARCHAR, plugin_versions MAP(VARCHAR, VARCHAR), baseline DOUBLE,
+        bound DOUBLE, extra_frac DOUBLE, day_status VARCHAR, rounds INTEGER,
+        other_hours INTEGER[], wall_s DOUBLE, seed BIGINT,
+        created_at TIMESTAMP DEFAULT current_timestamp);
+    -- Per hour: its cheapest cost (any commitment, no frequency limit), the cheapest secure
+    -- point found (commitment, dispatch, worst secured trip's nadir), the slack searched,
+    -- commitments searched by simulation and of those found insecure, and the commitment of
+    -- the bound's solution.
+    CREATE TABLE security_cost_hours (
+        cost_key VARCHAR, hour INTEGER, cheapest DOUBLE, cheapest_secure DOUBLE,
+        slack DOUBLE, searched INTEGER, insecure INTEGER, n_secure INTEGER,
+        commitment TINYINT[], dispatch_mw DOUBLE[], nadir_hz DOUBLE,
+        bound_commitment TINYINT[], wall_s DOUBLE, PRIMARY KEY (cost_key, hour));
+    """),
 ]
 
 LATEST = len(MIGRATIONS)
