@@ -65,6 +65,7 @@ class HourSearch:
     _order: list = field(default_factory=list, repr=False)  # (merit bound, commitment)
     _next: int = 0  # the first of _order not yet looked at
     _lp: dict = field(default_factory=dict, repr=False)  # commitment -> LP cost or None
+    _searched: set = field(default_factory=set, repr=False)  # commitments simulated
 
     @property
     def best(self) -> float:
@@ -154,30 +155,40 @@ def search_hour(system: System, day: Day, t: int, *, simulate: Simulate, target_
     hs.slack = slack
     search = standalone_search(system, day, t, simulate=simulate, criterion=criterion,
                                tie_mw=tie_mw, settings=cfg, backend=backend)
+
+    def simulate_one(bits, p, w):
+        hs._searched.add(bits)
+        hs.searched += 1
+        found = _secure_point(search, system, cfg, avail, np.array(bits, dtype=np.int8), p,
+                              w, target_hz, criterion, largest_starts)
+        if found is None:
+            hs.insecure += 1
+        else:
+            hs.candidates.append(found)
+
+    # a larger slack than before: the commitments whose hour LP was solved but whose cost
+    # was then past the reach are searched now if they are within it
+    for bits in sorted((b for b, c in hs._lp.items() if c is not None and
+                        b not in hs._searched), key=lambda b: hs._lp[b]):
+        if hs._lp[bits] < hs.best + slack:
+            simulate_one(bits, *search.cheapest(np.array(bits, dtype=np.int8)))
     while hs._next < len(hs._order):
         bound, bits = hs._order[hs._next]
         if bound >= hs.best + slack:
             break
         hs._next += 1
-        u = np.array(bits, dtype=np.int8)
-        got = search.cheapest(u)
+        got = search.cheapest(np.array(bits, dtype=np.int8))
         if got is None:
             hs._lp[bits] = None
             continue
         p, w = got
-        cost = _hour_cost(system, cfg, avail, u, p, w)
+        cost = _hour_cost(system, cfg, avail, np.array(bits, dtype=np.int8), p, w)
         hs._lp[bits] = cost
         hs.cheapest = min(hs.cheapest, cost)
-        if cost >= hs.best + slack:
-            continue
-        hs.searched += 1
-        found = _secure_point(search, system, cfg, avail, u, p, w, target_hz, criterion,
-                              largest_starts)
-        if found is None:
-            hs.insecure += 1
-        else:
-            hs.candidates.append(found)
-    # the commitments passed over while ``best`` was higher: none can beat best + slack
+        if cost < hs.best + slack:
+            simulate_one(bits, p, w)
+    # the rest of _order has merit bounds, so LP costs, at or past best + slack; of the ones
+    # looked at, those left unsearched cost at least that too (best only falls)
     hs.seconds += time.perf_counter() - t0
     return hs
 

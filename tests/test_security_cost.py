@@ -96,6 +96,9 @@ def test_a_larger_first_slack_gives_the_same_bound():
     large = sc.security_cost(system, day, slack=20000.0, **kw)
     assert small.rounds > 1  # 50 $/h was too little somewhere: that hour was searched again
     assert small.day.bound == pytest.approx(large.day.bound, abs=1e-3)
+    for hs in small.hours:  # an extended search also took the commitments passed over before
+        assert all(b in hs._searched for b, c in hs._lp.items()
+                   if c is not None and c < hs.best + hs.slack)
 
 
 def test_too_many_units_is_a_clear_error(monkeypatch):
