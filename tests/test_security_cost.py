@@ -16,6 +16,7 @@ from fscuc.cli import main
 from fscuc.errors import FscucError
 from fscuc.milp.settings import UCSettings
 from fscuc.milp.uc import build_uc
+from fscuc.store import Store
 from fscuc.types import Day
 from fscuc_mip.plugin import CbcBackend
 from test_milp_exact import small_day, small_system
@@ -166,6 +167,43 @@ def test_the_report_states_what_security_costs_at_least(tmp_path, monkeypatch, c
     main(["security-cost", str(tiny), "--db", str(db)])
     capsys.readouterr()
     main(["report", "tiny", "--db", str(db)])
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())
     assert f"security costs at least {100 * res.extra_frac:+.2f} % over the no-constraint " \
-           f"day, ${res.day.bound:,.0f} by swing (largest-unit, 49.2 Hz" in " ".join(out.split())
+           f"day, ${res.day.bound:,.0f} by swing (largest-unit, 49.2 Hz" in out
+    with Store(db).reader() as con:
+        cases = con.execute("SELECT s.item, s.objective, v.violation_hours FROM current_solves "
+                            "s JOIN current_validations v ON v.item = s.item || '@swing' "
+                            "ORDER BY s.item").fetchall()
+    assert cases
+    for item, obj, hours in cases:  # each case's cost over the bound, with its violations
+        assert f"{item} {100 * (obj - res.day.bound) / res.baseline:+.2f} ({hours} h)" in out
+    assert "below the security-cost bound" not in out  # every case costs more than it
+
+
+def test_a_secure_case_below_the_bound_is_called_a_contradiction(tmp_path, monkeypatch,
+                                                                 capsys):
+    """The bound is only a search: a case the same simulator finds secure at less than it
+    shows that the search missed something, and the report says so."""
+    tiny = Path(__file__).parent / "data" / "tiny.toml"
+    db = tmp_path / "t.duckdb"
+    main(["run", str(tiny), "--db", str(db), "--quiet"])
+    _, _, res = run("largest-unit", UCSettings.of({"threads": 1}))
+    high = dataclasses.replace(res, day=dataclasses.replace(res.day, bound=1e9))
+    monkeypatch.setattr(sc, "security_cost", lambda *a, **k: high)
+    main(["security-cost", str(tiny), "--db", str(db)])
+    capsys.readouterr()
+    main(["report", "tiny", "--db", str(db)])
+    out = " ".join(capsys.readouterr().out.split())
+    # no tiny case is secure by swing; the report reads the store alone, so one is made so
+    assert "below the security-cost bound" not in out
+    con = duckdb.connect(str(db))
+    (key,) = con.execute("SELECT validation_key FROM current_validations WHERE item = "
+                         "'a@swing'").fetchone()
+    con.execute("UPDATE validation_checks SET violation = false WHERE validation_key = ?", [key])
+    con.execute("UPDATE validations SET violation_hours = 0, violations = 0 WHERE "
+                "validation_key = ?", [key])
+    con.close()
+    main(["report", "tiny", "--db", str(db)])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "case 'a' is secure by swing at" in out
+    assert out.count("below the security-cost bound") == 1

@@ -29,7 +29,38 @@ def header_lines(d: ReportData) -> list[str]:
         lines.append(f"security costs at least {extra}${b['bound']:,.0f} by {b['simulator']} "
                      f"({b['criterion']}, {b['target_hz']:g} Hz; `fscuc security-cost`, a "
                      f"search of each hour, not a proof)")
+        over = [f"{c['item']} {100 * (c['objective'] - b['bound']) / b['baseline']:+.2f} "
+                f"({_hours_by(c, b['simulator'])})" for c in d.cases
+                if c.get("objective") is not None and b["baseline"]]
+        if over:
+            lines.append("  each case's cost over it, in % of the no-constraint day "
+                         f"(violation hours by {b['simulator']}): " + ", ".join(over))
     return lines
+
+
+def _hours_by(c: dict[str, Any], simulator: str) -> str:
+    v = next((v for v in c["validations"] if v["simulator"] == simulator), None)
+    return "not validated" if v is None else f"{v['violation_hours']} h"
+
+
+def _below_the_bound(d: ReportData) -> list[str]:
+    """A case the bound's simulator finds secure (no violation, no unchecked hour, the same
+    criterion and limit) that costs less than the bound: the hour search missed cheaper
+    secure dispatches, so the bound is not one."""
+    out = []
+    for b in d.security_costs:
+        for c in d.cases:
+            v = next((v for v in c["validations"] if v["simulator"] == b["simulator"]), None)
+            if b["bound"] is None or c.get("objective") is None or v is None or \
+                    v["violation_hours"] or v["unchecked_hours"] or \
+                    v["criterion"] != b["criterion"] or v["limit_hz"] != b["target_hz"]:
+                continue
+            if c["objective"] < b["bound"] - 1e-6 * abs(b["bound"]):
+                out.append(f"case {c['item']!r} is secure by {b['simulator']} at "
+                           f"${c['objective']:,.0f}, below the security-cost bound "
+                           f"${b['bound']:,.0f}: the bound's hour search missed a cheaper "
+                           f"secure dispatch")
+    return out
 
 
 PREDICTOR_COLUMNS = ["predictor", "type", "loss", "hidden", "margin Hz", "conservative %",
@@ -253,6 +284,7 @@ def contradictions(d: ReportData) -> list[str]:
         if c["mean_ke_gws"] < base["mean_ke_gws"]:
             out.append(f"case {c['item']!r} commits less kinetic energy than the baseline")
     out += _asymmetric_not_safer(d)
+    out += _below_the_bound(d)
     return out
 
 
