@@ -85,6 +85,17 @@ class Registry:
             raise FscucError(f"unknown {kind} {name!r}; {closest(name, table)}{self.hint()}")
         return table[name]
 
+    def versions(self) -> dict[str, str]:
+        """``{"fscuc": version, "KIND:NAME": version}`` of every loaded component: what a
+        stored result records."""
+        import fscuc
+
+        out = {"fscuc": fscuc.__version__}
+        for kind, table in self.entries.items():
+            for name, e in table.items():
+                out[f"{kind}:{name}"] = e.version
+        return out
+
     def hint(self) -> str:
         """Plugins that failed or register nothing may be why a name is unknown."""
         failed = [p.name for p in self.plugins if not p.ok]

@@ -497,13 +497,6 @@ class Runner:
         self._models: dict[str, TrainedModel] = {}
 
     # -- bookkeeping ---------------------------------------------------------------------
-    def _plugin_versions(self) -> dict[str, str]:
-        out = {"fscuc": fscuc.__version__}
-        for kind, table in self.registry.entries.items():
-            for name, e in table.items():
-                out[f"{kind}:{name}"] = e.version
-        return out
-
     def _start(self, argv: str) -> None:
         s = self.study
         records.start_run(
@@ -511,7 +504,7 @@ class Runner:
                                                 toml=s.text, seed=s.seed, limit_hz=s.limit_hz),
             run=records.RunMeta(run_id=self.summary.run_id, study_hash=s.hash,
                                 fscuc_version=fscuc.__version__,
-                                plugin_versions=self._plugin_versions(), argv=argv),
+                                plugin_versions=self.registry.versions(), argv=argv),
             expected=self.plan.keys)
 
     def finish(self, status: str) -> None:

@@ -84,7 +84,6 @@ class DayBound:
 @dataclass(frozen=True)
 class SecurityCost:
     baseline: float | None  # the day's UC without a frequency constraint ($)
-    baseline_bound: float | None
     day: DayBound
     hours: list[HourSearch]
     rounds: int
@@ -99,17 +98,15 @@ class SecurityCost:
         return self.day.bound / self.baseline - 1.0
 
 
-def _merit_bounds(system: System, day: Day, t: int, curtail_cost: float) -> list:
+def _merit_bounds(system: System, day: Day, t: int, wind: float, curtail_cost: float) -> list:
     """``(lower bound of the hour's cost, commitment)`` for every commitment that can serve
-    hour ``t`` unshed, cheapest first: no-load plus minimum outputs plus the rest of the
-    net load in merit order (lines, reserve and ramps only raise it; curtailing wind costs
+    hour ``t`` unshed (``wind``: the hour's available MW), cheapest first: no-load plus
+    minimum outputs plus the rest of the net load in merit order (lines, reserve and ramps only raise it; curtailing wind costs
     at least nothing)."""
     un = system.units
     pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
     c, nl = np.asarray(un.cost_per_mwh, float), np.asarray(un.cost_noload_per_h, float)
     load = float(np.asarray(day.load_mw, float)[t])
-    wind = float(np.minimum(np.asarray(day.wind_mw, float).reshape(day.hours, -1)[t],
-                            np.asarray(system.wind.capacity_mw, float)).sum())
     order = np.argsort(c, kind="stable")
     out = []
     for bits in itertools.product((0, 1), repeat=un.count):
@@ -148,13 +145,12 @@ def search_hour(system: System, day: Day, t: int, *, simulate: Simulate, target_
     t0 = time.perf_counter()
     cfg = settings.replace(min_up_down=False, ramps=False, initial_state=False, pinned=[],
                            backoff_hz=[], bound_floor=None)
-    avail = np.minimum(np.asarray(day.wind_mw, float).reshape(day.hours, -1)[t],
-                       np.asarray(system.wind.capacity_mw, float))
-    hs = prior or HourSearch(t, float("inf"), slack,
-                             _order=_merit_bounds(system, day, t, cfg.curtail_cost_per_mwh))
-    hs.slack = slack
     search = standalone_search(system, day, t, simulate=simulate, criterion=criterion,
                                tie_mw=tie_mw, settings=cfg, backend=backend)
+    avail = search.w0  # the hour's wind per farm, within each farm's capacity
+    hs = prior or HourSearch(t, float("inf"), slack, _order=_merit_bounds(
+        system, day, t, float(avail.sum()), cfg.curtail_cost_per_mwh))
+    hs.slack = slack
 
     def simulate_one(bits, p, w):
         hs._searched.add(bits)
@@ -369,7 +365,7 @@ def day_bound(system: System, day: Day, settings, backend, hours: Sequence[HourS
 
 
 def security_cost(system: System, day: Day, *, simulate: Simulate, target_hz: float,
-                  criterion: str, tie_mw: float, settings, backend, hours: Sequence[int] = (),
+                  criterion: str, tie_mw: float, settings, backend,
                   slack: float = SLACK0, max_slack: float = MAX_SLACK, limit_s: float = 120.0,
                   largest_starts: bool = True,
                   progress: Callable[[str], None] = lambda msg: None) -> SecurityCost:
@@ -383,11 +379,10 @@ def security_cost(system: System, day: Day, *, simulate: Simulate, target_hz: fl
                          f"2^{system.units.count} for this system (at most {MAX_UNITS} units "
                          f"so far)")
     t0 = time.perf_counter()
-    picked = list(hours) or list(range(day.hours))
     kw = dict(simulate=simulate, target_hz=target_hz, criterion=criterion, tie_mw=tie_mw,
               settings=settings, backend=backend, largest_starts=largest_starts)
     found = {}
-    for t in picked:
+    for t in range(day.hours):
         found[t] = search_hour(system, day, t, slack=slack, **kw)
         progress(f"hour {t}: {len(found[t].candidates)} secure commitments "
                  f"({found[t].searched} searched, {found[t].seconds:.1f} s)")
@@ -397,9 +392,8 @@ def security_cost(system: System, day: Day, *, simulate: Simulate, target_hz: fl
     rounds = 0
     while True:
         rounds += 1
-        sub = [found[t] for t in picked]
-        bound = day_bound(system, day, settings, backend, sub, limit_s, settings.threads) \
-            if len(picked) == day.hours else DayBound("hours only", None, None, None, ())
+        bound = day_bound(system, day, settings, backend, list(found.values()), limit_s,
+                          settings.threads)
         grow = [t for t in bound.other_hours if found[t].slack < max_slack]
         if not grow:
             break
@@ -407,5 +401,5 @@ def security_cost(system: System, day: Day, *, simulate: Simulate, target_hz: fl
             found[t] = search_hour(system, day, t, slack=2 * found[t].slack, prior=found[t], **kw)
             progress(f"hour {t}: slack {found[t].slack:,.0f} $/h, "
                      f"{len(found[t].candidates)} secure commitments")
-    return SecurityCost(base["objective"], base["best_bound"], bound,
-                        [found[t] for t in picked], rounds, time.perf_counter() - t0)
+    return SecurityCost(base["objective"], bound, list(found.values()), rounds,
+                        time.perf_counter() - t0)

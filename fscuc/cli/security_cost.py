@@ -67,18 +67,13 @@ def command(study_path: str, db_path: str, case_name: str | None, sim_name: str 
     stored = None
     if not recompute and store.path.exists():
         with store.reader() as con:
-            stored = rows_db.find(con, key) if _has_table(con) else None
+            stored = rows_db.find(con, key)
     if stored is None:
         stored = _compute(reg, study, case, spec, key, store, params)
     if as_json:
         click.echo(json.dumps(stored, default=str))
         return
     _print(stored, study_path)
-
-
-def _has_table(con) -> bool:
-    return con.execute("SELECT count(*) FROM information_schema.tables "
-                       "WHERE table_name = 'security_costs'").fetchone()[0] > 0
 
 
 def _case(study, case_name):
@@ -94,7 +89,6 @@ def _case(study, case_name):
 
 
 def _compute(reg, study, case, spec, key, store, params) -> dict:
-    import fscuc
     from fscuc import blame
     from fscuc.milp.settings import UCSettings
     from fscuc.security_cost import security_cost
@@ -119,10 +113,6 @@ def _compute(reg, study, case, spec, key, store, params) -> dict:
             limit_s=spec["options"]["limit_s"],
             largest_starts=spec["options"]["largest_starts"],
             progress=lambda msg: click.echo(f"security cost: {msg}", err=True))
-        versions = {"fscuc": fscuc.__version__}
-        for kind, table in reg.entries.items():
-            for n, e in table.items():
-                versions[f"{kind}:{n}"] = e.version
         row = {"cost_key": key, "study_hash": study.hash, "simulator": name,
                "simulator_version": spec["simulator_version"],
                "simulator_params": json.dumps(params, sort_keys=True),
@@ -130,7 +120,7 @@ def _compute(reg, study, case, spec, key, store, params) -> dict:
                "criterion": spec["criterion"], "tie_mw": spec["tie_mw"],
                "target_hz": spec["target_hz"],
                "options": json.dumps(spec["options"], sort_keys=True, default=str),
-               "plugin_versions": versions, "baseline": res.baseline, "bound": res.day.bound,
+               "plugin_versions": reg.versions(), "baseline": res.baseline, "bound": res.day.bound,
                "extra_frac": res.extra_frac, "day_status": res.day.status,
                "rounds": res.rounds, "other_hours": list(res.day.other_hours),
                "wall_s": res.seconds, "seed": study.seed}

@@ -156,7 +156,6 @@ def heuristic_start(system: System, day: Day, net: TrainedModel, settings,
     return out
 
 
-
 def _repair_caps(net, criterion: str, day: Day, sched: dict, bad: np.ndarray, caps: np.ndarray,
                  n_on: np.ndarray, bound_t: np.ndarray, pmin: np.ndarray, pmax: np.ndarray
                  ) -> bool:

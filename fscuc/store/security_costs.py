@@ -9,8 +9,16 @@ import duckdb
 import numpy as np
 
 
+def _has_tables(con: duckdb.DuckDBPyConnection) -> bool:
+    """A store from before schema step 0009 (opened read-only: not migrated) has none."""
+    return con.execute("SELECT count(*) FROM information_schema.tables "
+                       "WHERE table_name = 'security_costs'").fetchone()[0] > 0
+
+
 def find(con: duckdb.DuckDBPyConnection, cost_key: str) -> dict[str, Any] | None:
     """The stored computation under ``cost_key`` with its hours, or None."""
+    if not _has_tables(con):
+        return None
     cur = con.execute("SELECT * FROM security_costs WHERE cost_key = ?", [cost_key])
     row = cur.fetchone()
     if row is None:
@@ -25,9 +33,7 @@ def find(con: duckdb.DuckDBPyConnection, cost_key: str) -> dict[str, Any] | None
 
 def latest_for_study(con: duckdb.DuckDBPyConnection, study_hash: str) -> list[dict[str, Any]]:
     """The newest computation per (simulator, criterion) of a study, for the report."""
-    has = con.execute("SELECT count(*) FROM information_schema.tables "
-                      "WHERE table_name = 'security_costs'").fetchone()[0]
-    if not has:
+    if not _has_tables(con):
         return []
     cur = con.execute(
         "SELECT simulator, criterion, target_hz, baseline, bound, extra_frac, day_status, "
