@@ -36,9 +36,10 @@ import mip
 import numpy as np
 
 from fscuc.milp import hull
+from fscuc.milp.cap_certified import CertifiedCapTable
 from fscuc.milp.cap_table import CapTable
 from fscuc.milp.context import UCSolve
-from fscuc.milp.deadline import FLOORS_S
+from fscuc.milp.deadline import FLOORS_S, SHARES
 from fscuc.milp.embed import FEAS_EPS_HZ, TIE_BELOW, add_top_cut, start_values
 from fscuc.milp.envelopes import largest_envelope
 from fscuc.milp.incumbent import Start
@@ -46,13 +47,15 @@ from fscuc.milp.master import Master, build_master, proven, root_lp, take_round
 from fscuc.milp.record import (LoopOutcome, count_insecure_hours, loop_solution, model_sizes,
                                shortfall_hz)
 from fscuc.milp.rounds import root_rounds, separate_envelopes
-from fscuc.milp.start import predicted
+from fscuc.milp.start import predicted, repair_schedule
 from fscuc.types import Solution, TrainedModel
 
 #: The stricter start runs only from this limit on: with 1 s sub-solves the bundled CBC
 #: aborted ("double free or corruption") in 2-8 of 12 repeated 6 s solves; without them,
 #: none did.  It also leaves short solves their time.
 STRICTER_MIN_LIMIT_S = 100.0
+#: Up to this many units the table enumerates every commitment (2^12 per hour).
+MAX_ENUMERATED = 12
 
 
 def applicable(net: TrainedModel, n_units: int) -> str | None:
@@ -61,8 +64,6 @@ def applicable(net: TrainedModel, n_units: int) -> str | None:
         return "the predictor reads load and wind (context features): copies are not 1-D"
     if net.feature_set == "headroom":
         return "the predictor reads every unit's headroom: copies are not 1-D"
-    if n_units > 12:
-        return f"{n_units} units: too many commitments to enumerate (at most 12)"
     return None
 
 
@@ -174,6 +175,27 @@ class _Check:
             fresh += bool(self.table.add_cut(t, g, sched["commitment"][t], kind))
         return fresh
 
+    def repair(self, entry: dict, sched: dict):
+        """Beyond 12 units, where the master's commitment does not polish secure: the
+        start's repair rounds from it (units kept online, caps, one more unit where needed;
+        :func:`fscuc.milp.start.repair_schedule`), then the polish; (schedule, objective) of
+        a secure schedule or None.  At most the ``large_repair`` share of the limit."""
+        ctx = self.ctx
+        tq = time.perf_counter()
+        budget = min(ctx.deadline.left() - FLOORS_S["master"],
+                     ctx.deadline.share_s("large_repair"))
+        rep = None if budget < 1.0 else repair_schedule(
+            ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, sched, budget)
+        entry["large_repair_s"] = round(time.perf_counter() - tq, 3)
+        if rep is None:
+            entry["large_repair"] = "failed"
+            return None
+        pol = self.secure_polish(rep[0], self.table.selection(rep[0]))
+        if pol is None or not self.secure(pol[0]) or pol[1] > rep[1]:
+            pol = rep if self.secure(rep[0]) else None
+        entry["large_repair"] = None if pol is None else pol[1]
+        return pol
+
     def candidate(self, entry: dict, sched: dict, sel: dict, res: dict, reserve: float):
         """The round's polished schedule; largest-unit, when it fails or costs more than
         the master, the repair of the master's commitment if that is better."""
@@ -181,6 +203,9 @@ class _Check:
         pol = self.secure_polish(sched, sel)
         entry["polish"] = "infeasible" if pol is None else (
             "secure" if self.secure(pol[0]) else "insecure")
+        if (pol is None or not self.secure(pol[0])) and isinstance(self.table,
+                                                                   CertifiedCapTable):
+            pol = self.repair(entry, sched) or pol
         worse = pol is None or not self.secure(pol[0]) or \
             pol[1] > res["objective"] + cfg.mip_gap * abs(res["objective"]) + 1e-6
         if self.table.largest and worse and deadline.left() > 0.2:
@@ -218,6 +243,8 @@ class _Check:
             # largest-unit: a master stopped by the limit leaves time to repair its commitment
             master_left = max(FLOORS_S["master"], left - reserve) if left > 2 * reserve \
                 else left
+            if isinstance(table, CertifiedCapTable):  # leave time to repair and cut
+                master_left = max(FLOORS_S["master"], SHARES["large_master"] * master_left)
             tr = time.perf_counter()
             res = ctx.optimize(m, master_left)
             nodes += int(res["nodes"] or 0)
@@ -283,10 +310,16 @@ def _build(ctx: UCSolve, shed_cap_mw: float | None) -> tuple[Master, CapTable]:
     ms = build_master(ctx.system, ctx.day, ctx.cfg, ctx.backend, shed_cap_mw)
     tb = time.perf_counter()
     uc = ms.uc
-    table = CapTable(uc, net, ms.polys, mu=ms.mu, bound_t=ctx.bound_t)
+    # beyond 12 units nothing is enumerated: intervals where visited, certified cuts
+    if uc.system.units.count <= MAX_ENUMERATED:
+        table = CapTable(uc, net, ms.polys, mu=ms.mu, bound_t=ctx.bound_t)
+    else:
+        table = CertifiedCapTable(uc, net, ms.polys, mu=ms.mu, bound_t=ctx.bound_t)
+        table.deadline = ctx.deadline
     table.mu_none = ms.emb.mu_none
     info.secure_sets_with_gaps = table.holes
     info.update(table.add_static_rows(ms.emb))
+    info.update(getattr(table, "info", {}))
     if ms.mu is not None:  # the hour's largest output may trip securely
         for t in range(uc.hours):
             need_hz = float(ctx.bound_t[t]) + FEAS_EPS_HZ

@@ -42,6 +42,13 @@ SHARES: dict[str, float] = {
     # ... or, when the base repair left an incumbent, the bound runs first and leaves this
     # share of the time left to its polish and the loop after it
     "commit_cost_loop": 0.1,
+    # check beyond 12 units: the start's repair rounds from a master's schedule that does
+    # not polish secure, at most
+    "large_repair": 0.15,
+    # ... its static rows' certification MILPs (the envelopes past it are left out)
+    "certify": 0.15,
+    # ... and each of its masters at most this share of the time left when it starts
+    "large_master": 0.5,
     # check-lazy: a round's polish at most
     "lazy_polish": 0.25,
     # check-lazy: one repair, as a share of the time *left* (at short limits the repair is

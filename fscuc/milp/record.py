@@ -54,6 +54,11 @@ class SolveInfo:
     caps: int | None = None  # check: static rows of the master
     floors: int | None = None
     envelopes: int | None = None
+    # check beyond 12 units (fscuc.milp.cap_certified): certification MILPs, their time, and
+    # round rows that bind at one commitment only
+    certify_milps: int | None = None
+    certify_s: float | None = None
+    local_rows: int | None = None
     commitments: int | None = None  # check: (hour, unit, commitment) intervals computed
     # -- root rounds and the root LP (fscuc.milp.rounds) ----------------------------------------
     envelope_cuts: int | None = None

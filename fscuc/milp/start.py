@@ -239,3 +239,39 @@ def _tighten(m, uc, caps, n_on, added) -> None:
 def _bad(net, settings, system, day, sched, pmax_mw):
     return insecure_hours(net, settings.criterion, day, sched, pmax_mw,
                           hour_bounds(net, settings, system, day))
+
+
+def repair_schedule(system: System, day: Day, net: TrainedModel, settings, backend: Any,
+                    sched: dict, budget_s: float, max_rounds: int = 4):
+    """The start's repair rounds from another schedule (a master's whose polish failed):
+    every unit online in ``sched`` stays online, each predicted-insecure trip's output is
+    capped where the network says secure at that hour's commitment, one more unit where no
+    output is; re-solve the UC, until the forward pass finds every hour secure.  Returns
+    (schedule, objective) or None (budget out, a round changed nothing, or no solution)."""
+    t0 = time.perf_counter()
+    settings = UCSettings.of(settings)
+    un = system.units
+    T = day.hours
+    pmin, pmax = np.asarray(un.pmin_mw, float), np.asarray(un.pmax_mw, float)
+    bound_t = hour_bounds(net, settings, system, day)
+    m = backend.new_model("fscuc-repair")
+    uc = build_uc(m, system, day, settings)
+    caps, n_on = np.tile(pmax, (T, 1)), np.zeros(T, dtype=int)
+    added = {"caps": caps.copy(), "n_on": n_on.copy()}
+    for _ in range(max_rounds):
+        bad = insecure_hours(net, settings.criterion, day, sched, pmax, bound_t)
+        if not bad.any() and "objective" in sched:
+            return sched, sched["objective"]
+        left = budget_s - (time.perf_counter() - t0)
+        if left < 0.5 or not _repair_caps(net, settings.criterion, day, sched, bad, caps,
+                                          n_on, bound_t, pmin, pmax):
+            return None
+        for t, g in zip(*np.nonzero(sched["commitment"] > 0)):
+            uc.u[t][g].lb = 1.0
+        _tighten(m, uc, caps, n_on, added)
+        res = backend.optimize(m, time_limit_s=left, mip_gap=1e-3, threads=settings.threads)
+        if res["objective"] is None:
+            return None
+        sched = dict(uc.schedule(), objective=float(res["objective"]))
+    bad = insecure_hours(net, settings.criterion, day, sched, pmax, bound_t)
+    return None if bad.any() else (sched, sched["objective"])

@@ -1,0 +1,151 @@
+"""Cuts valid at every commitment, proven by a small MILP instead of by enumeration.
+
+Branch-and-check's cuts ``s P_g <= alpha + beta . u`` must hold at every secure point of
+unit g's trip: every integer commitment u (g online) and output P_g whose predicted nadir
+is at least the bound.  Up to 12 units the table enumerates the commitments; beyond that,
+:func:`max_secure` finds the smallest valid ``alpha`` for a given ``beta`` as the optimum of
+one MILP over the commitment (G binaries), the output and the network (a binary per
+neuron that can change sign: interval bounds on a box), solved by HiGHS to a 1e-9 gap.  Its
+dual bound is what is returned, so an early stop still leaves a valid (larger) ``alpha``.
+
+Only the eq. (2) features (``paper``): the copy reads the commitment and the tripped unit's
+output.
+"""
+from __future__ import annotations
+
+import hashlib
+import threading
+
+import numpy as np
+from scipy.optimize import Bounds, LinearConstraint, milp
+
+from fscuc.types import Layer
+
+#: Proven answers by their arguments: a solve's largest-unit and its every-online-unit
+#: stricter start, and a closed loop's rounds, ask the same MILPs again.
+_CACHE: dict[bytes, float] = {}
+_CACHE_MAX = 20000
+_LOCK = threading.Lock()
+
+
+def _key(layers, *parts) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for layer in layers:
+        h.update(np.ascontiguousarray(layer.weight, float).tobytes())
+        h.update(np.ascontiguousarray(layer.bias, float).tobytes())
+    for part in parts:
+        h.update(np.ascontiguousarray(part, float).tobytes())
+    return h.digest()
+
+
+def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float, hi: float,
+               beta: np.ndarray | None = None, sign: float = 1.0,
+               u_lo: np.ndarray | None = None, u_hi: np.ndarray | None = None,
+               limit_s: float = 10.0) -> float:
+    """An upper bound (the optimum to 1e-9) of ``sign * P - beta . u`` over every u in
+    {0, 1}^G with ``u_g = 1`` (within ``u_lo``/``u_hi``) and P in [lo, hi] whose network
+    output with g tripped at P is >= ``need``; -inf if there is none (proven).  A MILP not
+    finished in ``limit_s`` returns its dual bound: valid, only looser (+inf if it has
+    none)."""
+    G = n_units
+    beta = np.zeros(G) if beta is None else np.asarray(beta, float)
+    u_lo = np.zeros(G) if u_lo is None else np.asarray(u_lo, float).copy()
+    u_hi = np.ones(G) if u_hi is None else np.asarray(u_hi, float).copy()
+    u_lo[g] = u_hi[g] = 1.0
+    if lo > hi or (u_lo > u_hi).any():
+        return -np.inf
+    key = _key(layers, [g, need, lo, hi, sign], beta, u_lo, u_hi)
+    with _LOCK:
+        if key in _CACHE:
+            return _CACHE[key]
+    out, proven = _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s)
+    if proven:
+        with _LOCK:
+            if len(_CACHE) >= _CACHE_MAX:
+                _CACHE.clear()
+            _CACHE[key] = out
+    return out
+
+
+def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s) -> tuple[float, bool]:
+    """:func:`max_secure`'s MILP: (its answer, whether it is proven)."""
+    w1 = layers[0].weight
+    # the first layer on (u, P): P sits in g's slot, every other slot is 0
+    a_in = np.hstack([w1[:, :G], w1[:, G + g][:, None]])
+    x_lo, x_hi = np.r_[u_lo, lo], np.r_[u_hi, hi]
+    cols_lo, cols_hi, integer = list(x_lo), list(x_hi), [1] * G + [0]
+    rows, r_lo, r_hi = [], [], []
+    prev = None  # (first column, count) of the previous layer's h
+    z_w, z_b = a_in, layers[0].bias
+    box_lo, box_hi = x_lo, x_hi
+    for li, layer in enumerate(layers):
+        wp, wn = np.maximum(z_w, 0.0), np.minimum(z_w, 0.0)
+        zl = wp @ box_lo + wn @ box_hi + z_b
+        zh = wp @ box_hi + wn @ box_lo + z_b
+        if li == len(layers) - 1:  # the output >= need
+            rows.append(_row(z_w[0], prev, 1.0, None))
+            r_lo.append(need - float(z_b[0]))
+            r_hi.append(np.inf)
+            break
+        n = len(z_b)
+        h0 = len(cols_lo)
+        # h_j (continuous) then s_j (binary) for every neuron
+        cols_lo += [0.0] * n + [0.0] * n
+        cols_hi += list(np.maximum(zh, 0.0)) + [1.0] * n
+        integer += [0] * n + [1] * n
+        for j in range(n):
+            hj, sj = h0 + j, h0 + n + j
+            if zh[j] <= 0:  # never active
+                cols_hi[hj] = 0.0
+                cols_hi[sj] = 0.0
+                continue
+            if zl[j] >= 0:  # always active: h = z
+                cols_lo[sj] = 1.0
+                rows.append(_row(z_w[j], prev, -1.0, {hj: 1.0}))
+                r_lo.append(float(z_b[j]))
+                r_hi.append(float(z_b[j]))
+                continue
+            # h >= z;  h <= z - zl (1 - s);  h <= zh s
+            rows.append(_row(z_w[j], prev, -1.0, {hj: 1.0}))
+            r_lo.append(float(z_b[j]))
+            r_hi.append(np.inf)
+            rows.append(_row(z_w[j], prev, -1.0, {hj: 1.0, sj: -float(zl[j])}))
+            r_lo.append(-np.inf)
+            r_hi.append(float(z_b[j]) - float(zl[j]))
+            rows.append({hj: 1.0, sj: -float(zh[j])})
+            r_lo.append(-np.inf)
+            r_hi.append(0.0)
+        prev = (h0, n)
+        box_lo, box_hi = np.maximum(zl, 0.0), np.maximum(zh, 0.0)
+        z_w, z_b = layers[li + 1].weight, layers[li + 1].bias
+    n_cols = len(cols_lo)
+    a = np.zeros((len(rows), n_cols))
+    for i, r in enumerate(rows):
+        for k, v in r.items():
+            a[i, k] += v
+    c = np.zeros(n_cols)
+    c[:G] = beta  # min beta . u - sign P
+    c[G] = -sign
+    res = milp(c, constraints=[LinearConstraint(a, r_lo, r_hi)],
+               bounds=Bounds(cols_lo, cols_hi), integrality=np.asarray(integer, np.int8),
+               options={"mip_rel_gap": 1e-9, "time_limit": float(limit_s)})
+    if res.status == 2:  # infeasible: no secure point at all
+        return -np.inf, True
+    low = getattr(res, "mip_dual_bound", None)
+    if low is None or not np.isfinite(low):
+        if res.x is None:  # stopped with nothing known: no bound (+inf)
+            return np.inf, False
+        low = float(res.fun)
+    return -float(low), res.status == 0
+
+
+def _row(w: np.ndarray, prev, scale: float, extra: dict | None) -> dict:
+    """``scale * (w . inputs)`` as a sparse row, inputs the (u, P) columns (first layer,
+    ``prev`` None) or the previous layer's h columns; plus ``extra`` {column: value}."""
+    row: dict[int, float] = {}
+    first = 0 if prev is None else prev[0]
+    for k in np.nonzero(w)[0]:
+        row[first + int(k)] = scale * float(w[k])
+    for k, v in (extra or {}).items():
+        row[k] = row.get(k, 0.0) + v
+    return row
