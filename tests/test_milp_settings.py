@@ -101,3 +101,27 @@ def test_relax_solves_the_lp_in_place_and_leaves_the_model_a_milp(backend):
 
 def test_every_formulation_has_a_strategy():
     assert set(STRATEGIES) == {"tight", "paper", "check", "check-lazy"}
+
+
+class _StoppedModel:
+    """What python-mip shows after a time-limited stop: an incumbent and a bound."""
+
+    def __init__(self, status, objective: float, bound: float):
+        self._st, self.objective_value, self.objective_bound = status, objective, bound
+        self.max_mip_gap = self.max_mip_gap_abs = self.threads = None
+
+    def optimize(self, max_seconds: float):  # noqa: ARG002
+        return self._st
+
+
+@pytest.mark.parametrize("bound, kept", [(95.0, 95.0), (100.0, None), (100.0 + 1e-3, None)])
+def test_a_stopped_solve_claiming_a_zero_gap_reports_no_bound(bound, kept):
+    """CBC stopped by its limit before a bound reports the incumbent as its bound (a 0.65 s
+    29-unit master): the backend returns no bound then, never a false proof; an optimal
+    solve and a real bound below the incumbent are kept."""
+    res = CbcBackend().optimize(_StoppedModel(mip.OptimizationStatus.FEASIBLE, 100.0, bound),
+                                time_limit_s=1, mip_gap=1e-4, threads=1)
+    assert res["status"] == "feasible" and res["best_bound"] == kept
+    done = CbcBackend().optimize(_StoppedModel(mip.OptimizationStatus.OPTIMAL, 100.0, 100.0),
+                                 time_limit_s=1, mip_gap=1e-4, threads=1)
+    assert done["status"] == "optimal" and done["best_bound"] == 100.0

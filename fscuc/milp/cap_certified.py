@@ -128,9 +128,8 @@ class CertifiedCapTable(CapTable):
 
     def _samples(self) -> np.ndarray:
         """Commitments to fit on: each unit online with one probability per row, drawn
-        uniformly (every count of online units about equally often).  Measured on the
-        29-unit case, eou [32]: fitting near the start's case (a) commitments instead left
-        the first master weaker (15.58 M against 15.63 M) and slower for CBC."""
+        uniformly (every count of online units about equally often); fitting near the
+        start's case (a) commitments was no better on the 29-unit case (docs/milp.md)."""
         G, n, rng = self.G, N_SAMPLES, self.rng
         return (rng.random((n, G)) < rng.random((n, 1))).astype(float)
 

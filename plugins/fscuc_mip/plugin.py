@@ -65,11 +65,18 @@ def relative_gap(objective: float | None, bound: float | None) -> float | None:
     return max(0.0, (objective - bound) / max(abs(objective), 1e-9))
 
 
+def _no_real_bound(objective: float | None, bound: float | None) -> bool:
+    """A "feasible" (not optimal) solve whose bound is its objective: not a bound."""
+    return objective is not None and bound is not None and \
+        bound >= objective - 1e-9 * max(1.0, abs(objective))
+
+
 class MipBackend:
     """Common python-mip driver; subclasses only name the solver and hook progress."""
 
     name = "mip"
-    version = "1"
+    # 2: a "feasible" stop whose bound equals its incumbent reports no bound (session 21)
+    version = "2"
     solver_name = "CBC"
 
     def check_params(self, params: Mapping[str, Any]) -> dict[str, Any]:
@@ -129,6 +136,12 @@ class MipBackend:
             if out["status"] == "optimal" and out["objective"] is not None:
                 if out["best_bound"] is None:
                     out["best_bound"] = out["objective"]
+            elif out["status"] == "feasible" and _no_real_bound(out["objective"],
+                                                                out["best_bound"]):
+                # a stop that claims a zero gap without proving it: CBC stopped by its time
+                # limit before a bound reports its incumbent as the bound (a 0.65 s
+                # 29-unit master, session 21); no bound is known
+                out["best_bound"] = None
             out["gap"] = relative_gap(out["objective"], out["best_bound"])
         except Exception as exc:  # solver faults become a status, never an exception
             out["status"] = "error"
