@@ -233,6 +233,9 @@ class _Check:
         seen: set = set()
         cut_at: set = set()  # (t, g, kind, commitment) already cut
         reserve = ctx.deadline.share_s("repair_reserve") if table.largest else 0.0
+        # beyond 12 units each master gets a share of the time left (time to repair and
+        # cut), until one stops by it with nothing to cut: the next then gets the rest
+        share = isinstance(table, CertifiedCapTable)
         while True:
             left = ctx.deadline.left()
             if left < FLOORS_S["master"] and rounds:
@@ -243,7 +246,7 @@ class _Check:
             # largest-unit: a master stopped by the limit leaves time to repair its commitment
             master_left = max(FLOORS_S["master"], left - reserve) if left > 2 * reserve \
                 else left
-            if isinstance(table, CertifiedCapTable):  # leave time to repair and cut
+            if share:
                 master_left = max(FLOORS_S["master"], SHARES["large_master"] * master_left)
             tr = time.perf_counter()
             res = ctx.optimize(m, master_left)
@@ -270,6 +273,9 @@ class _Check:
                 status = "optimal"
                 break
             if not bad and res["status"] != "optimal":
+                if share and ctx.deadline.left() > FLOORS_S["master"]:
+                    share = False
+                    continue
                 break  # the time ran out inside a master: its bound is the best there is
             if point in seen and not fresh:  # every cut at this commitment is in: only
                 entry["repeated"] = True  # solver tolerance lets it back; its polish counted

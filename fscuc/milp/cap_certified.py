@@ -157,50 +157,52 @@ class CertifiedCapTable(CapTable):
         return beta
 
     def add_static_rows(self, emb: em.Embedding) -> dict:  # noqa: ARG002 (the interface's)
-        """Per unit (and bound): no secure point at all fixes its gate off; else a cap and a
-        floor, then, while the ``certify`` share of the limit lasts, a fitted envelope; each
-        certified over every commitment (a unit left without an envelope only leaves the
-        master looser)."""
+        """Per unit: no secure point at all fixes its gates off; else a cap and a floor,
+        then a fitted envelope, each certified over every commitment, all within the
+        ``certify`` share of the limit (what is past it is left out: only a looser master).
+        Certified at the lowest of the hours' bounds (a back-off gives each hour its own),
+        so one set of rows holds in every hour; the rounds' cuts use each hour's own."""
         uc, m, G = self.uc, self.uc.model, self.G
         out = {"units_fixed_off": 0, "caps": 0, "floors": 0, "envelopes": 0,
                "envelopes_skipped": 0}
         end = None if self.deadline is None else \
             time.perf_counter() + self.deadline.share_s("certify")
-        todo = []
-        for need in dict.fromkeys(self.need_t):
-            hours = [t for t in range(uc.hours) if self.need_t[t] == need]
-            for g in range(G):
-                gates = [(t, self.gate(t, g)) for t in hours if self.gate(t, g).ub > 0.5]
-                if not gates:
-                    continue
-                top = self._certify(g, need)
-                if top == -np.inf:  # proven: no commitment makes g's trip secure
-                    for _, gate in gates:
-                        gate.ub = 0.0
-                    out["units_fixed_off"] += len(gates)
-                    continue
-                off = self._off_max(g)
-                cap = top * (1 + INWARD) + INWARD
-                # a floor is rare (an output too small to trip securely): its MILP gets the
-                # round cuts' limit (stopped early, its dual bound is still a valid floor)
-                floor = -self._certify(g, need, sign=-1.0, limit_s=ROUND_LIMIT_S) \
-                    * (1 - INWARD) - INWARD
-                for t, gate in gates:
-                    if cap < self.pmax[g] - 1e-6:
-                        m.add_constr(uc.p[t][g] <= cap * gate + off * (1 - gate),
-                                     name=f"cap_{t}_{g}")
-                        out["caps"] += 1
-                    if floor > self.pmin[g] + 1e-6:
-                        m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
-                        out["floors"] += 1
-                todo.append((need, g, gates))
-        for need, g, gates in todo:
-            left = STATIC_LIMIT_S if end is None else min(STATIC_LIMIT_S,
+
+        def left() -> float:
+            return STATIC_LIMIT_S if end is None else min(STATIC_LIMIT_S,
                                                           end - time.perf_counter())
-            beta = self._fitted_beta(g, need) if left > 0.2 else None
-            alpha = None if beta is None else self._certify(g, need, beta, limit_s=left)
+
+        need = min(self.need_t)
+        todo = []
+        for g in range(G):
+            gates = [(t, self.gate(t, g)) for t in range(uc.hours) if self.gate(t, g).ub > 0.5]
+            if not gates or left() <= 0.2:
+                continue
+            top = self._certify(g, need, limit_s=left())
+            if top == -np.inf:  # proven: no commitment makes g's trip secure
+                for _, gate in gates:
+                    gate.ub = 0.0
+                out["units_fixed_off"] += len(gates)
+                continue
+            off = self._off_max(g)
+            cap = top * (1 + INWARD) + INWARD
+            # a floor is rare (an output too small to trip securely): its MILP gets the
+            # round cuts' limit (stopped early, its dual bound is still a valid floor)
+            floor = -self._certify(g, need, sign=-1.0, limit_s=min(left(), ROUND_LIMIT_S)) \
+                * (1 - INWARD) - INWARD
+            for t, gate in gates:
+                if cap < self.pmax[g] - 1e-6:
+                    m.add_constr(uc.p[t][g] <= cap * gate + off * (1 - gate), name=f"cap_{t}_{g}")
+                    out["caps"] += 1
+                if floor > self.pmin[g] + 1e-6:
+                    m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
+                    out["floors"] += 1
+            todo.append((g, gates))
+        for g, gates in todo:
+            beta = self._fitted_beta(g, need) if left() > 0.2 else None
+            alpha = None if beta is None else self._certify(g, need, beta, limit_s=left())
             if alpha is None or not np.isfinite(alpha):
-                out["envelopes_skipped"] += left <= 0.2
+                out["envelopes_skipped"] += left() <= 0.2
                 continue
             for t, _ in gates:
                 self._envelope(t, g, alpha, beta)
