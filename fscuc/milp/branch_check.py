@@ -64,6 +64,11 @@ def applicable(net: TrainedModel, n_units: int) -> str | None:
         return "the predictor reads load and wind (context features): copies are not 1-D"
     if net.feature_set == "headroom":
         return "the predictor reads every unit's headroom: copies are not 1-D"
+    if n_units > MAX_ENUMERATED and len(net.layers) == 1:
+        # measured on large-quick's inertia floor (HiGHS, 60 s): tight 4.36 % gap, check
+        # without enumeration 5.71 %
+        return (f"{n_units} units and a linear predictor: tight embeds it exactly without "
+                "neuron binaries")
     return None
 
 
