@@ -11,19 +11,18 @@ re-simulates the schedule's trips by ``swing`` and prints the violation hours.
 
     python benchmarks/bench_large.py --only lu:32 --scale 0.2
 
-Measured (session 11, 2 cores, one run each; ``tight`` is what ``check`` runs beyond 12 units;
-violation hours by ``swing``, 1,676 samples):
+Measured (session 21, 2 idle cores, one run each; ``check`` beyond 12 units is
+branch-and-check with certified cuts, nothing enumerated; violation hours by ``swing``):
 
     row                 solver  status    wall s  first s  gap %   objective   exact    viol h
-    case (a)            cbc     feasible   300.1        -  0.258  15,506,641        -   21/24
-    case (a)            highs   optimal     12.2      0.5  0.008  15,498,251        -   21/24
-    every-online [32]   cbc     feasible   302.9      0.5  3.242  15,901,134  3.6e-14   21/24
-    every-online [32]   highs   feasible   302.8      0.5  1.991  15,895,661  2.1e-14   23/24
-    largest-unit [32]   cbc     feasible   301.4      0.4  14.537 18,100,528  0        0/24
-    largest-unit [32]   highs   feasible   301.3      0.6  0.709  15,574,416  2.8e-14   20/24
+    every-online [32]   cbc     feasible   299.7      0.4  1.466  15,855,018  0        23/24
+    largest-unit [32]   cbc     feasible   299.9      0.3  0.936  15,617,038  0        21/24
 
-HiGHS meets the largest-unit target, neither backend the every-online-unit one; the networks'
-violation hours are the dataset's (n-1 sampled points, MAE 0.011-0.018 Hz), not the MILP's.
+Session 11 (``tight`` then): case (a) CBC 0.258 %, HiGHS optimal in 12.2 s (15,498,251);
+every-online [32] CBC 3.242 %, HiGHS 1.991 %; largest-unit [32] CBC 14.537 %, HiGHS 0.709 %.
+The largest-unit target is met on CBC now, the every-online-unit one on neither backend
+(HiGHS 1.29 %, docs/milp.md); the networks' violation hours are the dataset's (n-1 sampled
+points, MAE 0.011-0.018 Hz), not the MILP's.
 """
 from __future__ import annotations
 
