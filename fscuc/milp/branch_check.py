@@ -206,12 +206,13 @@ class _Check:
         the master, the repair of the master's commitment if that is better."""
         cfg, deadline = self.ctx.cfg, self.ctx.deadline
         pol = self.secure_polish(sched, sel)
-        entry["polish"] = "infeasible" if pol is None else (
-            "secure" if self.secure(pol[0]) else "insecure")
-        if (pol is None or not self.secure(pol[0])) and isinstance(self.table,
-                                                                   CertifiedCapTable):
-            pol = self.repair(entry, sched) or pol
-        worse = pol is None or not self.secure(pol[0]) or \
+        ok = pol is not None and self.secure(pol[0])  # one forward pass per candidate
+        entry["polish"] = "infeasible" if pol is None else ("secure" if ok else "insecure")
+        if not ok and isinstance(self.table, CertifiedCapTable):
+            fixed = self.repair(entry, sched)  # secure or None
+            if fixed is not None:
+                pol, ok = fixed, True
+        worse = not ok or \
             pol[1] > res["objective"] + cfg.mip_gap * abs(res["objective"]) + 1e-6
         if self.table.largest and worse and deadline.left() > 0.2:
             tq = time.perf_counter()
@@ -221,9 +222,7 @@ class _Check:
             entry["repair"] = "infeasible" if rep is None else (
                 "secure" if self.secure(rep[0]) else "insecure")
             entry["repair_s"] = round(time.perf_counter() - tq, 3)
-            if rep is not None and self.secure(rep[0]) and (pol is None or
-                                                            not self.secure(pol[0])
-                                                            or rep[1] < pol[1]):
+            if rep is not None and self.secure(rep[0]) and (not ok or rep[1] < pol[1]):
                 pol = rep
         return pol
 
