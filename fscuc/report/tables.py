@@ -38,8 +38,13 @@ def header_lines(d: ReportData) -> list[str]:
     return lines
 
 
+def _validation_by(c: dict[str, Any], simulator: str) -> dict[str, Any] | None:
+    """Case ``c``'s validation by ``simulator`` (None: not validated by it)."""
+    return next((v for v in c["validations"] if v["simulator"] == simulator), None)
+
+
 def _hours_by(c: dict[str, Any], simulator: str) -> str:
-    v = next((v for v in c["validations"] if v["simulator"] == simulator), None)
+    v = _validation_by(c, simulator)
     return "not validated" if v is None else f"{v['violation_hours']} h"
 
 
@@ -50,7 +55,7 @@ def _below_the_bound(d: ReportData) -> list[str]:
     out = []
     for b in d.security_costs:
         for c in d.cases:
-            v = next((v for v in c["validations"] if v["simulator"] == b["simulator"]), None)
+            v = _validation_by(c, b["simulator"])
             if b["bound"] is None or c.get("objective") is None or v is None or \
                     v["violation_hours"] or v["unchecked_hours"] or \
                     v["criterion"] != b["criterion"] or v["limit_hz"] != b["target_hz"]:
