@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from fscuc.milp import branch_check
-from fscuc.milp.certify import max_secure
+from fscuc.milp.cap_certified import hour_groups
+from fscuc.milp.certify import Region, max_secure
 from fscuc.milp.kinks import secure_span_1d
 from fscuc.milp.solve import solve_uc
 from fscuc.milp.start import predicted
@@ -61,6 +62,67 @@ def test_certified_maximum_equals_the_enumerated_one(hidden):
                 assert got == -np.inf
                 seen["none"] += 1
     assert seen["finite"] >= 10
+
+
+def test_certified_maximum_over_a_region_equals_the_enumerated_one():
+    """With a region (the balance rows an hour implies for a trip), the MILP's answer is the
+    brute force over the commitments and outputs inside it: at each commitment the output's
+    range shrinks to [max(lo, cover - others' Pmax), min(hi, floor - others' Pmin)]."""
+    rng = np.random.default_rng(7)
+    G, lo, hi = 6, 10.0, 300.0
+    pmin, pmax = rng.uniform(5, 40, G), rng.uniform(100, 300, G)
+    U = np.array(list(itertools.product([0.0, 1.0], repeat=G)))
+    seen = {"finite": 0, "none": 0, "tighter": 0}
+    for trial in range(12):
+        layers = _random_layers(rng, G, [8])
+        g = trial % G
+        Ug = U[U[:, g] > 0]
+        others_max = Ug @ pmax - pmax[g]
+        others_min = Ug @ pmin - pmin[g]
+        cover = float(rng.uniform(0.5, 0.9) * pmax.sum())
+        floor = float(cover + rng.uniform(0.0, 0.2) * pmax.sum())
+        region = Region(tuple(pmin), tuple(pmax), cover, floor)
+        p_lo = np.maximum(lo, cover - others_max)
+        p_hi = np.minimum(hi, floor - others_min)
+        z0 = Ug @ layers[0].weight[:, :G].T + layers[0].bias
+        w = layers[0].weight[:, G + g]
+        _, b, _ = secure_span_1d(layers, z0, w, p_lo, p_hi, 0.0)
+        _, b_all, _ = secure_span_1d(layers, z0, w, np.full(len(Ug), lo),
+                                     np.full(len(Ug), hi), 0.0)
+        beta = rng.normal(size=G) * 20
+        fin = np.isfinite(b)
+        want = float((b[fin] - Ug[fin] @ beta).max()) if fin.any() else -np.inf
+        got = max_secure(layers, g, G, 0.0, lo, hi, beta, region=region)
+        if np.isfinite(want):
+            assert got == pytest.approx(want, abs=1e-6)
+            seen["finite"] += 1
+            whole = max_secure(layers, g, G, 0.0, lo, hi, beta)
+            assert whole >= got - 1e-6  # a region only ever lowers the maximum
+            seen["tighter"] += whole > got + 1e-3
+        else:
+            assert got == -np.inf
+            seen["none"] += 1
+    assert seen["finite"] >= 6 and seen["tighter"] >= 3, seen
+
+
+def test_hour_groups_hold_in_each_of_their_hours():
+    """Every hour is in one group, and its group's region contains the hour's own."""
+    from fscuc.milp.embed import hour_polytopes
+    from fscuc.milp.uc import build_uc
+    system, day = small_system(), small_day(6)
+    uc = build_uc(CbcBackend().new_model("groups"), system, day, {"threads": 1})
+    polys = hour_polytopes(uc)
+    pmin, pmax = np.asarray(system.units.pmin_mw, float), np.asarray(system.units.pmax_mw, float)
+    groups = hour_groups(polys, pmin, pmax, 3)
+    assert sorted(t for hours, _ in groups for t in hours) == list(range(6))
+    for hours, region in groups:
+        for t in hours:
+            p = polys[t]
+            own = Region(region.pmin_mw, region.pmax_mw,
+                         p.load_mw - p.wind_hi_mw - p.shed_max_mw, p.load_mw - p.wind_lo_mw)
+            assert region.holds_in(own)
+    covers = [r.cover_mw for _, r in groups]
+    assert covers == sorted(covers) and len(set(covers)) == 3
 
 
 @pytest.mark.parametrize("criterion", ["every-online-unit", "largest-unit"])

@@ -7,11 +7,14 @@ units.  :class:`CertifiedCapTable` keeps its interface (the loop of
 
 - an interval exactly (the same kink arithmetic) at each commitment a round visits, when
   it first asks;
-- static rows (a cap, a floor, an envelope ``P_g <= alpha + beta . u`` per unit) whose
-  ``beta`` is fitted on sampled commitments and whose ``alpha`` is the optimum of a small
-  MILP over every commitment (:func:`fscuc.milp.certify.max_secure`): valid everywhere;
+- static rows (a cap, a floor, an envelope ``P_g <= alpha + beta . u`` per unit and group
+  of hours) whose ``beta`` is fitted on sampled commitments and whose ``alpha`` is the
+  optimum of a small MILP (:func:`fscuc.milp.certify.max_secure`) over every commitment —
+  for an envelope, every commitment and output inside the region its hours' balance
+  implies (:class:`fscuc.milp.certify.Region`: what the others can produce must cover the
+  load less wind and shed), so it is valid at every feasible schedule of those hours;
 - round cuts: the same, fitted at the master's commitment u* and its one-unit neighbours,
-  plus, where that linear cut is not exact at u*, a row that binds at u* only (relaxed by
+  certified over the hour's group region and added to every hour of the group, plus, where that linear cut is not exact at u*, a row that binds at u* only (relaxed by
   the Hamming distance to u*, as the gap cuts are).  A commitment whose cuts are in can
   only come back with its output inside its interval, so the loop cannot cycle.
 
@@ -28,7 +31,7 @@ from fscuc.milp import embed as em
 from fscuc.milp import lp
 from fscuc.milp.backoff import hour_bounds
 from fscuc.milp.cap_table import INWARD, CapTable, fit_at
-from fscuc.milp.certify import max_secure
+from fscuc.milp.certify import Region, max_secure
 from fscuc.milp.kinks import largest_range, secure_intervals_1d, secure_span_1d, trip_range
 from fscuc.milp.uc import UCModel
 from fscuc.types import TrainedModel
@@ -42,6 +45,13 @@ EXACT_TOL_MW = 1e-3
 #: returns its dual bound, a valid but looser alpha.
 STATIC_LIMIT_S = 10.0
 ROUND_LIMIT_S = 0.5
+#: The hours, sorted by the output their commitment must cover, in this many groups: each
+#: group's envelopes are fitted and certified over its own region
+#: (:class:`fscuc.milp.certify.Region`).  wecc179-wind every-online-unit [32], CBC 300 s:
+#: first master's bound 15.633 M with one group (the whole cube), 15.682 M with 3, and
+#: 15.663 M / 15.679 M with 2 / 6 (6: 122 s of certification, its master unfinished);
+#: slopes fitted on the whole cube with a region's alpha: 15.643 M (docs/milp.md).
+N_GROUPS = 3
 
 
 class CertifiedCapTable(CapTable):
@@ -73,6 +83,8 @@ class CertifiedCapTable(CapTable):
         self._shared: dict[tuple, tuple | None] = {}  # (g, bound, u*) -> its linear cut
         self.pmin = np.asarray(uc.system.units.pmin_mw, float)
         self.pmax = np.asarray(uc.system.units.pmax_mw, float)
+        self.groups = hour_groups(polys, self.pmin, self.pmax, N_GROUPS)
+        self.group_of = {t: i for i, (hours, _) in enumerate(self.groups) for t in hours}
 
     # -- exact intervals, on demand ---------------------------------------------------------
     def lookup(self, t: int, g: int, u_t: np.ndarray) -> int | None:
@@ -109,10 +121,11 @@ class CertifiedCapTable(CapTable):
 
     # -- certified rows -----------------------------------------------------------------
     def _certify(self, g: int, need: float, beta=None, sign: float = 1.0,
-                 limit_s: float = STATIC_LIMIT_S) -> float:
+                 limit_s: float = STATIC_LIMIT_S, region: Region | None = None) -> float:
         tc = time.perf_counter()
         out = max_secure(self.net.layers, g, self.G, need, float(self.pmin[g]),
-                         float(self.pmax[g]), beta=beta, sign=sign, limit_s=limit_s)
+                         float(self.pmax[g]), beta=beta, sign=sign, limit_s=limit_s,
+                         region=region)
         self.info["certify_milps"] += 1
         self.info["certify_s"] += time.perf_counter() - tc
         return out
@@ -126,19 +139,29 @@ class CertifiedCapTable(CapTable):
                                  np.full(n, self.pmin[g]), np.full(n, self.pmax[g]), need)
         return b
 
-    def _samples(self) -> np.ndarray:
-        """Commitments to fit on: each unit online with one probability per row, drawn
-        uniformly (every count of online units about equally often); fitting near the
-        start's case (a) commitments was no better on the 29-unit case (docs/milp.md)."""
+    def _samples(self, g: int, region: Region | None = None) -> np.ndarray:
+        """Commitments to fit on (g online): each unit online with one probability per row,
+        drawn uniformly (every count of online units about equally often), kept if inside
+        ``region`` (at the largest output of g); fitting near the start's case (a)
+        commitments was no better on the 29-unit case (docs/milp.md)."""
         G, n, rng = self.G, N_SAMPLES, self.rng
-        return (rng.random((n, G)) < rng.random((n, 1))).astype(float)
+        out, tries = [], 0
+        while sum(len(o) for o in out) < n and tries < 50:
+            us = (rng.random((n, G)) < rng.random((n, 1))).astype(float)
+            us[:, g] = 1.0
+            if region is not None:
+                # at g's largest output (cover) and smallest (floor): a superset
+                us = us[(us @ self.pmax >= region.cover_mw) & (us @ self.pmin <= region.floor_mw)]
+            out.append(us)
+            tries += 1
+        return np.vstack(out)[:n]
 
-    def _fitted_beta(self, g: int, need: float) -> np.ndarray | None:
+    def _fitted_beta(self, g: int, need: float, region: Region | None = None
+                     ) -> np.ndarray | None:
         """An envelope's slopes: the linear function above the sampled caps with the least
         mean slack (the certification then sets its alpha)."""
         G = self.G
-        us = self._samples()
-        us[:, g] = 1.0
+        us = self._samples(g, region)
         b = self._caps_at(g, us, need)
         fin = np.isfinite(b)
         if fin.sum() < G + 1 or (b[fin] >= self.pmax[g] - 1e-6).all():
@@ -158,10 +181,11 @@ class CertifiedCapTable(CapTable):
 
     def add_static_rows(self, emb: em.Embedding) -> dict:  # noqa: ARG002 (the interface's)
         """Per unit: no secure point at all fixes its gates off; else a cap and a floor,
-        then a fitted envelope, each certified over every commitment, all within the
-        ``certify`` share of the limit (what is past it is left out: only a looser master).
-        Certified at the lowest of the hours' bounds (a back-off gives each hour its own),
-        so one set of rows holds in every hour; the rounds' cuts use each hour's own."""
+        certified over every commitment at the lowest of the hours' bounds (a back-off
+        gives each hour its own: one set holds in every hour); then, per group of hours
+        (:func:`hour_groups`), a fitted envelope certified over the group's region at the
+        group's lowest bound.  All within the ``certify`` share of the limit (what is past
+        it is left out: only a looser master); the rounds' cuts use each hour's bound."""
         uc, m, G = self.uc, self.uc.model, self.G
         out = {"units_fixed_off": 0, "caps": 0, "floors": 0, "envelopes": 0,
                "envelopes_skipped": 0}
@@ -198,15 +222,19 @@ class CertifiedCapTable(CapTable):
                     m.add_constr(uc.p[t][g] >= floor * gate, name=f"floor_{t}_{g}")
                     out["floors"] += 1
             todo.append((g, gates))
-        for g, gates in todo:
-            beta = self._fitted_beta(g, need) if left() > 0.2 else None
-            alpha = None if beta is None else self._certify(g, need, beta, limit_s=left())
-            if alpha is None or not np.isfinite(alpha):
-                out["envelopes_skipped"] += left() <= 0.2
-                continue
-            for t, _ in gates:
-                self._envelope(t, g, alpha, beta)
-                out["envelopes"] += 1
+        for hours, region in self.groups:  # the loosest region (most commitments) first
+            need = min(self.need_t[t] for t in hours)
+            for g, gates in todo:
+                beta = self._fitted_beta(g, need, region) if left() > 0.2 else None
+                alpha = None if beta is None else \
+                    self._certify(g, need, beta, limit_s=left(), region=region)
+                if alpha is None or not np.isfinite(alpha):
+                    out["envelopes_skipped"] += left() <= 0.2
+                    continue
+                for t, _ in gates:
+                    if t in hours:
+                        self._envelope(t, g, alpha, beta)
+                        out["envelopes"] += 1
         return out
 
     def _envelope(self, t: int, g: int, alpha: float, beta: np.ndarray,
@@ -240,13 +268,13 @@ class CertifiedCapTable(CapTable):
         certified; plus the u*-only row where that misses the exact cap there.  The linear
         cut reads no hour (the certification's box is [Pmin, Pmax]), so it goes into every
         hour with the same bound: a commitment a master visits in one hour is cut in all."""
-        need = self.need_t[t]
-        key = (g, need, ustar.astype(np.int8).tobytes())
+        need, grp = self.need_t[t], self.group_of[t]
+        key = (g, need, grp, ustar.astype(np.int8).tobytes())
         if key not in self._shared:
-            self._shared[key] = self._linear_cut(g, need, ustar, target)
+            self._shared[key] = self._linear_cut(g, need, ustar, target, self.groups[grp][1])
             if self._shared[key] is not None:
                 alpha, beta = self._shared[key]
-                for h in range(self.uc.hours):
+                for h in self.groups[grp][0]:
                     if self.need_t[h] == need and self.gate(h, g).ub > 0.5:
                         self._envelope(h, g, alpha, beta)
         cut = self._shared[key]
@@ -258,10 +286,11 @@ class CertifiedCapTable(CapTable):
                                      (d + 1 - self.gate(t, g)))
             self.info["local_rows"] += 1
 
-    def _linear_cut(self, g: int, need: float, ustar: np.ndarray, target: float):
+    def _linear_cut(self, g: int, need: float, ustar: np.ndarray, target: float,
+                    region: Region):
         """(alpha, beta) fitted at u* (value ``target``) above its one-unit neighbours'
-        exact caps, alpha certified over every commitment; None near the deadline or
-        where no fit exists."""
+        exact caps, alpha certified over every commitment of ``region``; None near the
+        deadline or where no fit exists."""
         G = self.G
         if self.deadline is not None and self.deadline.left() < 10 * ROUND_LIMIT_S:
             return None
@@ -277,10 +306,26 @@ class CertifiedCapTable(CapTable):
             return None
         beta = np.zeros(G)
         beta[others] = fit[1]
-        alpha = self._certify(g, need, beta, limit_s=ROUND_LIMIT_S)
+        alpha = self._certify(g, need, beta, limit_s=ROUND_LIMIT_S, region=region)
         return (alpha, beta) if np.isfinite(alpha) else None
 
     def _distance(self, t: int, g: int, ustar: np.ndarray) -> mip.LinExpr:
         """The Hamming distance of hour t's commitment (g excluded) to u*."""
         u = self.uc.u[t]
         return mip.xsum((1 - u[k]) if ustar[k] > 0.5 else u[k] for k in range(self.G) if k != g)
+
+
+def hour_groups(polys: list, pmin_mw: np.ndarray, pmax_mw: np.ndarray, n_groups: int
+                ) -> list[tuple[set[int], Region]]:
+    """The hours in ``n_groups`` groups of consecutive output to cover, each with the region
+    that holds in all of its hours (the smallest cover, the largest floor)."""
+    own = [(p.load_mw - p.wind_hi_mw - p.shed_max_mw, p.load_mw - p.wind_lo_mw) for p in polys]
+    order = np.argsort([c for c, _ in own], kind="stable")
+    out = []
+    for part in np.array_split(order, max(1, min(n_groups, len(polys)))):
+        if len(part):
+            out.append(({int(t) for t in part},
+                        Region(tuple(map(float, pmin_mw)), tuple(map(float, pmax_mw)),
+                               float(min(own[t][0] for t in part)),
+                               float(max(own[t][1] for t in part)))))
+    return out

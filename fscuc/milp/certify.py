@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
@@ -41,12 +42,12 @@ def _key(layers, *parts) -> bytes:
 def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float, hi: float,
                beta: np.ndarray | None = None, sign: float = 1.0,
                u_lo: np.ndarray | None = None, u_hi: np.ndarray | None = None,
-               limit_s: float = 10.0) -> float:
+               limit_s: float = 10.0, region: "Region | None" = None) -> float:
     """An upper bound (the optimum to 1e-9) of ``sign * P - beta . u`` over every u in
-    {0, 1}^G with ``u_g = 1`` (within ``u_lo``/``u_hi``) and P in [lo, hi] whose network
-    output with g tripped at P is >= ``need``; -inf if there is none (proven).  A MILP not
-    finished in ``limit_s`` returns its dual bound: valid, only looser (+inf if it has
-    none)."""
+    {0, 1}^G with ``u_g = 1`` (within ``u_lo``/``u_hi``, and ``region``'s rows) and P in
+    [lo, hi] whose network output with g tripped at P is >= ``need``; -inf if there is none
+    (proven).  A MILP not finished in ``limit_s`` returns its dual bound: valid, only looser
+    (+inf if it has none)."""
     G = n_units
     beta = np.zeros(G) if beta is None else np.asarray(beta, float)
     u_lo = np.zeros(G) if u_lo is None else np.asarray(u_lo, float).copy()
@@ -54,11 +55,13 @@ def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float
     u_lo[g] = u_hi[g] = 1.0
     if lo > hi or (u_lo > u_hi).any():
         return -np.inf
-    key = _key(layers, [g, need, lo, hi, sign], beta, u_lo, u_hi)
+    extra = [] if region is None else region.rows(g)
+    key = _key(layers, [g, need, lo, hi, sign], beta, u_lo, u_hi,
+               *[np.r_[cu, cp, r_lo, r_hi] for cu, cp, r_lo, r_hi in extra])
     with _LOCK:
         if key in _CACHE:
             return _CACHE[key]
-    out, proven = _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s)
+    out, proven = _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s, extra)
     if proven:
         with _LOCK:
             if len(_CACHE) >= _CACHE_MAX:
@@ -67,7 +70,8 @@ def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float
     return out
 
 
-def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s) -> tuple[float, bool]:
+def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s, extra=()
+           ) -> tuple[float, bool]:
     """:func:`max_secure`'s MILP: (its answer, whether it is proven)."""
     w1 = layers[0].weight
     # the first layer on (u, P): P sits in g's slot, every other slot is 0
@@ -75,6 +79,10 @@ def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s) -> tuple
     x_lo, x_hi = np.r_[u_lo, lo], np.r_[u_hi, hi]
     cols_lo, cols_hi, integer = list(x_lo), list(x_hi), [1] * G + [0]
     rows, r_lo, r_hi = [], [], []
+    for cu, cp, lo_r, hi_r in extra:  # the region's rows on (u, P)
+        rows.append({**{int(k): float(cu[k]) for k in np.nonzero(cu)[0]}, G: float(cp)})
+        r_lo.append(float(lo_r))
+        r_hi.append(float(hi_r))
     prev = None  # (first column, count) of the previous layer's h
     z_w, z_b = a_in, layers[0].bias
     box_lo, box_hi = x_lo, x_hi
@@ -137,6 +145,33 @@ def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s) -> tuple
             return np.inf, False
         low = float(res.fun)
     return -float(low), res.status == 0
+
+
+@dataclass(frozen=True)
+class Region:
+    """What every feasible schedule of some hours implies for a trip (u, P_g): the balance
+    ``sum_k p_k = load - wind - shed`` with ``Pmin_k u_k <= p_k <= Pmax_k u_k`` gives
+
+        sum_{k != g} Pmax_k u_k + P_g >= cover_mw   (load - most wind - most shed)
+        sum_{k != g} Pmin_k u_k + P_g <= floor_mw   (load - least wind)
+
+    A cut certified over a region holds in every hour whose own region lies inside it (a
+    larger ``cover_mw``, a smaller ``floor_mw``)."""
+
+    pmin_mw: tuple[float, ...]
+    pmax_mw: tuple[float, ...]
+    cover_mw: float
+    floor_mw: float
+
+    def rows(self, g: int) -> list[tuple[np.ndarray, float, float, float]]:
+        """The rows (u coefficients, P coefficient, low, high) for unit g's trip."""
+        pmax, pmin = np.array(self.pmax_mw), np.array(self.pmin_mw)
+        pmax[g] = pmin[g] = 0.0
+        return [(pmax, 1.0, self.cover_mw, np.inf), (pmin, 1.0, -np.inf, self.floor_mw)]
+
+    def holds_in(self, other: "Region") -> bool:
+        """Whether every trip of ``other``'s hours lies in this region."""
+        return other.cover_mw >= self.cover_mw - 1e-9 and other.floor_mw <= self.floor_mw + 1e-9
 
 
 def _row(w: np.ndarray, prev, scale: float, extra: dict | None) -> dict:

@@ -45,8 +45,9 @@ SHARES: dict[str, float] = {
     # check beyond 12 units: the start's repair rounds from a master's schedule that does
     # not polish secure, at most
     "large_repair": 0.15,
-    # ... its static rows' certification MILPs (the envelopes past it are left out)
-    "certify": 0.15,
+    # ... its static rows' certification MILPs (the envelopes past it are left out): on
+    # wecc179-wind every-online-unit [32] its three hour groups took 72 s (docs/milp.md)
+    "certify": 0.25,
     # ... and each of its masters at most this share of the time left when it starts
     "large_master": 0.5,
     # check-lazy: a round's polish at most
