@@ -36,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 
 import bench_milp as bm  # noqa: E402
-from bench_headroom import violation_hours  # noqa: E402
+from bench_headroom import train, violation_hours  # noqa: E402
 
 from fscuc.plugins import load_registry  # noqa: E402
 from fscuc.system.case import load_system  # noqa: E402
@@ -62,14 +62,18 @@ def case_and_day():
     return system, make_day(system, study["uc"]["day"]), study["dataset"]["sampler"]
 
 
-def dataset(system, sampler: dict, criterion: str, n: int, seed: int = 0):
+def dataset(system, sampler: dict, criterion: str, n: int, seed: int = 0,
+            feature_set: str = "paper"):
     pts = sample_operating_points(system, n, seed, check_sampler_params(sampler))
     if criterion == "every-online-unit":
         pts = expand_contingencies(pts, "every-online-unit")
     sim = bm._simulator()
     lab = sim.simulate(system, pts, sim.check_params({}))
     ok = lab.converged
-    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok])
+    extra = {} if feature_set == "paper" else \
+        {"load_mw": pts.load_mw[ok], "pmax_mw": system.units.pmax_mw}
+    x = features(pts.commitment[ok], pts.dispatch_mw[ok], pts.tripped[ok],
+                 feature_set=feature_set, **extra)
     return x, lab.nadir_hz[ok]
 
 
@@ -83,6 +87,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=1676)
     ap.add_argument("--scale", type=float, default=1.0, help="multiply every time limit")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--feature-set", default="paper", choices=["paper", "headroom"],
+                    help="headroom: the mlp plugin's MSE network on the headroom features "
+                         "(check runs as check-lazy beyond 12 units)")
     args = ap.parse_args(argv)
     system, day, sampler = case_and_day()
     reg = load_registry()
@@ -99,9 +106,15 @@ def main(argv=None) -> int:
         model = None
         if short != "none":
             if criterion not in data:
-                data[criterion] = dataset(system, sampler, criterion, args.samples)
+                data[criterion] = dataset(system, sampler, criterion, args.samples,
+                                          feature_set=args.feature_set)
             x, y = data[criterion]
-            model = bm.train_mlp(x, y, [int(h) for h in net.split("-")])
+            hidden = [int(h) for h in net.split("-")]
+            if args.feature_set == "paper":
+                model = bm.train_mlp(x, y, hidden)
+            else:
+                model = train(reg, system, x, y, hidden, "free")
+                model.info["mae_hz"] = float(np.abs(model.forward(x) - y).mean())
         lim = limit * args.scale
         for form in args.formulations.split(","):
             for bname in args.backends.split(","):

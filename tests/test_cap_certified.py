@@ -183,3 +183,43 @@ def test_repair_from_an_insecure_schedule_keeps_its_units_and_ends_secure():
             assert obj >= free.objective - 1e-6
             repaired += 1
     assert repaired >= 4
+
+
+def test_local_search_only_switches_units_off_and_keeps_schedules_secure(monkeypatch):
+    """Beyond 12 units each new incumbent goes through branch_check's local search: what
+    comes back is secure by the forward pass, costs no more, and differs from what went in
+    by exactly the moves kept, each one unit switched off in one hour."""
+    monkeypatch.setattr(branch_check, "MAX_ENUMERATED", 0)
+    calls = []
+    orig = branch_check._Check.improve
+
+    def spy(self, incumbent, budget_s):
+        out, kept = orig(self, incumbent, budget_s)
+        calls.append((incumbent, out, kept, self.secure(out[0])))
+        return out, kept
+
+    monkeypatch.setattr(branch_check._Check, "improve", spy)
+    system, day = small_system(), small_day(4)
+    G = system.units.count
+    free = solve_uc(system, day, None, {"time_limit_s": 30, "threads": 1}, CbcBackend())
+    for seed in (0, 1, 4):
+        net = random_net(2 * G, [5], seed, G)
+        y = predicted(net, "every-online-unit", day, {"commitment": free.commitment,
+                                                     "dispatch_mw": free.dispatch_mw,
+                                                     "wind_used_mw": free.wind_used_mw})
+        net.bound = float(np.quantile(y[~np.isnan(y)], 0.4)) + 1e-4
+        sol = solve_uc(system, day, net, {"criterion": "every-online-unit", "threads": 1,
+                                          "time_limit_s": 30, "mip_gap": 1e-6}, CbcBackend())
+        assert sol.status == "optimal" and _secure(net, "every-online-unit", day, sol)
+    assert calls
+    for (sched_in, obj_in), (sched_out, obj_out), kept, secure in calls:
+        assert secure and obj_out <= obj_in + 1e-6
+        drop = sched_in["commitment"].astype(int) - sched_out["commitment"].astype(int)
+        assert drop.min() >= 0 and drop.sum() == kept
+    assert sum(kept for *_, kept, _ in calls) >= 1, calls
+
+
+def test_run_ends_are_the_first_and_last_hour_of_each_online_run():
+    u = np.array([[1, 0], [1, 1], [0, 1], [1, 1], [1, 0]], dtype=np.int8)
+    assert sorted(branch_check._run_ends(u)) == sorted([(0, 0), (1, 0), (3, 0), (4, 0),
+                                                         (1, 1), (3, 1)])

@@ -201,6 +201,50 @@ class _Check:
         entry["large_repair"] = None if pol is None else pol[1]
         return pol
 
+    def improve(self, incumbent: tuple, budget_s: float) -> tuple[tuple, int]:
+        """Local search on a secure schedule (beyond 12 units, where repairs add units
+        greedily): switch one unit off in the first or last hour of one of its online runs
+        (min up/down, ramps and the initial state are the polish LP's to refuse), polish
+        with the exact intervals at the new commitment, keep the first cheaper secure one;
+        again from it, until no move pays or ``budget_s`` is spent.  Returns (the best
+        schedule and objective, moves kept)."""
+        end = time.perf_counter() + budget_s
+        best, kept, tried = incumbent, 0, set()
+        while time.perf_counter() < end:
+            u = np.rint(best[0]["commitment"]).astype(np.int8)
+            found = None
+            for t, g in _run_ends(u):
+                if time.perf_counter() >= end:
+                    break
+                cand = {k: np.array(v, copy=True) for k, v in best[0].items()
+                        if isinstance(v, np.ndarray)}
+                cand["commitment"][t, g] = 0
+                cand["dispatch_mw"][t, g] = 0.0
+                code = cand["commitment"].tobytes()
+                if code in tried:
+                    continue
+                tried.add(code)
+                pol = self.secure_polish(cand, self.table.selection(cand))
+                if pol is not None and pol[1] < best[1] - 1e-6 * abs(best[1]) and \
+                        self.secure(pol[0]):
+                    found = pol
+                    break
+            if found is None:
+                break
+            best, kept = found, kept + 1
+        return best, kept
+
+    def improved(self, incumbent: tuple, entry: dict) -> tuple:
+        """:meth:`improve` within the ``large_improve`` share, logged in ``entry``."""
+        deadline = self.ctx.deadline
+        ti = time.perf_counter()
+        budget = min(deadline.left() - FLOORS_S["master"], deadline.share_s("large_improve"))
+        if budget > 1.0:
+            incumbent, entry["improve_moves"] = self.improve(incumbent, budget)
+            entry["improved"] = incumbent[1]
+        entry["improve_s"] = round(time.perf_counter() - ti, 3)
+        return incumbent
+
     def candidate(self, entry: dict, sched: dict, sel: dict, res: dict, reserve: float):
         """The round's polished schedule; largest-unit, when it fails or costs more than
         the master, the repair of the master's commitment if that is better."""
@@ -240,6 +284,9 @@ class _Check:
         # beyond 12 units each master gets a share of the time left (time to repair and
         # cut), until one stops by it with nothing to cut: the next then gets the rest
         share = isinstance(table, CertifiedCapTable)
+        if share and incumbent is not None:
+            ctx.info.start_improve = {}
+            incumbent = self.improved(incumbent, ctx.info.start_improve)
         while True:
             left = ctx.deadline.left()
             if left < FLOORS_S["master"] and rounds:
@@ -272,6 +319,8 @@ class _Check:
                 entry["repaired"] = pol[1]
                 if incumbent is None or pol[1] < incumbent[1] - 1e-9:
                     incumbent, source = pol, f"round {len(rounds)}"
+                    if share:
+                        incumbent = self.improved(incumbent, entry)
             entry["wall_s"] = round(time.perf_counter() - tr, 3)
             if proven(incumbent, lb, ctx.cfg.mip_gap):
                 status = "optimal"
@@ -405,3 +454,18 @@ def _finish(ctx: UCSolve, ms: Master, table: CapTable, out: LoopOutcome, root_lp
         sol.predicted_nadir = pn
         sol.exactness_err = shortfall_hz(pn, ctx.bound_t)
     return sol
+
+
+def _run_ends(u: np.ndarray) -> list[tuple[int, int]]:
+    """(hour, unit) of the first and the last hour of every online run of ``u`` [T, G]."""
+    out = []
+    T, G = u.shape
+    for g in range(G):
+        col = np.r_[0, u[:, g], 0]
+        starts = np.flatnonzero(np.diff(col) == 1)
+        stops = np.flatnonzero(np.diff(col) == -1) - 1
+        for a, b in zip(starts, stops):
+            out.append((int(a), g))
+            if b != a:
+                out.append((int(b), g))
+    return out

@@ -50,6 +50,8 @@ SHARES: dict[str, float] = {
     "certify": 0.25,
     # ... and each of its masters at most this share of the time left when it starts
     "large_master": 0.5,
+    # ... and the local search from each new incumbent (fscuc.milp.branch_check) at most
+    "large_improve": 0.05,
     # check-lazy: a round's polish at most
     "lazy_polish": 0.25,
     # check-lazy: one repair, as a share of the time *left* (at short limits the repair is

@@ -59,6 +59,8 @@ class SolveInfo:
     certify_milps: int | None = None
     certify_s: float | None = None
     local_rows: int | None = None
+    # ... and the local search from the start's incumbent (moves kept, cost, seconds)
+    start_improve: dict | None = None
     commitments: int | None = None  # check: (hour, unit, commitment) intervals computed
     # -- root rounds and the root LP (fscuc.milp.rounds) ----------------------------------------
     envelope_cuts: int | None = None
