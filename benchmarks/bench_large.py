@@ -11,12 +11,18 @@ re-simulates the schedule's trips by ``swing`` and prints the violation hours.
 
     python benchmarks/bench_large.py --only lu:32 --scale 0.2
 
-Measured (session 21, 2 idle cores, one run each; ``check`` beyond 12 units is
-branch-and-check with certified cuts, nothing enumerated; violation hours by ``swing``):
+Measured (session 22, 2 idle cores; ``check`` beyond 12 units is branch-and-check with
+certified cuts, nothing enumerated, envelopes certified per group of hours over the region
+their balance implies; violation hours by ``swing``).  Final code (with the local search),
+and the code before it (region envelopes only):
 
     row                 solver  status    wall s  first s  gap %   objective   exact    viol h
-    every-online [32]   cbc     feasible   299.7      0.4  1.466  15,855,018  0        23/24
-    largest-unit [32]   cbc     feasible   299.9      0.3  0.936  15,617,038  0        21/24
+    every-online [32]   cbc     feasible   299.7      0.4  1.127  15,853,425  0        22/24
+    largest-unit [32]   cbc     feasible   300.0      0.4  0.669  15,577,616  0        21/24
+    every-online [32]   cbc     feasible   299.6      0.4  1.134  15,862,427  0        22/24  (before)
+    largest-unit [32]   cbc     feasible   300.2      0.3  0.481  15,545,684  0        21/24  (before)
+
+Session 21 (certified over the whole cube): every-online 1.466 %, largest-unit 0.936 %.
 
 Session 11 (``tight`` then): case (a) CBC 0.258 %, HiGHS optimal in 12.2 s (15,498,251);
 every-online [32] CBC 3.242 %, HiGHS 1.991 %; largest-unit [32] CBC 14.537 %, HiGHS 0.709 %.
