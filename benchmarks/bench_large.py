@@ -23,6 +23,8 @@ and the code before it (region envelopes only):
     largest-unit [32]   cbc     feasible   300.2      0.3  0.481  15,545,684  0        21/24  (before)
 
 Session 21 (certified over the whole cube): every-online 1.466 %, largest-unit 0.936 %.
+``--feature-set headroom`` (check-lazy beyond 12 units), session 22: every-online [32]
+3.676 % (16,059,551), largest-unit [32] 4.221 % (16,146,963), exactness 0.
 
 Session 11 (``tight`` then): case (a) CBC 0.258 %, HiGHS optimal in 12.2 s (15,498,251);
 every-online [32] CBC 3.242 %, HiGHS 1.991 %; largest-unit [32] CBC 14.537 %, HiGHS 0.709 %.

@@ -12,9 +12,11 @@ units.  :class:`CertifiedCapTable` keeps its interface (the loop of
   optimum of a small MILP (:func:`fscuc.milp.certify.max_secure`) over every commitment —
   for an envelope, every commitment and output inside the region its hours' balance
   implies (:class:`fscuc.milp.certify.Region`: what the others can produce must cover the
-  load less wind and shed), so it is valid at every feasible schedule of those hours;
+  load less wind and shed), so it is valid at every feasible schedule of those hours (the
+  shed's cap, as everywhere, only removes schedules worse than the start's);
 - round cuts: the same, fitted at the master's commitment u* and its one-unit neighbours,
-  certified over the hour's group region and added to every hour of the group, plus, where that linear cut is not exact at u*, a row that binds at u* only (relaxed by
+  certified over the region of the hour's group and added to every hour of the group,
+  plus, where that linear cut is not exact at u*, a row that binds at u* only (relaxed by
   the Hamming distance to u*, as the gap cuts are).  A commitment whose cuts are in can
   only come back with its output inside its interval, so the loop cannot cycle.
 
@@ -80,7 +82,7 @@ class CertifiedCapTable(CapTable):
         self.rng = np.random.default_rng(seed)
         self.info = {"certify_milps": 0, "certify_s": 0.0, "local_rows": 0}
         self.deadline = None  # the solve's: round cuts skip certification near its end
-        self._shared: dict[tuple, tuple | None] = {}  # (g, bound, u*) -> its linear cut
+        self._shared: dict[tuple, tuple | None] = {}  # (g, bound, group, u*) -> linear cut
         self.pmin = np.asarray(uc.system.units.pmin_mw, float)
         self.pmax = np.asarray(uc.system.units.pmax_mw, float)
         self.groups = hour_groups(polys, self.pmin, self.pmax, N_GROUPS)
@@ -266,8 +268,9 @@ class CertifiedCapTable(CapTable):
     def _above_cut(self, t: int, g: int, ustar: np.ndarray, target: float) -> None:
         """``P_g <= alpha + beta . u`` fitted at u* and its one-unit neighbours, alpha
         certified; plus the u*-only row where that misses the exact cap there.  The linear
-        cut reads no hour (the certification's box is [Pmin, Pmax]), so it goes into every
-        hour with the same bound: a commitment a master visits in one hour is cut in all."""
+        cut is certified over the region of t's group (the box is [Pmin, Pmax]), so it goes
+        into every hour of the group with the same bound: a commitment a master visits in
+        one hour is cut in all of them."""
         need, grp = self.need_t[t], self.group_of[t]
         key = (g, need, grp, ustar.astype(np.int8).tobytes())
         if key not in self._shared:
@@ -317,8 +320,9 @@ class CertifiedCapTable(CapTable):
 
 def hour_groups(polys: list, pmin_mw: np.ndarray, pmax_mw: np.ndarray, n_groups: int
                 ) -> list[tuple[set[int], Region]]:
-    """The hours in ``n_groups`` groups of consecutive output to cover, each with the region
-    that holds in all of its hours (the smallest cover, the largest floor)."""
+    """The hours sorted by the output their commitment must cover, split into ``n_groups``
+    groups, each with the region that holds in all of its hours (the group's smallest
+    cover, largest floor)."""
     own = [(p.load_mw - p.wind_hi_mw - p.shed_max_mw, p.load_mw - p.wind_lo_mw) for p in polys]
     order = np.argsort([c for c, _ in own], kind="stable")
     out = []
