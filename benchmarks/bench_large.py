@@ -19,6 +19,7 @@ and the code before it (region envelopes only):
     row                 solver  status    wall s  first s  gap %   objective   exact    viol h
     every-online [32]   cbc     feasible   299.7      0.4  1.127  15,853,425  0        22/24
     largest-unit [32]   cbc     feasible   300.0      0.4  0.669  15,577,616  0        21/24
+    every-online [32]   highs   feasible   300.1      0.4  0.917  15,842,421  0        23/24
     every-online [32]   cbc     feasible   299.6      0.4  1.134  15,862,427  0        22/24  (before)
     largest-unit [32]   cbc     feasible   300.2      0.3  0.481  15,545,684  0        21/24  (before)
 
@@ -28,8 +29,8 @@ Session 21 (certified over the whole cube): every-online 1.466 %, largest-unit 0
 
 Session 11 (``tight`` then): case (a) CBC 0.258 %, HiGHS optimal in 12.2 s (15,498,251);
 every-online [32] CBC 3.242 %, HiGHS 1.991 %; largest-unit [32] CBC 14.537 %, HiGHS 0.709 %.
-The largest-unit target is met on CBC now, the every-online-unit one on neither backend
-(HiGHS 1.29 %, docs/milp.md); the networks' violation hours are the dataset's (n-1 sampled
+The largest-unit target is met on CBC now, the every-online-unit one on HiGHS only
+(docs/milp.md); the networks' violation hours are the dataset's (n-1 sampled
 points, MAE 0.011-0.018 Hz), not the MILP's.
 """
 from __future__ import annotations
