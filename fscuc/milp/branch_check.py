@@ -284,6 +284,12 @@ class _Check:
         # beyond 12 units each master gets a share of the time left (time to repair and
         # cut), until one stops by it with nothing to cut: the next then gets the rest
         share = isinstance(table, CertifiedCapTable)
+        if share:
+            # CBC's preprocessing off (HiGHS ignores the switch): wecc179-wind's first
+            # every-online-unit [32] master, read from a file, was optimal in 18 s without
+            # it and unfinished at 100 s with it; in the loop optimal in 38 s, against
+            # 71-104 s (docs/milp.md).  Only here: the start's case (a) got worse off.
+            m.preprocess = 0
         if share and incumbent is not None:
             ctx.info.start_improve = {}
             incumbent = self.improved(incumbent, ctx.info.start_improve)

@@ -141,45 +141,11 @@ class CertifiedCapTable(CapTable):
                                  np.full(n, self.pmin[g]), np.full(n, self.pmax[g]), need)
         return b
 
-    def _samples(self, g: int, region: Region | None = None) -> np.ndarray:
-        """Commitments to fit on (g online): each unit online with one probability per row,
-        drawn uniformly (every count of online units about equally often), kept if inside
-        ``region`` (at the largest output of g); fitting near the start's case (a)
-        commitments was no better on the 29-unit case (docs/milp.md)."""
-        G, n, rng = self.G, N_SAMPLES, self.rng
-        out, tries = [], 0
-        while sum(len(o) for o in out) < n and tries < 50:
-            us = (rng.random((n, G)) < rng.random((n, 1))).astype(float)
-            us[:, g] = 1.0
-            if region is not None:
-                # at g's largest output (cover) and smallest (floor): a superset
-                us = us[(us @ self.pmax >= region.cover_mw) & (us @ self.pmin <= region.floor_mw)]
-            out.append(us)
-            tries += 1
-        return np.vstack(out)[:n]
-
     def _fitted_beta(self, g: int, need: float, region: Region | None = None
                      ) -> np.ndarray | None:
-        """An envelope's slopes: the linear function above the sampled caps with the least
-        mean slack (the certification then sets its alpha)."""
-        G = self.G
-        us = self._samples(g, region)
-        b = self._caps_at(g, us, need)
-        fin = np.isfinite(b)
-        if fin.sum() < G + 1 or (b[fin] >= self.pmax[g] - 1e-6).all():
-            return None  # too few secure samples, or none capped: no envelope worth a row
-        others = [k for k in range(G) if k != g]  # u_g = 1 at every secure point
-        us, b = us[fin][:, others], b[fin]
-        c = np.r_[1.0, us.mean(axis=0)]
-        a_ub = -np.hstack([np.ones((len(us), 1)), us])
-        span = 4.0 * float(self.pmax[g])
-        res = lp.linprog(c, a_ub, -b, lb=np.r_[-span * G, np.full(G - 1, -span)],
-                         ub=np.r_[span * G, np.full(G - 1, span)])
-        if res.status != 0:
-            return None
-        beta = np.zeros(G)
-        beta[others] = res.x[1:]
-        return beta
+        """An envelope's slopes, fitted above the exact caps of sampled commitments."""
+        us = sample_commitments(self.rng, self.G, g, N_SAMPLES, self.pmin, self.pmax, region)
+        return fit_beta(us, self._caps_at(g, us, need), g, float(self.pmax[g]))
 
     def add_static_rows(self, emb: em.Embedding) -> dict:  # noqa: ARG002 (the interface's)
         """Per unit: no secure point at all fixes its gates off; else a cap and a floor,
@@ -316,6 +282,47 @@ class CertifiedCapTable(CapTable):
         """The Hamming distance of hour t's commitment (g excluded) to u*."""
         u = self.uc.u[t]
         return mip.xsum((1 - u[k]) if ustar[k] > 0.5 else u[k] for k in range(self.G) if k != g)
+
+
+def sample_commitments(rng, n_units: int, g: int, n: int, pmin_mw, pmax_mw,
+                       region: Region | None = None) -> np.ndarray:
+    """Commitments to fit on (g online): each unit online with one probability per row,
+    drawn uniformly (every count of online units about equally often), kept if inside
+    ``region`` (at the largest output of g); fitting near the start's case (a)
+    commitments was no better on the 29-unit case (docs/milp.md)."""
+    pmin, pmax = np.asarray(pmin_mw, float), np.asarray(pmax_mw, float)
+    out, tries = [], 0
+    while sum(len(o) for o in out) < n and tries < 50:
+        us = (rng.random((n, n_units)) < rng.random((n, 1))).astype(float)
+        us[:, g] = 1.0
+        if region is not None:
+            # at g's largest output (cover) and smallest (floor): a superset
+            us = us[(us @ pmax >= region.cover_mw) & (us @ pmin <= region.floor_mw)]
+        out.append(us)
+        tries += 1
+    return np.vstack(out)[:n]
+
+
+def fit_beta(us: np.ndarray, caps: np.ndarray, g: int, pmax_g: float) -> np.ndarray | None:
+    """An envelope's slopes: the linear function of the commitment above ``caps`` (the
+    largest secure P_g at each row of ``us``, -inf where none) with the least mean slack
+    (a certification then sets its alpha); None with too few secure rows or none capped."""
+    G = us.shape[1]
+    fin = np.isfinite(caps)
+    if fin.sum() < G + 1 or (caps[fin] >= pmax_g - 1e-6).all():
+        return None
+    others = [k for k in range(G) if k != g]  # u_g = 1 at every secure point
+    us, b = us[fin][:, others], caps[fin]
+    c = np.r_[1.0, us.mean(axis=0)]
+    a_ub = -np.hstack([np.ones((len(us), 1)), us])
+    span = 4.0 * float(pmax_g)
+    res = lp.linprog(c, a_ub, -b, lb=np.r_[-span * G, np.full(G - 1, -span)],
+                     ub=np.r_[span * G, np.full(G - 1, span)])
+    if res.status != 0:
+        return None
+    beta = np.zeros(G)
+    beta[others] = res.x[1:]
+    return beta
 
 
 def hour_groups(polys: list, pmin_mw: np.ndarray, pmax_mw: np.ndarray, n_groups: int

@@ -56,12 +56,18 @@ def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float
     if lo > hi or (u_lo > u_hi).any():
         return -np.inf
     extra = [] if region is None else region.rows(g)
-    key = _key(layers, [g, need, lo, hi, sign], beta, u_lo, u_hi,
-               *[np.r_[cu, cp, r_lo, r_hi] for cu, cp, r_lo, r_hi in extra])
+    return cached(layers, _paper_inputs(layers, g, G, lo, hi, beta, sign, u_lo, u_hi, extra),
+                  need, limit_s)
+
+
+def cached(layers, inp: "Inputs", need: float, limit_s: float) -> float:
+    """:func:`solve_inputs`' answer, from the cache when the same MILP was proven before."""
+    key = _key(layers, [need, inp.offset], inp.lo, inp.hi, inp.integer, inp.weight, inp.bias,
+               inp.cost, *[np.r_[c, lo_r, hi_r] for c, lo_r, hi_r in inp.rows])
     with _LOCK:
         if key in _CACHE:
             return _CACHE[key]
-    out, proven = _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s, extra)
+    out, proven = solve_inputs(layers, inp, need, limit_s)
     if proven:
         with _LOCK:
             if len(_CACHE) >= _CACHE_MAX:
@@ -70,22 +76,52 @@ def max_secure(layers: list[Layer], g: int, n_units: int, need: float, lo: float
     return out
 
 
-def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s, extra=()
-           ) -> tuple[float, bool]:
-    """:func:`max_secure`'s MILP: (its answer, whether it is proven)."""
+@dataclass
+class Inputs:
+    """The columns a certification MILP puts under the network: bounds, which are integer,
+    the first layer on them (``weight`` [N1, n] and ``bias``, constants folded in), rows on
+    them (``(coefficients, low, high)``) and the objective ``cost`` (minimised; the answer
+    is ``offset - min``)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    integer: np.ndarray
+    weight: np.ndarray
+    bias: np.ndarray
+    rows: list
+    cost: np.ndarray
+    offset: float = 0.0
+
+
+def _paper_inputs(layers, g, G, lo, hi, beta, sign, u_lo, u_hi, extra) -> "Inputs":
+    """:func:`max_secure`'s columns: the commitment and P, which sits in g's slot (every
+    other slot is 0)."""
     w1 = layers[0].weight
-    # the first layer on (u, P): P sits in g's slot, every other slot is 0
-    a_in = np.hstack([w1[:, :G], w1[:, G + g][:, None]])
-    x_lo, x_hi = np.r_[u_lo, lo], np.r_[u_hi, hi]
-    cols_lo, cols_hi, integer = list(x_lo), list(x_hi), [1] * G + [0]
+    rows = [(np.r_[cu, cp], lo_r, hi_r) for cu, cp, lo_r, hi_r in extra]
+    return Inputs(np.r_[u_lo, lo], np.r_[u_hi, hi], np.r_[np.ones(G), 0.0],
+                  np.hstack([w1[:, :G], w1[:, G + g][:, None]]), layers[0].bias, rows,
+                  np.r_[beta, -sign])  # min beta . u - sign P
+
+
+def solve_inputs(layers, inp: Inputs, need: float, limit_s: float,
+                 point: list | None = None) -> tuple[float, bool]:
+    """``offset - min cost . x`` over the columns ``inp`` and every neuron (a binary per
+    neuron that can change sign: interval big-M on the box) with the network's output >=
+    ``need``, by HiGHS to a 1e-9 gap; (the answer, whether it is proven).  Infeasible:
+    -inf (proven); stopped early: from the dual bound (valid, looser; +inf without one).
+    ``point``: a list that gets the input columns of the best point found (tests)."""
+    n_in = len(inp.lo)
+    cols_lo, cols_hi = list(inp.lo), list(inp.hi)
+    integer = [int(v) for v in inp.integer]
     rows, r_lo, r_hi = [], [], []
-    for cu, cp, lo_r, hi_r in extra:  # the region's rows on (u, P)
-        rows.append({**{int(k): float(cu[k]) for k in np.nonzero(cu)[0]}, G: float(cp)})
+    for coef, lo_r, hi_r in inp.rows:
+        coef = np.asarray(coef, float)
+        rows.append({int(k): float(coef[k]) for k in np.nonzero(coef)[0]})
         r_lo.append(float(lo_r))
         r_hi.append(float(hi_r))
     prev = None  # (first column, count) of the previous layer's h
-    z_w, z_b = a_in, layers[0].bias
-    box_lo, box_hi = x_lo, x_hi
+    z_w, z_b = inp.weight, inp.bias
+    box_lo, box_hi = np.asarray(inp.lo, float), np.asarray(inp.hi, float)
     for li, layer in enumerate(layers):
         wp, wn = np.maximum(z_w, 0.0), np.minimum(z_w, 0.0)
         zl = wp @ box_lo + wn @ box_hi + z_b
@@ -132,19 +168,20 @@ def _solve(layers, g, G, need, lo, hi, beta, sign, u_lo, u_hi, limit_s, extra=()
         for k, v in r.items():
             a[i, k] += v
     c = np.zeros(n_cols)
-    c[:G] = beta  # min beta . u - sign P
-    c[G] = -sign
+    c[:n_in] = inp.cost
     res = milp(c, constraints=[LinearConstraint(a, r_lo, r_hi)],
                bounds=Bounds(cols_lo, cols_hi), integrality=np.asarray(integer, np.int8),
                options={"mip_rel_gap": 1e-9, "time_limit": float(limit_s)})
     if res.status == 2:  # infeasible: no secure point at all
         return -np.inf, True
+    if point is not None and res.x is not None:
+        point.append(np.asarray(res.x[:n_in], float))
     low = getattr(res, "mip_dual_bound", None)
     if low is None or not np.isfinite(low):
         if res.x is None:  # stopped with nothing known: no bound (+inf)
             return np.inf, False
         low = float(res.fun)
-    return -float(low), res.status == 0
+    return inp.offset - float(low), res.status == 0
 
 
 @dataclass(frozen=True)
