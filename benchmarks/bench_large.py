@@ -11,6 +11,16 @@ re-simulates the schedule's trips by ``swing`` and prints the violation hours.
 
     python benchmarks/bench_large.py --only lu:32 --scale 0.2
 
+Session 23 (CBC's preprocessing off for the masters; headroom copies with certified
+envelopes, docs/milp.md):
+
+    row                 solver  status    wall s  first s  gap %   objective   exact    viol h
+    every-online [32]   cbc     feasible   300.1      0.4  1.079  15,853,425  0        22/24
+    largest-unit [32]   cbc     feasible   300.0      0.3  0.466  15,544,105  0        21/24
+
+``--feature-set headroom`` on the same code (a script printing the solve's info, the same
+network): every-online [32] 3.082 % (16,059,551), largest-unit [32] 4.221 % (16,146,963).
+
 Measured (session 22, 2 idle cores; ``check`` beyond 12 units is branch-and-check with
 certified cuts, nothing enumerated, envelopes certified per group of hours over the region
 their balance implies; violation hours by ``swing``).  Final code (with the local search),

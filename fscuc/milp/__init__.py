@@ -12,7 +12,9 @@ Where things are, top down (a module imports only modules below it):
   ``record`` (``SolveInfo``, ``Solution`` assembly), ``backend`` (LP relaxation).
 - building blocks: ``build`` (a fresh model: UC and copies), ``uc`` (eq. 1), ``embed``
   (eqs. 5-8 pieces), ``embed_tight``, ``embed_paper``, ``shared_neurons``,
-  ``cap_table`` (check's exact intervals), ``lazy_copies``, ``trips``, ``hull``, ``start``,
+  ``cap_table`` (check's exact intervals), ``cap_certified`` (the same beyond 12 units,
+  cuts certified by ``certify``'s MILPs), ``headroom_caps`` (certified rows for check-lazy
+  beyond 12 units), ``lazy_copies``, ``trips``, ``hull``, ``start``,
   ``pins`` (hours fixed to a simulator-verified point, ``[uc] pinned``).
 - bounds: ``bounds`` (LP/interval bounds over an hour), ``kinks`` (exact along one input),
   ``envelopes`` (envelope cuts), ``copy_bounds`` (a tight copy's exact bounds), ``lp``.

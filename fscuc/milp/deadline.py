@@ -46,7 +46,8 @@ SHARES: dict[str, float] = {
     # not polish secure, at most
     "large_repair": 0.15,
     # ... its static rows' certification MILPs (the envelopes past it are left out): on
-    # wecc179-wind every-online-unit [32] its three hour groups took 72 s (docs/milp.md)
+    # wecc179-wind every-online-unit [32] its three hour groups took 72 s (docs/milp.md);
+    # check-lazy's headroom rows beyond 12 units take theirs from the same share
     "certify": 0.25,
     # ... and each of its masters at most this share of the time left when it starts
     "large_master": 0.5,

@@ -28,6 +28,10 @@ A copy is exact at its commitment, so no trip is cut twice at one commitment; th
 without copies elsewhere is a relaxation of the constrained UC, so its bound is valid and the
 loop stops when an incumbent is within ``mip_gap`` of it (or at the deadline).  Every
 accepted schedule is checked by the forward pass.
+
+Beyond 12 units (no commitment-cost bound: it enumerates commitments) a headroom master
+also gets certified static envelopes per group of hours before its first solve
+(:mod:`fscuc.milp.headroom_caps`), within the deadline's ``certify`` share.
 """
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ import time
 
 import numpy as np
 
-from fscuc.milp import commit_costs, dc_polish
+from fscuc.milp import commit_costs, dc_polish, headroom_caps
 from fscuc.milp.context import UCSolve
 from fscuc.milp.deadline import FLOORS_S, SHARES, Deadline
 from fscuc.milp.embed import FEAS_EPS_HZ, layout_of
@@ -238,6 +242,10 @@ def solve(ctx: UCSolve, starts: Start) -> Solution:
         return failed_solution("infeasible", no_secure_message(hopeless, ctx.bound_t,
                                                                FEAS_EPS_HZ),
                                ctx.deadline.elapsed(), info=info)
+
+    if headroom_caps.applies(table.layout, system.units.count):  # certified static rows
+        info.update(headroom_caps.HeadroomCaps(uc, net, table.layout, ms.polys, gates,
+                                               ctx.bound_t).add(ctx.deadline.share_s("certify")))
 
     def secure(sched) -> bool:
         return not insecure(net, system, day, sched, cfg.criterion, cfg.tie_mw, ctx.bound_t)

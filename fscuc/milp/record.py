@@ -51,11 +51,11 @@ class SolveInfo:
     big_m: float | None = None  # paper: the one constant
     envelopes_skipped: int | None = None  # past the build's cut share
     secure_sets_with_gaps: int | None = None  # check: commitments whose secure set has gaps
-    caps: int | None = None  # check: static rows of the master
+    caps: int | None = None  # check (and check-lazy beyond 12 units): static master rows
     floors: int | None = None
     envelopes: int | None = None
-    # check beyond 12 units (fscuc.milp.cap_certified): certification MILPs, their time, and
-    # round rows that bind at one commitment only
+    # check beyond 12 units (fscuc.milp.cap_certified; check-lazy: fscuc.milp.headroom_caps):
+    # certification MILPs, their time, and round rows that bind at one commitment only
     certify_milps: int | None = None
     certify_s: float | None = None
     local_rows: int | None = None
