@@ -185,10 +185,11 @@ def test_repair_from_an_insecure_schedule_keeps_its_units_and_ends_secure():
     assert repaired >= 4
 
 
-def test_local_search_only_switches_units_off_and_keeps_schedules_secure(monkeypatch):
+def test_local_search_keeps_schedules_secure_and_moves_one_unit_off_each(monkeypatch):
     """Beyond 12 units each new incumbent goes through branch_check's local search: what
     comes back is secure by the forward pass, costs no more, and differs from what went in
-    by exactly the moves kept, each one unit switched off in one hour."""
+    by at most the moves kept, each one unit switched off in one hour and at most one
+    other switched on (so the online unit-hours drop by at most the moves kept)."""
     monkeypatch.setattr(branch_check, "MAX_ENUMERATED", 0)
     calls = []
     orig = branch_check._Check.improve
@@ -215,8 +216,16 @@ def test_local_search_only_switches_units_off_and_keeps_schedules_secure(monkeyp
     for (sched_in, obj_in), (sched_out, obj_out), kept, secure in calls:
         assert secure and obj_out <= obj_in + 1e-6
         drop = sched_in["commitment"].astype(int) - sched_out["commitment"].astype(int)
-        assert drop.min() >= 0 and drop.sum() == kept
+        assert 0 <= drop.sum() <= kept and np.abs(drop).sum() <= 2 * kept
     assert sum(kept for *_, kept, _ in calls) >= 1, calls
+
+
+def test_moves_switch_run_ends_off_then_swap_them_for_adjacent_runs():
+    u = np.array([[1, 0], [1, 1], [0, 1], [1, 1], [1, 0]], dtype=np.int8)
+    moves = list(branch_check._moves(u))
+    ends = branch_check._run_ends(u)
+    assert moves[:len(ends)] == [(t, g, None) for t, g in ends]
+    assert moves[len(ends):] == [(0, 0, 1), (4, 0, 1)]
 
 
 def test_run_ends_are_the_first_and_last_hour_of_each_online_run():

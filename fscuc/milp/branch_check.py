@@ -203,23 +203,30 @@ class _Check:
 
     def improve(self, incumbent: tuple, budget_s: float) -> tuple[tuple, int]:
         """Local search on a secure schedule (beyond 12 units, where repairs add units
-        greedily): switch one unit off in the first or last hour of one of its online runs
-        (min up/down, ramps and the initial state are the polish LP's to refuse), polish
-        with the exact intervals at the new commitment, keep the first cheaper secure one;
-        again from it, until no move pays or ``budget_s`` is spent.  Returns (the best
-        schedule and objective, moves kept)."""
+        greedily): switch one unit off in the first or last hour of one of its online runs,
+        or swap it there for a unit whose run that hour extends (:func:`_moves`; min
+        up/down, ramps and the initial state are the polish LP's to refuse), polish with
+        the exact intervals at the new commitment, keep the first cheaper secure one; again
+        from it, until no move pays or ``budget_s`` is spent.  Returns (the best schedule
+        and objective, moves kept).  wecc179-wind every-online-unit [32], CBC: the start
+        15,862,427 -> 15,853,432 with switches off only, -> 15,840,963 (15 s) with swaps;
+        the solve's final incumbent 15,833,821 (docs/milp.md)."""
         end = time.perf_counter() + budget_s
         best, kept, tried = incumbent, 0, set()
+        pmin = np.asarray(self.uc.system.units.pmin_mw, float)
         while time.perf_counter() < end:
             u = np.rint(best[0]["commitment"]).astype(np.int8)
             found = None
-            for t, g in _run_ends(u):
+            for t, g, on in _moves(u):
                 if time.perf_counter() >= end:
                     break
                 cand = {k: np.array(v, copy=True) for k, v in best[0].items()
                         if isinstance(v, np.ndarray)}
                 cand["commitment"][t, g] = 0
                 cand["dispatch_mw"][t, g] = 0.0
+                if on is not None:
+                    cand["commitment"][t, on] = 1
+                    cand["dispatch_mw"][t, on] = pmin[on]
                 code = cand["commitment"].tobytes()
                 if code in tried:
                     continue
@@ -460,6 +467,24 @@ def _finish(ctx: UCSolve, ms: Master, table: CapTable, out: LoopOutcome, root_lp
         sol.predicted_nadir = pn
         sol.exactness_err = shortfall_hz(pn, ctx.bound_t)
     return sol
+
+
+def _moves(u: np.ndarray):
+    """The local search's moves on ``u`` [T, G] as (hour, unit off, unit on or None): every
+    run end switched off first, then each run end swapped for a unit whose own run it
+    extends by that hour (online the hour before or after, offline at it)."""
+    ends = _run_ends(u)
+    for t, g in ends:
+        yield t, g, None
+    T = u.shape[0]
+    for t, g in ends:
+        near = np.zeros(u.shape[1], dtype=bool)
+        if t > 0:
+            near |= u[t - 1] > 0
+        if t + 1 < T:
+            near |= u[t + 1] > 0
+        for k in np.flatnonzero(near & (u[t] == 0)):
+            yield t, g, int(k)
 
 
 def _run_ends(u: np.ndarray) -> list[tuple[int, int]]:
