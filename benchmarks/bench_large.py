@@ -11,12 +11,14 @@ re-simulates the schedule's trips by ``swing`` and prints the violation hours.
 
     python benchmarks/bench_large.py --only lu:32 --scale 0.2
 
-Session 23 (CBC's preprocessing off for the masters; headroom copies with certified
-envelopes, docs/milp.md):
+Session 23 (CBC's preprocessing off for the masters, then swaps in the local search;
+headroom copies with certified envelopes, docs/milp.md):
 
     row                 solver  status    wall s  first s  gap %   objective   exact    viol h
-    every-online [32]   cbc     feasible   300.1      0.4  1.079  15,853,425  0        22/24
-    largest-unit [32]   cbc     feasible   300.0      0.3  0.466  15,544,105  0        21/24
+    every-online [32]   cbc     feasible   299.6      0.4  0.961  15,833,821  0        23/24
+    largest-unit [32]   cbc     feasible   300.4      0.3  0.610  15,567,574  0        21/24
+    every-online [32]   cbc     feasible   300.1      0.4  1.079  15,853,425  0        22/24  (no swaps)
+    largest-unit [32]   cbc     feasible   300.0      0.3  0.466  15,544,105  0        21/24  (no swaps)
 
 ``--feature-set headroom`` on the same code (a script printing the solve's info, the same
 network): every-online [32] 3.082 % (16,059,551), largest-unit [32] 4.221 % (16,146,963).
@@ -39,9 +41,8 @@ Session 21 (certified over the whole cube): every-online 1.466 %, largest-unit 0
 
 Session 11 (``tight`` then): case (a) CBC 0.258 %, HiGHS optimal in 12.2 s (15,498,251);
 every-online [32] CBC 3.242 %, HiGHS 1.991 %; largest-unit [32] CBC 14.537 %, HiGHS 0.709 %.
-The largest-unit target is met on CBC now, the every-online-unit one on HiGHS only
-(docs/milp.md); the networks' violation hours are the dataset's (n-1 sampled
-points, MAE 0.011-0.018 Hz), not the MILP's.
+Both targets are met on CBC now (session 23; docs/milp.md); the networks' violation hours
+are the dataset's (n-1 sampled points, MAE 0.011-0.018 Hz), not the MILP's.
 """
 from __future__ import annotations
 
