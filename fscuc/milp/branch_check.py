@@ -187,8 +187,7 @@ class _Check:
         a secure schedule or None.  At most the ``large_repair`` share of the limit."""
         ctx = self.ctx
         tq = time.perf_counter()
-        budget = min(ctx.deadline.left() - FLOORS_S["master"],
-                     ctx.deadline.share_s("large_repair"))
+        budget = self.budget_s("large_repair")
         rep = None if budget < 1.0 else repair_schedule(
             ctx.system, ctx.day, ctx.net, ctx.cfg, ctx.backend, sched, budget)
         entry["large_repair_s"] = round(time.perf_counter() - tq, 3)
@@ -200,6 +199,11 @@ class _Check:
             pol = rep if self.secure(rep[0]) else None
         entry["large_repair"] = None if pol is None else pol[1]
         return pol
+
+    def budget_s(self, share: str) -> float:
+        """The named share of the limit, but never into the next master's floor."""
+        deadline = self.ctx.deadline
+        return min(deadline.left() - FLOORS_S["master"], deadline.share_s(share))
 
     def improve(self, incumbent: tuple, budget_s: float) -> tuple[tuple, int]:
         """Local search on a secure schedule (beyond 12 units, where repairs add units
@@ -243,9 +247,8 @@ class _Check:
 
     def improved(self, incumbent: tuple, entry: dict) -> tuple:
         """:meth:`improve` within the ``large_improve`` share, logged in ``entry``."""
-        deadline = self.ctx.deadline
         ti = time.perf_counter()
-        budget = min(deadline.left() - FLOORS_S["master"], deadline.share_s("large_improve"))
+        budget = self.budget_s("large_improve")
         if budget > 1.0:
             incumbent, entry["improve_moves"] = self.improve(incumbent, budget)
             entry["improved"] = incumbent[1]

@@ -67,8 +67,7 @@ def headroom_inputs(layers, lay: FeatureLayout, g: int, pmin_mw, pmax_mw, region
     w_h = w[:, hc:hc + G]
     # columns (u, h, L) with h_k = Pmax_k u_k - P_k the headroom against the bounds' Pmax;
     # the feature's Pmax (the layout's) differs from it by a multiple of u_k
-    feat_pmax = np.asarray(lay.pmax_mw, float) if lay.pmax_mw else pmax
-    w_u = w[:, :G] + w_h * (feat_pmax - pmax)[None, :]
+    w_u = w[:, :G] + w_h * (_feature_pmax(lay, pmax) - pmax)[None, :]
     w_hh = w_h.copy()
     w_hh[:, g] -= w[:, G + g]  # the trip slot reads P_g = Pmax_g - h_g
     span = pmax - pmin
@@ -87,6 +86,11 @@ def headroom_inputs(layers, lay: FeatureLayout, g: int, pmin_mw, pmax_mw, region
     return Inputs(lo, hi, np.r_[np.ones(G), np.zeros(G + 1)],
                   np.hstack([w_u, w_hh, w[:, lc][:, None]]), b + w[:, G + g] * pmax[g],
                   rows, cost, offset=sign * float(pmax[g]))
+
+
+def _feature_pmax(lay: FeatureLayout, pmax: np.ndarray) -> np.ndarray:
+    """The Pmax the headroom feature reads (the layout's; the units' own by default)."""
+    return np.asarray(lay.pmax_mw, float) if lay.pmax_mw else pmax
 
 
 def applies(lay: FeatureLayout, n_units: int) -> bool:
@@ -133,10 +137,9 @@ class HeadroomCaps:
         mid = 0.5 * (region.cover_mw + region.floor_mw) - 0.5 * (pmin[g] + pmax[g])
         frac = np.clip((mid - base) / np.maximum(room, 1e-9), 0.0, 1.0)
         p = others * (pmin + frac[:, None] * (pmax - pmin))
-        feat_pmax = np.asarray(lay.pmax_mw, float) if lay.pmax_mw else pmax
         x = np.zeros((len(us), w.shape[1]))
         x[:, :G] = us
-        x[:, lay.headroom_col:lay.headroom_col + G] = feat_pmax * us - p  # P_g = 0 here
+        x[:, lay.headroom_col:lay.headroom_col + G] = _feature_pmax(lay, pmax) * us - p  # P_g = 0
         x[:, lay.load_col] = load_mw
         ws = w[:, G + g] - w[:, lay.headroom_col + g]  # P_g up: its slot up, its headroom down
         n = len(us)
